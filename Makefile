@@ -1,0 +1,35 @@
+# cbc_cli — every target installs what it needs into .venv first.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+CBC    := $(BIN)/cbc
+
+CONFIGS ?= configs/beam-cubic-manifold.yaml
+
+.PHONY: install test run bench paper batch clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+# the main job: the paper's beam-mode Duffing study (section 4.3)
+run: $(STAMP)
+	$(CBC) run configs/beam-cubic-manifold.yaml --force
+	$(CBC) plot results/beam-cubic-manifold.h5 -o results/beam-cubic-manifold-scurves.png
+
+batch: $(STAMP)
+	$(CBC) run $(CONFIGS) --force
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

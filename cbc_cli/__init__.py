@@ -1,0 +1,3 @@
+"""cbc_cli: control-based continuation experiment runner."""
+
+__version__ = "0.1.0"
