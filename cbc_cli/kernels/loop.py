@@ -1,0 +1,222 @@
+"""Closed-loop advance of the simulated CBC rig: plant, sampled PD controller, LMS, Fourier.
+
+One call runs whole periods until a stop rule fires and returns ``(status, periods)``; the
+continuation logic (strategies/) lives in Python between calls.
+
+Per sample i (time t_i = i dt, phase theta_i = w t_i):
+  measure  xm = x + noise, vm = v
+  LMS      e = xm - w.q ; w += mu q e                                  (eq. 23, mode LMS)
+  reference x* = X1s sin + X1c cos + r_nf.q_nf                         (eq. 22 / eq. 17)
+  control  f = kp (x* - xm) + kd (x*' - vm)                             (eq. 5)
+  plant    RK4 over [t_i, t_i + dt) with f held                         (zero-order hold)
+Per period: least-squares Fourier coefficients of xm and f (exact for fractional periods),
+the force corrected to the staircase that acts on the plant; every ``interval`` periods the
+steady-state indicator max_k std(X_k) over the last ``buffer`` periods (Fig. 10).
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
+from .plant import rk4_hold
+from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
+
+MODE_UNCORRECTED = 0
+MODE_LMS = 1
+MODE_FIXED = 2
+
+# indices into the ``settings`` float64 array
+S_KP = 0
+S_KD = 1
+S_OMEGA = 2
+S_DT = 3
+S_MU = 4
+S_NOISE = 5
+S_RUNAWAY = 6
+S_RAMP = 7
+S_STOP_AMPLITUDE = 8
+S_TOL = 9
+N_SETTINGS = 10
+
+# indices into the ``options`` int64 array
+O_HARMONICS = 0
+O_SUBSTEPS = 1
+O_MODE = 2
+O_INTERVAL = 3
+O_BUFFER = 4
+O_MAX_PERIODS = 5
+N_OPTIONS = 6
+
+
+@njit(cache=True)
+def seed_noise(seed):
+    """Seed numba's generator (per process) so noisy runs are reproducible."""
+    np.random.seed(seed)
+
+
+@njit(cache=True)
+def steady_state_indicator(history, end, buffer):
+    """max over coefficients of the std over rows end-buffer..end-1 of history [m] (Fig. 10)."""
+    nb = history.shape[1]
+    worst = 0.0
+    for b in range(nb):
+        mean = 0.0
+        for r in range(end - buffer, end):
+            mean += history[r, b]
+        mean /= buffer
+        var = 0.0
+        for r in range(end - buffer, end):
+            d = history[r, b] - mean
+            var += d * d
+        sd = math.sqrt(var / buffer)
+        if sd > worst:
+            worst = sd
+    return worst
+
+
+@njit(cache=True)
+def advance(plant, poly, terms, settings, options, state, counters, reference,
+            reference_nf, weights, out_x, out_f, out_time, out_reference):
+    """Run the closed loop period by period until the stop rule fires.
+
+    plant: [mass kg, damping N s/m, stiffness N/m]; poly, terms: packed nonlinearity.
+    settings/options: see the S_* and O_* indices. state: [x m, v m/s] in/out.
+    counters: [sample index, completed periods] since the S-curve start, in/out; a call
+    starts on a period boundary and ends on one (except on divergence).
+    reference: [X*1s m, X*1c m] in/out (a sweep ramps X*1s at settings[S_RAMP] m/s).
+    reference_nf: fixed non-fundamental reference coefficients (MODE_FIXED).
+    weights: LMS weights (MODE_LMS), in/out.
+    out_*: one row per period of this call: x and f coefficients, end time [s],
+    mean reference amplitude X*_f over the period [m].
+    Stop rule: ramp > 0 -> until X*1s >= stop amplitude; else every ``interval`` periods the
+    steady-state indicator against tol. Always at most ``max_periods`` periods.
+    Returns (status, periods written).
+    """
+    harmonics = options[O_HARMONICS]
+    substeps = options[O_SUBSTEPS]
+    mode = options[O_MODE]
+    interval = options[O_INTERVAL]
+    buffer = options[O_BUFFER]
+    max_periods = options[O_MAX_PERIODS]
+    kp = settings[S_KP]
+    kd = settings[S_KD]
+    omega = settings[S_OMEGA]
+    dt = settings[S_DT]
+    mu = settings[S_MU]
+    noise = settings[S_NOISE]
+    limit = settings[S_RUNAWAY]
+    ramp = settings[S_RAMP]
+    stop_amplitude = settings[S_STOP_AMPLITUDE]
+    tol = settings[S_TOL]
+
+    nb = 2 * harmonics + 1
+    mass = plant[0]
+    damping = plant[1]
+    stiffness = plant[2]
+    inv_mass = 1.0 / mass
+    h = dt / substeps
+    delta = omega * dt
+    samples_per_period = 2.0 * math.pi / delta
+    cd = math.cos(delta)
+    sd = math.sin(delta)
+
+    x = state[0]
+    v = state[1]
+    i = counters[0]
+    p = counters[1]
+    x1s = reference[0]
+    x1c = reference[1]
+
+    q = np.empty(nb)
+    bx = np.empty(nb)
+    bf = np.empty(nb)
+    gram = np.empty((nb, nb))
+    use_nf = mode != MODE_UNCORRECTED
+    rnf = reference_nf if mode == MODE_FIXED else weights
+    ramp_step = ramp * dt
+    status = NOT_CONVERGED
+    written = 0
+
+    while written < max_periods:
+        i_end = int(math.ceil((p + 1) * samples_per_period))
+        n = i_end - i
+        theta0 = 2.0 * math.pi * (i / samples_per_period - p)
+        s1 = math.sin(theta0)
+        c1 = math.cos(theta0)
+        for b in range(nb):
+            bx[b] = 0.0
+            bf[b] = 0.0
+        ref_sum = 0.0
+        for _ in range(n):
+            fill_basis(q, s1, c1, harmonics)
+            xm = x
+            if noise > 0.0:
+                xm += noise * np.random.standard_normal()
+            if mode == MODE_LMS:
+                e = xm
+                for b in range(nb):
+                    e -= weights[b] * q[b]
+                me = mu * e
+                for b in range(nb):
+                    weights[b] += me * q[b]
+            xr = x1s * s1 + x1c * c1
+            vr = omega * (x1s * c1 - x1c * s1) + ramp * s1
+            if use_nf:
+                xr += rnf[0]
+                for k in range(2, harmonics + 1):
+                    ws = rnf[2 * k - 1]
+                    wc = rnf[2 * k]
+                    qs = q[2 * k - 1]
+                    qc = q[2 * k]
+                    xr += ws * qs + wc * qc
+                    vr += k * omega * (ws * qc - wc * qs)
+            f = kp * (xr - xm) + kd * (vr - v)
+            for b in range(nb):
+                bx[b] += q[b] * xm
+                bf[b] += q[b] * f
+            ref_sum += x1s
+            x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms)
+            i += 1
+            if not (abs(x) <= limit):
+                state[0] = x
+                state[1] = v
+                counters[0] = i
+                counters[1] = p
+                reference[0] = x1s
+                return (NON_FINITE if x != x else RUNAWAY), written
+            if v != v:
+                state[0] = x
+                state[1] = v
+                counters[0] = i
+                counters[1] = p
+                return NON_FINITE, written
+            sn = s1 * cd + c1 * sd
+            c1 = c1 * cd - s1 * sd
+            s1 = sn
+            x1s += ramp_step
+        # period complete: exact least-squares Fourier coefficients of x and f
+        gram_matrix(theta0, delta, n, harmonics, gram)
+        cholesky_inplace(gram)
+        cholesky_solve(gram, bx, out_x[written])
+        cholesky_solve(gram, bf, out_f[written])
+        zoh_correct(out_f[written], delta, harmonics)
+        out_time[written] = i * dt
+        out_reference[written] = math.hypot(ref_sum / n, x1c)
+        p += 1
+        written += 1
+        if ramp > 0.0:
+            if x1s >= stop_amplitude:
+                status = DONE
+                break
+        elif written % interval == 0 and written >= buffer:
+            if steady_state_indicator(out_x, written, buffer) < tol:
+                status = STEADY
+                break
+    state[0] = x
+    state[1] = v
+    counters[0] = i
+    counters[1] = p
+    reference[0] = x1s
+    return status, written

@@ -1,0 +1,129 @@
+"""Open-loop time integration of the plant under continuous harmonic forcing (no controller).
+
+Used for Floquet multipliers of harmonic-balance orbits (monodromy by finite differences),
+for the long open-loop simulations that check them, and for sine sweeps.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .plant import acceleration
+
+
+@njit(cache=True, inline="always")
+def _harmonic_force(force, omega, t, harmonics):
+    """f(t) = F0 + sum_k Fks sin(k w t) + Fkc cos(k w t) [N]."""
+    f = force[0]
+    th = omega * t
+    for k in range(1, harmonics + 1):
+        f += force[2 * k - 1] * math.sin(k * th) + force[2 * k] * math.cos(k * th)
+    return f
+
+
+@njit(cache=True)
+def integrate_forced(x, v, t0, duration, steps, force, omega, mass, damping, stiffness, poly, terms):
+    """RK4 over ``duration`` [s] in ``steps`` steps from (x, v) at t0 under f(t) of ``force``.
+
+    Returns the final (x, v).
+    """
+    harmonics = (force.size - 1) // 2
+    h = duration / steps
+    inv_mass = 1.0 / mass
+    t = t0
+    for _ in range(steps):
+        f1 = _harmonic_force(force, omega, t, harmonics)
+        fm = _harmonic_force(force, omega, t + 0.5 * h, harmonics)
+        f4 = _harmonic_force(force, omega, t + h, harmonics)
+        a1 = acceleration(x, v, f1, inv_mass, damping, stiffness, poly, terms)
+        x2 = x + 0.5 * h * v
+        v2 = v + 0.5 * h * a1
+        a2 = acceleration(x2, v2, fm, inv_mass, damping, stiffness, poly, terms)
+        x3 = x + 0.5 * h * v2
+        v3 = v + 0.5 * h * a2
+        a3 = acceleration(x3, v3, fm, inv_mass, damping, stiffness, poly, terms)
+        x4 = x + h * v3
+        v4 = v + h * a3
+        a4 = acceleration(x4, v4, f4, inv_mass, damping, stiffness, poly, terms)
+        x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        t += h
+    return x, v
+
+
+@njit(cache=True)
+def monodromy(x0, v0, force, omega, steps, eps_x, eps_v, mass, damping, stiffness, poly, terms):
+    """Monodromy matrix of one forcing period about (x0, v0) by central differences (2x2)."""
+    period = 2.0 * math.pi / omega
+    out = np.empty((2, 2))
+    for j in range(2):
+        dx = eps_x if j == 0 else 0.0
+        dv = eps_v if j == 1 else 0.0
+        xp, vp = integrate_forced(x0 + dx, v0 + dv, 0.0, period, steps, force, omega, mass, damping, stiffness, poly, terms)
+        xm, vm = integrate_forced(x0 - dx, v0 - dv, 0.0, period, steps, force, omega, mass, damping, stiffness, poly, terms)
+        scale = 2.0 * (eps_x if j == 0 else eps_v)
+        out[0, j] = (xp - xm) / scale
+        out[1, j] = (vp - vm) / scale
+    return out
+
+
+@njit(cache=True)
+def sine_sweep(x, v, force_amplitude, f_start, f_stop, rate, dt, substeps, mass, damping, stiffness,
+               poly, terms, out_frequency, out_amplitude):
+    """Open-loop sine sweep f(t) = F sin(phi(t)), dphi/dt = 2 pi (f_start + rate t), up or down.
+
+    One row per excitation period: the instantaneous frequency [Hz] and the response
+    amplitude over that period (half the peak-to-peak of x) [m]. Returns rows written.
+    """
+    inv_mass = 1.0 / mass
+    h = dt / substeps
+    direction = 1.0 if f_stop >= f_start else -1.0
+    rate = abs(rate) * direction
+    phi = 0.0
+    t = 0.0
+    fr = f_start
+    xmax = -1e300
+    xmin = 1e300
+    rows = 0
+    cycle = 0.0
+    n_max = out_frequency.size
+    while rows < n_max:
+        if (direction > 0 and fr >= f_stop) or (direction < 0 and fr <= f_stop):
+            break
+        for _ in range(substeps):
+            wa = 2.0 * math.pi * fr
+            f1 = force_amplitude * math.sin(phi)
+            phm = phi + 0.5 * h * wa + 0.125 * h * h * 2.0 * math.pi * rate
+            fm = force_amplitude * math.sin(phm)
+            ph4 = phi + h * wa + 0.5 * h * h * 2.0 * math.pi * rate
+            f4 = force_amplitude * math.sin(ph4)
+            a1 = acceleration(x, v, f1, inv_mass, damping, stiffness, poly, terms)
+            x2 = x + 0.5 * h * v
+            v2 = v + 0.5 * h * a1
+            a2 = acceleration(x2, v2, fm, inv_mass, damping, stiffness, poly, terms)
+            x3 = x + 0.5 * h * v2
+            v3 = v + 0.5 * h * a2
+            a3 = acceleration(x3, v3, fm, inv_mass, damping, stiffness, poly, terms)
+            x4 = x + h * v3
+            v4 = v + h * a3
+            a4 = acceleration(x4, v4, f4, inv_mass, damping, stiffness, poly, terms)
+            x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            phi = ph4
+            t += h
+            fr = f_start + rate * t
+        if x > xmax:
+            xmax = x
+        if x < xmin:
+            xmin = x
+        if phi >= 2.0 * math.pi * (cycle + 1.0):
+            cycle = math.floor(phi / (2.0 * math.pi))
+            out_frequency[rows] = fr
+            out_amplitude[rows] = 0.5 * (xmax - xmin)
+            rows += 1
+            xmax = -1e300
+            xmin = 1e300
+        if not (abs(x) < 1e30):
+            break
+    return rows

@@ -1,0 +1,113 @@
+"""Plant: nonlinear restoring force and fixed-step RK4 under a zero-order-hold force.
+
+Packed nonlinearity (built by ``cbc_cli.nonlinearity.pack``):
+
+- ``poly``: dense coefficients ``k_n`` of ``sum_n k_n |x|^n sgn(x)`` for integer ``n``
+  (index = exponent), evaluated by Horner's rule in ``|x|``.
+- ``terms``: rows ``(code, a, b)`` for everything else:
+  ``TERM_POWER`` (exponent a, coefficient b: ``b |x|^a sgn(x)``, non-integer a),
+  ``TERM_PIECEWISE`` (stiffness a, clearance b: ``a (|x| - b) sgn(x)`` outside the gap),
+  ``TERM_QUADRATIC_DAMPING`` (coefficient a: ``a |v| v``),
+  ``TERM_COULOMB`` (force a: ``a sgn(v)``).
+"""
+
+import numpy as np
+from numba import njit
+
+from .codes import TERM_PIECEWISE, TERM_POWER, TERM_QUADRATIC_DAMPING
+
+
+@njit(cache=True, inline="always")
+def nonlinear_force(x, v, poly, terms):
+    """f_nl(x, v) [N] of the packed term list (DESIGN.md Physics; paper eqs. 24-29)."""
+    ax = abs(x)
+    s = 0.0
+    for n in range(poly.size - 1, -1, -1):
+        s = s * ax + poly[n]
+    f = 0.0
+    if x > 0.0:
+        f = s
+    elif x < 0.0:
+        f = -s
+    for j in range(terms.shape[0]):
+        code = terms[j, 0]
+        a = terms[j, 1]
+        b = terms[j, 2]
+        if code == TERM_POWER:
+            if x > 0.0:
+                f += b * ax**a
+            elif x < 0.0:
+                f -= b * ax**a
+        elif code == TERM_PIECEWISE:
+            if x > b:
+                f += a * (x - b)
+            elif x < -b:
+                f += a * (x + b)
+        elif code == TERM_QUADRATIC_DAMPING:
+            f += a * abs(v) * v
+        else:
+            if v > 0.0:
+                f += a
+            elif v < 0.0:
+                f -= a
+    return f
+
+
+@njit(cache=True, inline="always")
+def acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms):
+    """x'' = (f - c x' - k x - f_nl(x, x')) / m  [m/s^2]."""
+    return (force - damping * v - stiffness * x - nonlinear_force(x, v, poly, terms)) * inv_mass
+
+
+@njit(cache=True, inline="always")
+def rk4_hold(x, v, force, h, substeps, inv_mass, damping, stiffness, poly, terms):
+    """Advance (x, v) by ``substeps`` classical RK4 steps of ``h`` [s] with the force held constant.
+
+    The force is the zero-order-hold output of the controller, constant over the sample,
+    so the ODE is smooth within a sample and RK4 keeps its fourth order there.
+    """
+    for _ in range(substeps):
+        a1 = acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms)
+        x2 = x + 0.5 * h * v
+        v2 = v + 0.5 * h * a1
+        a2 = acceleration(x2, v2, force, inv_mass, damping, stiffness, poly, terms)
+        x3 = x + 0.5 * h * v2
+        v3 = v + 0.5 * h * a2
+        a3 = acceleration(x3, v3, force, inv_mass, damping, stiffness, poly, terms)
+        x4 = x + h * v3
+        v4 = v + h * a3
+        a4 = acceleration(x4, v4, force, inv_mass, damping, stiffness, poly, terms)
+        x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+    return x, v
+
+
+@njit(cache=True)
+def nonlinear_force_array(x, v, poly, terms):
+    """Vectorised :func:`nonlinear_force` over arrays of x [m] and v [m/s] (tests, cross-checks)."""
+    out = np.empty(x.size)
+    for i in range(x.size):
+        out[i] = nonlinear_force(x[i], v[i], poly, terms)
+    return out
+
+
+@njit(cache=True)
+def simulate_open_loop(x0, v0, force_samples, dt, substeps, mass, damping, stiffness, poly, terms):
+    """Integrate the plant under a sampled (zero-order-hold) force; returns x, v at each sample.
+
+    ``force_samples[i]`` acts on ``[i dt, (i+1) dt)``; row i of the output is the state at ``i dt``.
+    """
+    n = force_samples.size
+    xs = np.empty(n + 1)
+    vs = np.empty(n + 1)
+    x = x0
+    v = v0
+    xs[0] = x
+    vs[0] = v
+    h = dt / substeps
+    inv_mass = 1.0 / mass
+    for i in range(n):
+        x, v = rk4_hold(x, v, force_samples[i], h, substeps, inv_mass, damping, stiffness, poly, terms)
+        xs[i + 1] = x
+        vs[i + 1] = v
+    return xs, vs
