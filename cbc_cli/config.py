@@ -1,0 +1,367 @@
+"""The YAML config of DESIGN.md as strict pydantic models; ``load_config`` is the only way in.
+
+Validation happens once, here: unknown keys, wrong types, non-finite numbers, impossible
+values and cross-field conflicts all raise :class:`ConfigError` with one line naming the field.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from pathlib import Path
+from typing import Literal, Optional, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import InputError
+from .nonlinearity import REGISTRY, AnyTerm
+
+STRATEGIES = ("offline", "stepped", "swept", "uncorrected")
+
+# Fourier analysis needs harmonic H of the highest frequency sampled at least this many times per cycle
+MIN_SAMPLES_PER_HARMONIC_CYCLE = 4.0
+
+
+class _SafeLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that also reads YAML 1.2 floats such as ``3.0e11`` (YAML 1.1 needs ``3.0e+11``)."""
+
+
+_SafeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def safe_load(text: str):
+    """yaml.safe_load with YAML 1.2 exponent floats; constructs plain data only."""
+    return yaml.load(text, Loader=_SafeLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+class ConfigError(InputError):
+    """A config problem; str() is one line naming the field and the problem."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class System(_Model):
+    mass: float = Field(gt=0.0, description="modal mass [kg]")
+    natural_frequency: Optional[float] = Field(None, gt=0.0, description="[Hz]")
+    stiffness: Optional[float] = Field(None, gt=0.0, description="[N/m]")
+    damping_ratio: Optional[float] = Field(None, ge=0.0, description="[-]")
+    damping: Optional[float] = Field(None, ge=0.0, description="[N s/m]")
+    nonlinearity: list[AnyTerm] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _one_of_each(self):
+        if (self.natural_frequency is None) == (self.stiffness is None):
+            raise ValueError("give exactly one of natural_frequency [Hz] and stiffness [N/m]")
+        if (self.damping_ratio is None) == (self.damping is None):
+            raise ValueError("give exactly one of damping_ratio and damping [N s/m]")
+        return self
+
+    @property
+    def linear_stiffness(self) -> float:
+        """k [N/m]."""
+        if self.stiffness is not None:
+            return self.stiffness
+        return self.mass * (2.0 * math.pi * self.natural_frequency) ** 2
+
+    @property
+    def linear_damping(self) -> float:
+        """c [N s/m]."""
+        if self.damping is not None:
+            return self.damping
+        return 2.0 * self.damping_ratio * math.sqrt(self.linear_stiffness * self.mass)
+
+    @property
+    def natural_angular_frequency(self) -> float:
+        """w_n = sqrt(k/m) [rad/s]."""
+        return math.sqrt(self.linear_stiffness / self.mass)
+
+
+class Controller(_Model):
+    kp: float = Field(0.0, description="proportional gain [N/m]")
+    kd: float = Field(400.0, description="derivative gain [N s/m]")
+
+
+class Strategy(_Model):
+    type: Literal["offline", "stepped", "swept", "uncorrected"] = "stepped"
+    amplitude_start: float = Field(gt=0.0, description="reference X*_f at the first point [m]")
+    amplitude_stop: float = Field(gt=0.0, description="reference X*_f at the last point [m]")
+    amplitude_step: float = Field(1.0e-5, gt=0.0, description="[m]")
+    sweep_rate: float = Field(4.0e-5, gt=0.0, description="[m/s]")
+    interval_periods: int = Field(10, ge=1)
+    buffer_periods: int = Field(5, ge=2)
+    tol_convergence: float = Field(2.0e-7, gt=0.0, description="[m]")
+    tol_invasiveness_abs: float = Field(0.01, gt=0.0, description="[N]")
+    tol_invasiveness_rel: float = Field(0.01, gt=0.0, description="[-]")
+    max_corrections: int = Field(20, ge=0)
+    lms_step: Optional[float] = Field(None, gt=0.0, description="LMS mu [-]; default 10/sample_rate")
+
+    @model_validator(mode="after")
+    def _range(self):
+        if self.amplitude_stop <= self.amplitude_start:
+            raise ValueError(
+                f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
+                f"amplitude_start ({self.amplitude_start:g} m)"
+            )
+        return self
+
+
+class FrequencyRange(_Model):
+    start: float = Field(gt=0.0, description="[Hz]")
+    stop: float = Field(gt=0.0, description="[Hz]")
+    num: int = Field(ge=1)
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.num > 1 and self.stop <= self.start:
+            raise ValueError(f"stop ({self.stop:g} Hz) must be greater than start ({self.start:g} Hz)")
+        return self
+
+
+class Experiment(_Model):
+    frequencies: Union[list[float], FrequencyRange]
+    sample_rate: float = Field(10000.0, gt=0.0, description="[Hz]")
+    harmonics: int = Field(5, ge=1, le=50)
+    measurement_noise: float = Field(0.0, ge=0.0, description="displacement noise std [m]")
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _positive(self):
+        if isinstance(self.frequencies, list):
+            if not self.frequencies:
+                raise ValueError("frequencies: give at least one frequency")
+            for j, f in enumerate(self.frequencies):
+                if not f > 0.0:
+                    raise ValueError(f"frequencies[{j}]: {f:g} Hz must be positive")
+        return self
+
+    @property
+    def frequency_list(self) -> list[float]:
+        """The excitation frequencies [Hz], in order."""
+        fr = self.frequencies
+        if isinstance(fr, list):
+            return [float(f) for f in fr]
+        if fr.num == 1:
+            return [fr.start]
+        return [fr.start + (fr.stop - fr.start) * j / (fr.num - 1) for j in range(fr.num)]
+
+
+class Config(_Model):
+    name: Optional[str] = Field(None, min_length=1)
+    system: System
+    controller: Controller = Field(default_factory=Controller)
+    strategy: Strategy
+    experiment: Experiment
+    output: Optional[str] = Field(None, min_length=1)
+
+    @model_validator(mode="after")
+    def _cross(self):
+        exp = self.experiment
+        fmax = max(exp.frequency_list)
+        need = MIN_SAMPLES_PER_HARMONIC_CYCLE * exp.harmonics * fmax
+        if exp.sample_rate < need:
+            raise ValueError(
+                f"experiment.sample_rate: {exp.sample_rate:g} Hz cannot resolve harmonic {exp.harmonics} "
+                f"of {fmax:g} Hz (needs >= {MIN_SAMPLES_PER_HARMONIC_CYCLE:g} samples per cycle: "
+                f">= {need:g} Hz)"
+            )
+        mu = self.lms_step
+        limit = 2.0 / (1.0 + exp.harmonics)
+        if mu >= limit:
+            raise ValueError(
+                f"strategy.lms_step: {mu:g} makes the LMS filter unstable "
+                f"(needs mu < 2/(1+harmonics) = {limit:g})"
+            )
+        return self
+
+    @property
+    def lms_step(self) -> float:
+        """LMS step mu, default the paper's 10/fs (Table 3)."""
+        mu = self.strategy.lms_step
+        return 10.0 / self.experiment.sample_rate if mu is None else mu
+
+    def resolved(self) -> dict:
+        """The config with every default filled in (what ``cbc validate`` prints and files store)."""
+        data = self.model_dump(mode="json", exclude_none=True)
+        data["strategy"]["lms_step"] = self.lms_step
+        for term in data["system"]["nonlinearity"]:
+            if "coefficients" in term:  # exponents back to numbers, integers written as such
+                term["coefficients"] = {
+                    (int(float(n)) if float(n).is_integer() else float(n)): k
+                    for n, k in term["coefficients"].items()
+                }
+        return data
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.resolved(), sort_keys=False)
+
+    def with_strategy(self, strategy_type: str, **changes) -> "Config":
+        """A copy with another strategy type (``cbc compare``) and optional strategy changes."""
+        strat = self.strategy.model_copy(update={"type": strategy_type, **changes})
+        return self.model_copy(update={"strategy": strat})
+
+    def output_path(self) -> Path:
+        return Path(self.output) if self.output else Path("results") / f"{self.name}.h5"
+
+
+# ----------------------------------------------------------------------------- error text
+
+
+def _location(loc) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+_MODEL_AT = {
+    (): Config,
+    ("system",): System,
+    ("controller",): Controller,
+    ("strategy",): Strategy,
+    ("experiment",): Experiment,
+}
+
+
+def _fields_at(loc, data) -> list[str]:
+    """Known keys at the location of an unknown key, for did-you-mean."""
+    parent = tuple(p for p in loc[:-1] if not isinstance(p, int))
+    if parent in _MODEL_AT:
+        return list(_MODEL_AT[parent].model_fields)
+    if parent[:2] == ("system", "nonlinearity"):
+        node = data
+        try:
+            for p in loc[:-1]:
+                node = node[p]
+            return list(REGISTRY[node["type"]].model_fields)
+        except (KeyError, IndexError, TypeError):
+            return []
+    if parent == ("experiment", "frequencies"):
+        return list(FrequencyRange.model_fields)
+    return []
+
+
+def _node(data, loc):
+    """The user's mapping at ``loc`` (None where the path does not lead to one)."""
+    node = data
+    try:
+        for part in loc:
+            node = node[part]
+    except (KeyError, IndexError, TypeError):
+        return None
+    return node if isinstance(node, dict) else None
+
+
+def _clean_loc(loc):
+    """Drop pydantic's union-branch names ("list[float]", "FrequencyRange", tag values)."""
+    out = []
+    for j, part in enumerate(loc):
+        if isinstance(part, str) and (part in REGISTRY or part in ("list[float]", "FrequencyRange")):
+            continue
+        if isinstance(part, str) and "[" in part:
+            continue
+        out.append(part)
+    return tuple(out)
+
+
+def _describe(err, data) -> str:
+    loc = _clean_loc(err["loc"])
+    where = _location(loc) or "config"
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        key = str(loc[-1])
+        known = _fields_at(loc, data)
+        given = set(_node(data, loc[:-1]) or ())
+        close = (difflib.get_close_matches(key, [k for k in known if k not in given], n=1, cutoff=0.6)
+                 or difflib.get_close_matches(key, known, n=1, cutoff=0.6))
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        return f"{where}: unknown key{hint}"
+    if kind == "missing":
+        return f"{where}: required key missing"
+    if kind == "union_tag_invalid":
+        tag = err.get("ctx", {}).get("tag", "?")
+        return f"{where}.type: unknown term type '{tag}' (known: {', '.join(REGISTRY)})"
+    if kind == "union_tag_not_found":
+        return f"{where}: term needs a 'type' (one of {', '.join(REGISTRY)})"
+    if kind == "literal_error" and loc == ("strategy", "type"):
+        return f"strategy.type: unknown strategy {err.get('input')!r} (known: {', '.join(STRATEGIES)})"
+    if kind == "finite_number":
+        return f"{where}: must be a finite number, got {err.get('input')!r}"
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+        if msg.startswith("experiment.") or msg.startswith("strategy."):
+            return msg
+    inp = err.get("input")
+    shown = "" if isinstance(inp, (dict, list)) or inp is None else f" (got {inp!r})"
+    return f"{where}: {msg}{shown}"
+
+
+def _pick(errors):
+    """The most telling of pydantic's errors: for a union, the branch the user meant."""
+    for err in errors:
+        if err["type"] in ("extra_forbidden", "union_tag_invalid", "missing", "finite_number"):
+            return err
+    return errors[0]
+
+
+def parse_config(data, name: Optional[str] = None) -> Config:
+    """Validate a mapping (already parsed YAML) into a :class:`Config`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: the top level must be a mapping of keys, got {type(data).__name__}")
+    if name is not None and "name" not in data:
+        data = {**data, "name": name}
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        freq_errs = [e for e in errors if tuple(e["loc"][:2]) == ("experiment", "frequencies")]
+        if freq_errs and len(freq_errs) == len(errors):
+            value = data.get("experiment", {}).get("frequencies") if isinstance(data.get("experiment"), dict) else None
+            wanted = "FrequencyRange" if isinstance(value, dict) else "list[float]"
+            branch = [e for e in freq_errs if wanted in [str(p) for p in e["loc"]]]
+            if branch:
+                errors = branch
+            elif not isinstance(value, (dict, list)):
+                raise ConfigError(
+                    "experiment.frequencies: give a list of frequencies [Hz] or {start, stop, num}"
+                ) from None
+        raise ConfigError(_describe(_pick(errors), data)) from None
+
+
+def load_config(path) -> Config:
+    """Read and validate a YAML config file; the config's name defaults to the file stem."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: config file not found")
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a directory, not a config file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    if not text.strip():
+        raise ConfigError(f"{path}: config file is empty")
+    try:
+        data = safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(f"{path}: malformed YAML{where}: {problem}") from None
+    if data is None:
+        raise ConfigError(f"{path}: config file is empty")
+    try:
+        return parse_config(data, name=path.stem)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
