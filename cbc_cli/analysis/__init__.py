@@ -1,0 +1,1 @@
+"""Harmonic bookkeeping, steady-state and invasiveness indicators (numpy)."""

@@ -1,0 +1,54 @@
+"""Harmonic bookkeeping on coefficient arrays (axis convention: cbc_cli.kernels.fourier).
+
+A coefficient array has the harmonics on its last axis, ``[X0, X1s, X1c, ..., XHs, XHc]``.
+"""
+
+import numpy as np
+
+
+def harmonic_count(coefficients) -> int:
+    """H of an array whose last axis has length 2H+1."""
+    return (np.shape(coefficients)[-1] - 1) // 2
+
+
+def harmonic_amplitudes(coefficients):
+    """Amplitudes of harmonics 0..H: |X0| and hypot(Xks, Xkc); shape (..., H+1)."""
+    c = np.asarray(coefficients, dtype=float)
+    out = np.empty(c.shape[:-1] + (harmonic_count(c) + 1,))
+    out[..., 0] = np.abs(c[..., 0])
+    out[..., 1:] = np.hypot(c[..., 1::2], c[..., 2::2])
+    return out
+
+
+def fundamental_amplitude(coefficients):
+    """X_f = hypot(X1s, X1c) (paper eqs. 10-12)."""
+    c = np.asarray(coefficients, dtype=float)
+    return np.hypot(c[..., 1], c[..., 2])
+
+
+def invasiveness(force_coefficients):
+    """max|F_nf|: the largest amplitude among harmonics 0 and 2..H of the force [N] (Fig. 12)."""
+    amps = harmonic_amplitudes(force_coefficients)
+    if amps.shape[-1] <= 2:
+        return amps[..., 0]
+    return np.maximum(amps[..., 0], amps[..., 2:].max(axis=-1))
+
+
+def force_components(response_coefficients, force_coefficients):
+    """Fundamental force in phase and in quadrature with the response (DESIGN.md Manifold).
+
+    F_p = (F1s X1s + F1c X1c) / X_f  (stiffness-like),  F_q = (F1c X1s - F1s X1c) / X_f
+    (damping-like; positive when the force leads the response, as for a damped oscillator).
+    """
+    x = np.asarray(response_coefficients, dtype=float)
+    f = np.asarray(force_coefficients, dtype=float)
+    xf = np.hypot(x[..., 1], x[..., 2])
+    fp = (f[..., 1] * x[..., 1] + f[..., 2] * x[..., 2]) / xf
+    fq = (f[..., 2] * x[..., 1] - f[..., 1] * x[..., 2]) / xf
+    return fp, fq
+
+
+def phase_lag_deg(response_coefficients, force_coefficients):
+    """Phase lag of the response behind the fundamental force [deg], in [0, 180] for a damped plant."""
+    fp, fq = force_components(response_coefficients, force_coefficients)
+    return np.degrees(np.arctan2(fq, fp))

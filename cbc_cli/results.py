@@ -1,0 +1,57 @@
+"""Result types: one per S-curve, whose fields are the HDF5 datasets of DESIGN.md one to one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Optional
+
+import numpy as np
+
+STATUSES = ("complete", "diverged", "interrupted")
+
+
+@dataclass
+class History:
+    """One row per period (Fig. 12's data): /scurves/<i>/history/."""
+
+    time: np.ndarray                 # experiment time at the end of the period [s]
+    reference_amplitude: np.ndarray  # X*_f [m]
+    response_amplitude: np.ndarray   # X_f [m]
+    invasiveness: np.ndarray         # max|F_nf| [N]
+
+    @classmethod
+    def empty(cls) -> "History":
+        z = np.zeros(0)
+        return cls(z, z.copy(), z.copy(), z.copy())
+
+
+@dataclass
+class SCurve:
+    """One identified S-curve: /scurves/<i>/ (attrs first, then datasets)."""
+
+    frequency_hz: float
+    strategy: str
+    status: str
+    experiment_time_s: float
+    wall_time_s: float
+    response_amplitude: np.ndarray   # (n,) X_f [m]
+    force_amplitude: np.ndarray      # (n,) F_f [N]
+    reference_amplitude: np.ndarray  # (n,) X*_f [m]
+    invasiveness: np.ndarray         # (n,) max|F_nf| [N]
+    time: np.ndarray                 # (n,) experiment time of each point [s]
+    response_harmonics: np.ndarray   # (n, 2H+1)
+    force_harmonics: np.ndarray      # (n, 2H+1)
+    corrections: Optional[np.ndarray] = None  # (n,) offline only
+    converged: Optional[np.ndarray] = None    # (n,) 1 where the steady-state test passed
+    history: Optional[History] = None
+    message: str = ""                # why the S-curve ended, when not complete
+
+    ATTRS = ("frequency_hz", "strategy", "status", "experiment_time_s", "wall_time_s", "message")
+
+    @property
+    def points(self) -> int:
+        return int(self.response_amplitude.shape[0])
+
+    @classmethod
+    def dataset_names(cls) -> list[str]:
+        return [f.name for f in fields(cls) if f.name not in cls.ATTRS and f.name != "history"]

@@ -1,0 +1,276 @@
+"""The simulated rig (config packed into kernel arrays) and the base of the continuation strategies."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, ClassVar, Optional
+
+import numpy as np
+
+from ..analysis.harmonics import fundamental_amplitude, invasiveness
+from ..config import Config
+from ..kernels import loop, status
+from ..nonlinearity import pack, total_derivatives
+from ..results import History, SCurve
+
+# RK4 phase advance per integration step [rad] at the fastest plant rate (convergence study
+# in tests/test_kernels.py: halving the step changes the identified force by < 1e-5)
+MAX_PHASE_PER_STEP = 0.1
+# a response this many times the largest reference amplitude is a runaway (diverged loop)
+RUNAWAY_FACTOR = 100.0
+# period budget of one wait for steady state, in intervals of interval_periods
+MAX_INTERVALS_PER_WAIT = 100
+# a wait that ends without steady state and with the Fig. 10 indicator above this fraction of
+# X_f is not a periodic orbit at all (the loop does not stabilise it): the S-curve has diverged.
+# Noise-limited waits sit far below (indicator ~ noise / sqrt(samples per period)).
+NOT_PERIODIC_FRACTION = 0.1
+
+ProgressCallback = Callable[[int, int], None]
+
+
+def integration_substeps(config: Config) -> int:
+    """RK4 steps per sample so that the fastest rate of the loop moves <= MAX_PHASE_PER_STEP per step.
+
+    Rates considered: the stiffest linearisation up to amplitude_stop, (c + kd)/m, the drive.
+    """
+    sysc = config.system
+    amp = config.strategy.amplitude_stop
+    xs = np.linspace(-amp, amp, 201)
+    dfdx, dfdv = total_derivatives(sysc.nonlinearity, xs, np.zeros_like(xs))
+    k_max = sysc.linear_stiffness + abs(config.controller.kp) + float(np.max(np.abs(dfdx)))
+    rates = [
+        math.sqrt(k_max / sysc.mass),
+        (sysc.linear_damping + abs(config.controller.kd)) / sysc.mass,
+        2.0 * math.pi * max(config.experiment.frequency_list),
+    ]
+    dt = 1.0 / config.experiment.sample_rate
+    return max(1, int(math.ceil(dt * max(rates) / MAX_PHASE_PER_STEP)))
+
+
+@dataclass
+class Segment:
+    """Periods produced by one kernel call."""
+
+    status: int
+    x: np.ndarray          # (p, 2H+1) response coefficients per period
+    f: np.ndarray          # (p, 2H+1) force coefficients per period
+    time: np.ndarray       # (p,) [s]
+    reference: np.ndarray  # (p,) X*_f [m]
+
+    @property
+    def diverged(self) -> bool:
+        return self.status in status.DIVERGED
+
+    def not_periodic(self, buffer: int) -> bool:
+        """No steady state, and the per-period coefficients scatter by > 10 % of X_f."""
+        if self.status != status.NOT_CONVERGED or len(self.time) < buffer:
+            return False
+        last = self.x[-buffer:]
+        scatter = float(np.max(last.std(axis=0)))
+        return scatter > NOT_PERIODIC_FRACTION * float(np.max(fundamental_amplitude(last)))
+
+
+class Rig:
+    """A simulated CBC rig at one excitation frequency: plant, controller, LMS, Fourier analysis."""
+
+    def __init__(self, config: Config, frequency_hz: float, substeps: Optional[int] = None):
+        self.config = config
+        self.frequency_hz = float(frequency_hz)
+        sysc = config.system
+        exp = config.experiment
+        strat = config.strategy
+        self.harmonics = exp.harmonics
+        self.dt = 1.0 / exp.sample_rate
+        self.plant = np.array([sysc.mass, sysc.linear_damping, sysc.linear_stiffness])
+        self.poly, self.terms = pack(sysc.nonlinearity)
+        self.substeps = integration_substeps(config) if substeps is None else int(substeps)
+        nb = 2 * self.harmonics + 1
+        self.settings = np.zeros(loop.N_SETTINGS)
+        self.settings[loop.S_KP] = config.controller.kp
+        self.settings[loop.S_KD] = config.controller.kd
+        self.settings[loop.S_OMEGA] = 2.0 * math.pi * self.frequency_hz
+        self.settings[loop.S_DT] = self.dt
+        self.settings[loop.S_MU] = config.lms_step
+        self.settings[loop.S_NOISE] = exp.measurement_noise
+        self.settings[loop.S_RUNAWAY] = RUNAWAY_FACTOR * strat.amplitude_stop
+        self.settings[loop.S_STOP_AMPLITUDE] = strat.amplitude_stop
+        self.settings[loop.S_TOL] = strat.tol_convergence
+        self.options = np.zeros(loop.N_OPTIONS, dtype=np.int64)
+        self.options[loop.O_HARMONICS] = self.harmonics
+        self.options[loop.O_SUBSTEPS] = self.substeps
+        self.options[loop.O_INTERVAL] = strat.interval_periods
+        self.options[loop.O_BUFFER] = strat.buffer_periods
+        self.wait_budget = max(MAX_INTERVALS_PER_WAIT * strat.interval_periods, strat.buffer_periods)
+        self.state = np.zeros(2)
+        self.counters = np.zeros(2, dtype=np.int64)
+        self.reference = np.zeros(2)
+        self.reference_nf = np.zeros(nb)
+        self.weights = np.zeros(nb)
+        self._out = None
+
+    @property
+    def time(self) -> float:
+        """Experiment time since the S-curve started [s]."""
+        return float(self.counters[0]) * self.dt
+
+    def seed(self, seed: int) -> None:
+        loop.seed_noise(int(seed))
+
+    def _buffers(self, max_periods: int):
+        if self._out is None or self._out[2].size < max_periods:
+            nb = 2 * self.harmonics + 1
+            self._out = (np.zeros((max_periods, nb)), np.zeros((max_periods, nb)),
+                         np.zeros(max_periods), np.zeros(max_periods))
+        return self._out
+
+    def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
+        """Advance the loop (see :func:`cbc_cli.kernels.loop.advance`) and return its periods."""
+        out_x, out_f, out_t, out_r = self._buffers(max_periods)
+        self.settings[loop.S_RAMP] = ramp
+        self.options[loop.O_MODE] = mode
+        self.options[loop.O_MAX_PERIODS] = max_periods
+        code, written = loop.advance(
+            self.plant, self.poly, self.terms, self.settings, self.options, self.state,
+            self.counters, self.reference, self.reference_nf, self.weights,
+            out_x, out_f, out_t, out_r,
+        )
+        return Segment(int(code), out_x[:written].copy(), out_f[:written].copy(),
+                       out_t[:written].copy(), out_r[:written].copy())
+
+    def wait_steady(self, mode: int) -> Segment:
+        """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""
+        return self.run(mode, self.wait_budget)
+
+
+class Interrupted(Exception):
+    """Ctrl-C during an S-curve; carries the partial S-curve (status 'interrupted')."""
+
+    def __init__(self, scurve: SCurve):
+        super().__init__("interrupted")
+        self.scurve = scurve
+
+
+class Recorder:
+    """Collects identified points and the per-period history of one S-curve."""
+
+    def __init__(self, harmonics: int):
+        self.nb = 2 * harmonics + 1
+        self.x: list[np.ndarray] = []
+        self.f: list[np.ndarray] = []
+        self.reference: list[float] = []
+        self.time: list[float] = []
+        self.corrections: list[int] = []
+        self.converged: list[int] = []
+        self.segments: list[Segment] = []
+
+    def add_segment(self, seg: Segment) -> None:
+        self.segments.append(seg)
+
+    def add_point(self, x, f, reference, t, corrections=0, converged=True) -> None:
+        self.x.append(np.asarray(x, dtype=float))
+        self.f.append(np.asarray(f, dtype=float))
+        self.reference.append(float(reference))
+        self.time.append(float(t))
+        self.corrections.append(int(corrections))
+        self.converged.append(1 if converged else 0)
+
+    def add_steady_point(self, seg: Segment, buffer: int, t: float, corrections=0) -> None:
+        """The point of a steady segment: mean of its last ``buffer`` periods."""
+        last = slice(max(0, len(seg.time) - buffer), len(seg.time))
+        self.add_point(seg.x[last].mean(axis=0), seg.f[last].mean(axis=0), seg.reference[last].mean(),
+                       t, corrections, seg.status == status.STEADY)
+
+    def history(self) -> History:
+        segs = [s for s in self.segments if len(s.time)]
+        if not segs:
+            return History.empty()
+        x = np.concatenate([s.x for s in segs])
+        f = np.concatenate([s.f for s in segs])
+        return History(
+            time=np.concatenate([s.time for s in segs]),
+            reference_amplitude=np.concatenate([s.reference for s in segs]),
+            response_amplitude=fundamental_amplitude(x),
+            invasiveness=invasiveness(f),
+        )
+
+    def scurve(self, frequency_hz, strategy, status_text, experiment_time, wall, with_corrections,
+               message="") -> SCurve:
+        x = np.array(self.x).reshape(-1, self.nb)
+        f = np.array(self.f).reshape(-1, self.nb)
+        return SCurve(
+            frequency_hz=float(frequency_hz),
+            strategy=strategy,
+            status=status_text,
+            experiment_time_s=float(experiment_time),
+            wall_time_s=float(wall),
+            response_amplitude=fundamental_amplitude(x),
+            force_amplitude=fundamental_amplitude(f),
+            reference_amplitude=np.array(self.reference, dtype=float),
+            invasiveness=invasiveness(f),
+            time=np.array(self.time, dtype=float),
+            response_harmonics=x,
+            force_harmonics=f,
+            corrections=np.array(self.corrections, dtype=float) if with_corrections else None,
+            converged=np.array(self.converged, dtype=np.int8),
+            history=self.history(),
+            message=message,
+        )
+
+
+class ContinuationStrategy:
+    """Base of the strategies: identify one S-curve at one frequency on a fresh rig."""
+
+    name: ClassVar[str]
+    records_corrections: ClassVar[bool] = False
+
+    def identify(self, rig: Rig, recorder: Recorder, on_point: Optional[ProgressCallback]) -> tuple[str, str]:
+        """Run the continuation; return (status, message). Subclasses implement."""
+        raise NotImplementedError
+
+    def expected_points(self, config: Config, frequency_hz: float) -> int:
+        return len(step_amplitudes(config))
+
+    def run(self, config: Config, frequency_hz: float, seed: int = 0,
+            on_point: Optional[ProgressCallback] = None, substeps: Optional[int] = None) -> SCurve:
+        """Identify the S-curve at ``frequency_hz`` [Hz] from rest; returns the SCurve."""
+        rig = Rig(config, frequency_hz, substeps=substeps)
+        rig.seed(seed)
+        recorder = Recorder(config.experiment.harmonics)
+        start = time.perf_counter()
+        try:
+            status_text, message = self.identify(rig, recorder, on_point)
+        except KeyboardInterrupt:
+            scurve = recorder.scurve(frequency_hz, self.name, "interrupted", rig.time,
+                                     time.perf_counter() - start, self.records_corrections,
+                                     "interrupted by the user")
+            raise Interrupted(scurve) from None
+        return recorder.scurve(frequency_hz, self.name, status_text, rig.time,
+                               time.perf_counter() - start, self.records_corrections, message)
+
+
+def step_amplitudes(config: Config) -> np.ndarray:
+    """Reference amplitudes X*_f of a stepped continuation: start, start + h, ..., <= stop [m]."""
+    s = config.strategy
+    n = int(math.floor((s.amplitude_stop - s.amplitude_start) / s.amplitude_step + 1e-9)) + 1
+    return s.amplitude_start + s.amplitude_step * np.arange(n)
+
+
+def diverged_message(rig: Rig, seg: Segment) -> str:
+    what = status.MESSAGES[seg.status] if seg.diverged else "no periodic steady state (the loop does not stabilise the orbit)"
+    return f"{what} at t = {rig.time:.4f} s (reference X*_f = {rig.reference[0]:.4g} m)"
+
+
+def failed(seg: Segment, buffer: int) -> bool:
+    """The S-curve cannot go on: the state ran away, or the loop settled on no periodic orbit."""
+    return seg.diverged or seg.not_periodic(buffer)
+
+
+REGISTRY: dict[str, type[ContinuationStrategy]] = {}
+
+
+def register(cls):
+    """Class decorator: register a strategy under its YAML ``type`` name."""
+    REGISTRY[cls.name] = cls
+    return cls
