@@ -1,0 +1,1 @@
+"""The model's truth: harmonic balance and open-loop sweeps."""

@@ -1,0 +1,56 @@
+"""Python API of the reference: harmonic-balance S-curves and FRCs of a config's model.
+
+Used by ``cbc reference``, by the tests, and by ``cbc compare`` / ``cbc manifold`` to overlay
+and score. S-curves are written in the same /scurves/<i>/ layout as ``cbc run`` (strategy
+``harmonic_balance``), so every reader of results reads references too.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..results import SCurve
+from .harmonic_balance import DEFAULT_HARMONICS, Model, frc, scurve
+
+
+def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS) -> SCurve:
+    """The model's S-curve at the response amplitudes ``amplitudes`` [m] as an SCurve."""
+    start = time.perf_counter()
+    ref = scurve(Model.from_config(config), frequency_hz, amplitudes, harmonics=harmonics)
+    n = ref.response_amplitude.size
+    return SCurve(
+        frequency_hz=float(frequency_hz), strategy="harmonic_balance", status="complete",
+        experiment_time_s=0.0, wall_time_s=time.perf_counter() - start,
+        response_amplitude=ref.response_amplitude, force_amplitude=ref.force_amplitude,
+        reference_amplitude=np.full(n, np.nan), invasiveness=np.zeros(n), time=np.zeros(n),
+        response_harmonics=ref.response_harmonics, force_harmonics=ref.force_harmonics,
+    )
+
+
+def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int = 100,
+                    force_levels=()) -> str:
+    """Write the model's S-curves (and FRCs at ``force_levels`` [N]) to ``out``; return a summary."""
+    from ..store import Results, write_frc, write_results
+
+    amplitudes = np.linspace(config.strategy.amplitude_start, config.strategy.amplitude_stop, points)
+    curves = {i: reference_scurve(config, f, amplitudes, harmonics)
+              for i, f in enumerate(config.experiment.frequency_list)}
+    write_results(out, Results(config.to_yaml(), curves, {"reference_harmonics": harmonics}))
+    lines = [f"wrote {out}: {len(curves)} harmonic-balance S-curve(s), H = {harmonics}"]
+    if force_levels:
+        model = Model.from_config(config)
+        freqs = config.experiment.frequency_list
+        span = (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
+        curves_frc = []
+        for level in force_levels:
+            c = frc(model, level, span, harmonics=harmonics)
+            curves_frc.append((level, c))
+            peak = int(np.argmax(c.response_amplitude))
+            lines.append(
+                f"FRC at {level:g} N: {c.frequency_hz.size} points, peak X_f = {c.response_amplitude[peak]:.4g} m "
+                f"at {c.frequency_hz[peak]:.4g} Hz, {int((~c.stable).sum())} unstable point(s)"
+            )
+        write_frc(out, curves_frc)
+    return "\n".join(lines)

@@ -1,0 +1,346 @@
+"""Harmonic balance with alternating frequency-time (AFT) evaluation of the nonlinearity.
+
+Model: m x'' + c x' + k x + f_nl(x, x') = f(t), periodic at angular frequency w.
+Unknowns are the Fourier coefficients X of x (axis convention of cbc_cli.kernels.fourier);
+the residual R(X, w) = L(w) X + F_nl(X, w) is the force that the motion X needs, so
+R_nf = 0 (harmonics 0 and 2..H) makes the forcing monoharmonic, and (R1s, R1c) is that forcing.
+
+- S-curve mode (:func:`scurve`): fix X1s = A, X1c = 0 (the phase reference), solve R_nf = 0
+  by Newton; the forcing amplitude is F_f = hypot(R1s, R1c).
+- FRC mode (:func:`frc`): fix F_f = F0, continue in (X, w) by pseudo-arclength through the
+  folds; stability from Floquet multipliers of one period of the time integration.
+
+AFT uses ``n_time`` uniform samples per period: exact for polynomial nonlinearities of
+degree d when n_time > (d+1) H; for the non-smooth terms (dead zone, Coulomb friction) the
+aliasing error falls as n_time^-2 (dead zone) and n_time^-1 (friction; the switching instant
+is resolved to one sample), so those get 4096 samples by default (0.01 % of F_f, see README).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..errors import InputError
+from ..nonlinearity import is_smooth, total_derivatives, total_force
+
+DEFAULT_HARMONICS = 15
+SMOOTH_TIME_SAMPLES = 256
+NONSMOOTH_TIME_SAMPLES = 4096
+
+
+class HarmonicBalanceError(InputError):
+    """Newton or the continuation failed to converge."""
+
+
+@dataclass(frozen=True)
+class Model:
+    """The plant of a config, in SI units: m [kg], c [N s/m], k [N/m], nonlinearity terms."""
+
+    mass: float
+    damping: float
+    stiffness: float
+    terms: tuple = ()
+
+    @classmethod
+    def from_config(cls, config) -> "Model":
+        s = config.system
+        return cls(s.mass, s.linear_damping, s.linear_stiffness, tuple(s.nonlinearity))
+
+
+class HarmonicBalance:
+    """Residual and Jacobian of harmonic balance for a :class:`Model` with H harmonics."""
+
+    def __init__(self, model: Model, harmonics: int = DEFAULT_HARMONICS, n_time: Optional[int] = None):
+        self.model = model
+        self.harmonics = int(harmonics)
+        if n_time is None:
+            n_time = SMOOTH_TIME_SAMPLES if is_smooth(model.terms) else NONSMOOTH_TIME_SAMPLES
+        self.n_time = max(int(n_time), 4 * self.harmonics + 4)
+        nb = 2 * self.harmonics + 1
+        self.nb = nb
+        tau = 2.0 * math.pi * np.arange(self.n_time) / self.n_time
+        q = np.empty((self.n_time, nb))
+        dq = np.empty((self.n_time, nb))  # d q / d tau
+        q[:, 0] = 1.0
+        dq[:, 0] = 0.0
+        for k in range(1, self.harmonics + 1):
+            q[:, 2 * k - 1] = np.sin(k * tau)
+            q[:, 2 * k] = np.cos(k * tau)
+            dq[:, 2 * k - 1] = k * np.cos(k * tau)
+            dq[:, 2 * k] = -k * np.sin(k * tau)
+        weights = np.full(nb, 2.0 / self.n_time)
+        weights[0] = 1.0 / self.n_time
+        self.q = q
+        self.dq = dq
+        self.project = (q * weights).T  # (nb, n_time): time samples -> coefficients
+        self.nf = np.array([0] + list(range(3, nb)), dtype=int)
+
+    # -- pieces -------------------------------------------------------------------------
+    def linear(self, omega: float) -> np.ndarray:
+        """L(w): the linear dynamic stiffness acting on X [N/m]."""
+        m, c, k = self.model.mass, self.model.damping, self.model.stiffness
+        lin = np.zeros((self.nb, self.nb))
+        lin[0, 0] = k
+        for h in range(1, self.harmonics + 1):
+            s, co = 2 * h - 1, 2 * h
+            kk = k - m * (h * omega) ** 2
+            lin[s, s] = kk
+            lin[co, co] = kk
+            lin[s, co] = -c * h * omega
+            lin[co, s] = c * h * omega
+        return lin
+
+    def dlinear(self, omega: float) -> np.ndarray:
+        """dL/dw."""
+        m, c = self.model.mass, self.model.damping
+        d = np.zeros((self.nb, self.nb))
+        for h in range(1, self.harmonics + 1):
+            s, co = 2 * h - 1, 2 * h
+            d[s, s] = d[co, co] = -2.0 * m * h * h * omega
+            d[s, co] = -c * h
+            d[co, s] = c * h
+        return d
+
+    def motion(self, coefficients: np.ndarray, omega: float):
+        """x(tau), v(tau) on the time grid."""
+        return self.q @ coefficients, omega * (self.dq @ coefficients)
+
+    def residual(self, coefficients: np.ndarray, omega: float) -> np.ndarray:
+        """R(X, w) = L X + F_nl: the force coefficients the motion X needs [N]."""
+        x, v = self.motion(coefficients, omega)
+        return self.linear(omega) @ coefficients + self.project @ total_force(self.model.terms, x, v)
+
+    def jacobian(self, coefficients: np.ndarray, omega: float):
+        """(dR/dX, dR/dw)."""
+        x, v = self.motion(coefficients, omega)
+        dfdx, dfdv = total_derivatives(self.model.terms, x, v)
+        dx = self.project @ (dfdx[:, None] * self.q + omega * dfdv[:, None] * self.dq)
+        dw = self.dlinear(omega) @ coefficients + self.project @ (dfdv * (self.dq @ coefficients))
+        return self.linear(omega) + dx, dw
+
+    # -- S-curve mode --------------------------------------------------------------------
+    def solve_point(self, amplitude: float, omega: float, guess: Optional[np.ndarray] = None,
+                    tol: float = 1e-12, max_iter: int = 60) -> np.ndarray:
+        """Coefficients X with X1s = amplitude, X1c = 0 and R_nf(X) = 0 (Newton)."""
+        X = np.zeros(self.nb) if guess is None else np.array(guess, dtype=float)
+        X[1] = amplitude
+        X[2] = 0.0
+        nf = self.nf
+        scale = max(abs(amplitude), 1e-300)
+        for _ in range(max_iter):
+            r = self.residual(X, omega)[nf]
+            jac, _ = self.jacobian(X, omega)
+            step = np.linalg.solve(jac[np.ix_(nf, nf)], -r)
+            X[nf] += step
+            if np.max(np.abs(step)) <= tol * scale:
+                return X
+        # non-smooth terms leave the residual piecewise constant on the AFT grid: accept a
+        # residual at the level of one sample's switching error
+        r = self.residual(X, omega)
+        if np.max(np.abs(r[nf])) <= 1e-6 * max(np.max(np.abs(r[1:3])), 1e-300):
+            return X
+        raise HarmonicBalanceError(f"harmonic balance did not converge at X1s = {amplitude:g} m, w = {omega:g} rad/s")
+
+
+@dataclass
+class ReferenceCurve:
+    """Harmonic-balance S-curve or FRC: coefficient arrays with harmonics on the last axis."""
+
+    frequency_hz: np.ndarray          # (n,)
+    response_harmonics: np.ndarray    # (n, 2H+1)
+    force_harmonics: np.ndarray       # (n, 2H+1)
+    stable: Optional[np.ndarray] = None
+
+    @property
+    def response_amplitude(self) -> np.ndarray:
+        return np.hypot(self.response_harmonics[:, 1], self.response_harmonics[:, 2])
+
+    @property
+    def force_amplitude(self) -> np.ndarray:
+        return np.hypot(self.force_harmonics[:, 1], self.force_harmonics[:, 2])
+
+
+def scurve(model: Model, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS,
+           n_time: Optional[int] = None) -> ReferenceCurve:
+    """S-curve at ``frequency_hz`` [Hz]: the monoharmonic forcing that holds each X_f [m]."""
+    hb = HarmonicBalance(model, harmonics, n_time)
+    omega = 2.0 * math.pi * float(frequency_hz)
+    amplitudes = np.asarray(amplitudes, dtype=float)
+    xs = np.zeros((amplitudes.size, hb.nb))
+    fs = np.zeros((amplitudes.size, hb.nb))
+    guess = None
+    order = np.argsort(amplitudes)
+    prev_amp = None
+    for j in order:
+        if guess is not None and prev_amp:
+            guess = guess * (amplitudes[j] / prev_amp)  # harmonics scale with the amplitude
+        X = hb.solve_point(amplitudes[j], omega, guess)
+        xs[j] = X
+        r = hb.residual(X, omega)
+        fs[j, 1:3] = r[1:3]
+        guess, prev_amp = X, amplitudes[j]
+    return ReferenceCurve(np.full(amplitudes.size, float(frequency_hz)), xs, fs)
+
+
+def scurve_force(model: Model, frequency_hz: float, amplitudes, **kwargs) -> np.ndarray:
+    """F_f [N] needed to hold each response amplitude X_f [m] at ``frequency_hz``."""
+    return scurve(model, frequency_hz, amplitudes, **kwargs).force_amplitude
+
+
+# ----------------------------------------------------------------------------- FRC mode
+
+MONODROMY_STEPS = 2000   # RK4 steps per period for the Floquet multipliers
+STABILITY_MARGIN = 1e-6  # |multiplier| <= 1 + margin counts as stable (finite-difference noise)
+
+
+class _FrcSystem:
+    """G(y) = [R_nf(X, w); (hypot(R1s, R1c) - F0)/F0] in scaled unknowns y = [X\\X1c / a, w / wn]."""
+
+    def __init__(self, hb: HarmonicBalance, force_amplitude: float):
+        self.hb = hb
+        self.F0 = float(force_amplitude)
+        m = hb.model
+        self.wn = math.sqrt(m.stiffness / m.mass) if m.stiffness > 0 else 1.0
+        damping = m.damping if m.damping > 0 else 1e-3 * math.sqrt(m.stiffness * m.mass)
+        self.a = self.F0 / (damping * self.wn)  # linear resonant amplitude: the length scale
+        self.free = np.array([j for j in range(hb.nb) if j != 2], dtype=int)  # X1c = 0 fixes the phase
+        self.nf = hb.nf
+
+    def unpack(self, y):
+        X = np.zeros(self.hb.nb)
+        X[self.free] = y[:-1] * self.a
+        return X, y[-1] * self.wn
+
+    def pack(self, X, omega):
+        return np.concatenate([X[self.free] / self.a, [omega / self.wn]])
+
+    def evaluate(self, y):
+        X, omega = self.unpack(y)
+        hb = self.hb
+        r = hb.residual(X, omega)
+        jx, jw = hb.jacobian(X, omega)
+        g = math.hypot(r[1], r[2])
+        G = np.empty(hb.nb - 1)
+        G[:-1] = r[self.nf] / self.F0
+        G[-1] = (g - self.F0) / self.F0
+        J = np.empty((hb.nb - 1, hb.nb))
+        J[:-1, :-1] = jx[np.ix_(self.nf, self.free)] * self.a / self.F0
+        J[:-1, -1] = jw[self.nf] * self.wn / self.F0
+        dg_dX = (r[1] * jx[1] + r[2] * jx[2]) / max(g, 1e-300)
+        dg_dw = (r[1] * jw[1] + r[2] * jw[2]) / max(g, 1e-300)
+        J[-1, :-1] = dg_dX[self.free] * self.a / self.F0
+        J[-1, -1] = dg_dw * self.wn / self.F0
+        return G, J, r
+
+
+def _tangent(J, previous):
+    """Unit null vector of J, oriented along ``previous``."""
+    A = np.vstack([J, previous])
+    rhs = np.zeros(A.shape[0])
+    rhs[-1] = 1.0
+    t = np.linalg.solve(A, rhs)
+    t /= np.linalg.norm(t)
+    return t if t @ previous >= 0 else -t
+
+
+def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int = DEFAULT_HARMONICS,
+        n_time: Optional[int] = None, max_points: int = 4000, stability: bool = True,
+        max_step: float = 0.02) -> ReferenceCurve:
+    """FRC at forcing F0 [N] from the low to the high end of the span [Hz], through the folds.
+
+    Pseudo-arclength continuation with a Newton corrector (scaled unknowns, adaptive step);
+    ``stable`` from the Floquet multipliers of each orbit (monodromy of one period).
+    """
+    hb = HarmonicBalance(model, harmonics, n_time)
+    sysf = _FrcSystem(hb, force_amplitude)
+    f_lo, f_hi = float(min(frequency_span_hz)), float(max(frequency_span_hz))
+    w_lo, w_hi = 2 * math.pi * f_lo, 2 * math.pi * f_hi
+    # first point: the linear response amplitude as guess, Newton at fixed w
+    m, c, k = model.mass, model.damping, model.stiffness
+    amp = force_amplitude / abs(complex(k - m * w_lo**2, c * w_lo))
+    X = hb.solve_point(amp, w_lo)
+    for _ in range(100):
+        r = hb.residual(X, w_lo)
+        g = math.hypot(r[1], r[2])
+        if abs(g - force_amplitude) <= 1e-12 * force_amplitude:
+            break
+        jx, _ = hb.jacobian(X, w_lo)
+        # dg/dA along the S-curve by a secant on the solved S-curve
+        dA = 1e-6 * max(amp, 1e-300)
+        X2 = hb.solve_point(amp + dA, w_lo, X)
+        r2 = hb.residual(X2, w_lo)
+        slope = (math.hypot(r2[1], r2[2]) - g) / dA
+        amp = max(amp - (g - force_amplitude) / slope, 0.5 * amp)
+        X = hb.solve_point(amp, w_lo, X)
+    y = sysf.pack(X, w_lo)
+    G, J, r = sysf.evaluate(y)
+    t = _tangent(J, np.eye(y.size)[-1])
+    ys, forces = [y.copy()], [r.copy()]
+    step = 0.25 * max_step
+    while len(ys) < max_points:
+        y_pred = y + step * t
+        y_new = y_pred.copy()
+        ok = False
+        for it in range(12):
+            G, J, r = sysf.evaluate(y_new)
+            A = np.vstack([J, t])
+            rhs = np.concatenate([G, [t @ (y_new - y_pred)]])
+            dy = np.linalg.solve(A, -rhs)
+            y_new += dy
+            if np.max(np.abs(dy)) < 1e-11:
+                ok = True
+                break
+        if not ok or not np.all(np.isfinite(y_new)):
+            step *= 0.5
+            if step < 1e-9:
+                raise HarmonicBalanceError(f"FRC continuation at {force_amplitude:g} N stalled near "
+                                           f"{sysf.unpack(y)[1] / (2 * math.pi):.5g} Hz")
+            continue
+        G, J, r = sysf.evaluate(y_new)
+        t = _tangent(J, t)
+        y = y_new
+        ys.append(y.copy())
+        forces.append(r.copy())
+        step = min(max_step, step * (1.3 if it < 4 else 0.7))
+        omega = sysf.unpack(y)[1]
+        if omega > w_hi or omega < 0.5 * w_lo:
+            break
+    Xs = np.array([sysf.unpack(v)[0] for v in ys])
+    ws = np.array([sysf.unpack(v)[1] for v in ys])
+    inside = ws <= w_hi * (1 + 1e-12)
+    Xs, ws, Fs = Xs[inside], ws[inside], np.array(forces)[inside]
+    Fs[:, 0] = 0.0
+    Fs[:, 3:] = 0.0  # the converged residual's non-fundamental part is zero to tolerance
+    stable = floquet_stable(model, Xs, Fs, ws) if stability else np.ones(ws.size, dtype=bool)
+    return ReferenceCurve(ws / (2 * math.pi), Xs, Fs, stable)
+
+
+def floquet_multipliers(model: Model, coefficients, force_coefficients, omega: float,
+                        steps: int = MONODROMY_STEPS) -> np.ndarray:
+    """Floquet multipliers of the orbit X at w under the forcing F (monodromy of one period)."""
+    from ..kernels.openloop import monodromy
+    from ..nonlinearity import pack
+
+    poly, terms = pack(model.terms)
+    X = np.asarray(coefficients, dtype=float)
+    H = (X.size - 1) // 2
+    k = np.arange(1, H + 1)
+    x0 = X[0] + X[2::2].sum()
+    v0 = omega * (k * X[1::2]).sum()
+    amp = max(math.hypot(X[1], X[2]), 1e-300)
+    M = monodromy(x0, v0, np.ascontiguousarray(force_coefficients, dtype=float), omega, steps,
+                  1e-6 * amp, 1e-6 * amp * omega, model.mass, model.damping, model.stiffness, poly, terms)
+    return np.linalg.eigvals(M)
+
+
+def floquet_stable(model: Model, response_harmonics, force_harmonics, omegas) -> np.ndarray:
+    """True where every Floquet multiplier lies inside the unit circle."""
+    out = np.empty(len(omegas), dtype=bool)
+    for j, w in enumerate(omegas):
+        mult = floquet_multipliers(model, response_harmonics[j], force_harmonics[j], w)
+        out[j] = np.max(np.abs(mult)) <= 1.0 + STABILITY_MARGIN
+    return out
