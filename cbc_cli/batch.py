@@ -1,0 +1,166 @@
+"""Run the S-curves of a config: serially, on local processes, or on a Dask cluster.
+
+Each S-curve is independent; its random stream is derived from the config's seed and its
+index, so the results do not depend on the number of workers or on the scheduler. Each
+finished S-curve is committed to the results file as it finishes (store.ResultsWriter).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue as queue_module
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from .config import Config
+from .results import SCurve
+
+
+def scurve_seed(seed: int, index: int) -> int:
+    """The seed of S-curve ``index``: independent streams from one config seed."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def run_scurve(config: Config, index: int, on_point=None) -> SCurve:
+    """Identify S-curve ``index`` of the config (its frequency, its strategy, its seed)."""
+    from . import strategies
+
+    frequency = config.experiment.frequency_list[index]
+    strategy = strategies.get(config.strategy.type)
+    return strategy.run(config, frequency, seed=scurve_seed(config.experiment.seed, index), on_point=on_point)
+
+
+def expected_points(config: Config, index: int) -> int:
+    from . import strategies
+
+    return strategies.get(config.strategy.type).expected_points(config, config.experiment.frequency_list[index])
+
+
+@dataclass
+class BatchEvents:
+    """Callbacks the CLI uses for its progress display (all optional)."""
+
+    started: Callable[[int], None] = lambda index: None
+    point: Callable[[int, int, int], None] = lambda index, done, total: None
+    finished: Callable[[int, SCurve], None] = lambda index, scurve: None
+
+
+@dataclass
+class BatchOutcome:
+    scurves: dict[int, SCurve] = field(default_factory=dict)
+    interrupted: bool = False
+    wall_time_s: float = 0.0
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _worker(config: Config, index: int, progress_queue) -> SCurve:
+    def on_point(done, total):
+        if progress_queue is not None:
+            try:
+                progress_queue.put_nowait((index, done, total))
+            except Exception:  # progress is best effort
+                pass
+
+    from .strategies import Interrupted
+
+    try:
+        return run_scurve(config, index, on_point)
+    except Interrupted as exc:
+        return exc.scurve
+
+
+def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve], None],
+              workers: int = 1, events: Optional[BatchEvents] = None,
+              scheduler: Optional[str] = None) -> BatchOutcome:
+    """Run the S-curves ``indices``, committing each as it finishes; Ctrl-C marks the rest."""
+    events = events or BatchEvents()
+    start = time.perf_counter()
+    outcome = BatchOutcome()
+    if scheduler:
+        from .distributed import run_on_dask
+
+        run_on_dask(config, indices, commit, scheduler, events, outcome)
+    elif workers <= 1 or len(indices) <= 1:
+        _run_serial(config, indices, commit, events, outcome)
+    else:
+        _run_processes(config, indices, commit, workers, events, outcome)
+    outcome.wall_time_s = time.perf_counter() - start
+    return outcome
+
+
+def _finish(index, scurve, commit, events, outcome):
+    outcome.scurves[index] = scurve
+    commit(index, scurve)
+    events.finished(index, scurve)
+
+
+def _run_serial(config, indices, commit, events, outcome):
+    from .strategies import Interrupted
+
+    for index in indices:
+        events.started(index)
+        try:
+            scurve = run_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
+        except Interrupted as exc:
+            _finish(index, exc.scurve, commit, events, outcome)
+            outcome.interrupted = True
+            return
+        _finish(index, scurve, commit, events, outcome)
+
+
+def _run_processes(config, indices, commit, workers, events, outcome):
+    ctx = multiprocessing.get_context("spawn")
+    manager = ctx.Manager()
+    progress = manager.Queue()
+    pending = {}
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx) as pool:
+            for index in indices:
+                pending[pool.submit(_worker, config, index, progress)] = index
+            running = set()
+            try:
+                while pending:
+                    done, _ = wait(list(pending), timeout=0.1, return_when=FIRST_COMPLETED)
+                    _drain(progress, events, running)
+                    for fut in done:
+                        index = pending.pop(fut)
+                        running.discard(index)
+                        _finish(index, fut.result(), commit, events, outcome)
+            except KeyboardInterrupt:
+                outcome.interrupted = True
+                for fut in pending:
+                    fut.cancel()
+                # workers got the SIGINT too: those that were running return 'interrupted' curves
+                for fut, index in list(pending.items()):
+                    if fut.cancelled():
+                        continue
+                    try:
+                        _finish(index, fut.result(timeout=30), commit, events, outcome)
+                    except Exception:
+                        pass
+    finally:
+        manager.shutdown()
+
+
+def _drain(progress, events, running):
+    while True:
+        try:
+            index, done, total = progress.get_nowait()
+        except (queue_module.Empty, EOFError, OSError):
+            return
+        if index not in running:
+            running.add(index)
+            events.started(index)
+        events.point(index, done, total)

@@ -1,0 +1,209 @@
+"""The ``cbc`` command line: parses, calls, prints. No physics here.
+
+Heavy modules (numba, h5py, scikit-learn, matplotlib) are imported inside the commands so
+that ``cbc --help`` and ``cbc validate`` start fast.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    help="Control-based continuation (CBC) on a simulated rig: S-curves, manifolds and FRCs. "
+    "All quantities in SI units (m, N, s, Hz).",
+)
+
+EXIT_BAD_INPUT = 2
+EXIT_FAILED_SCURVES = 1
+EXIT_INTERRUPTED = 130
+
+
+def _fail(message: str, code: int = EXIT_BAD_INPUT):
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def clean_errors(func):
+    """Turn the project's input errors into one line on stderr and exit code 2 (no traceback)."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        from .errors import InputError
+
+        try:
+            return func(*args, **kwargs)
+        except InputError as exc:
+            _fail(str(exc))
+
+    return wrapper
+
+
+def _load(config_path: Path):
+    from .config import load_config
+
+    return load_config(config_path)
+
+
+# ----------------------------------------------------------------------------- validate
+
+
+@app.command()
+@clean_errors
+def validate(config: Path = typer.Argument(..., help="YAML config file (schema: README, Config reference).")):
+    """Check a config and print it resolved, every default filled in (no simulation, no output)."""
+    cfg = _load(config)
+    typer.echo(f"# {config}: valid")
+    typer.echo(cfg.to_yaml().rstrip())
+    freqs = cfg.experiment.frequency_list
+    typer.echo(f"# {len(freqs)} S-curve(s), {cfg.strategy.type} CBC, output {cfg.output_path()}")
+    for warning in _warnings(cfg):
+        typer.echo(f"# warning: {warning}")
+
+
+def _warnings(cfg) -> list[str]:
+    """Settings that are valid but likely to disappoint (printed by validate and run)."""
+    out = []
+    fmin = min(cfg.experiment.frequency_list)
+    tau_periods = 2.0 / cfg.lms_step / cfg.experiment.sample_rate * fmin
+    if cfg.strategy.type in ("stepped", "swept") and tau_periods < 3.0:
+        out.append(
+            f"strategy.lms_step {cfg.lms_step:g}: the LMS time constant 2/mu is {tau_periods:.2g} periods at "
+            f"{fmin:g} Hz; below ~3 periods it fights the control loop (10/fs suits ~80 Hz; "
+            f"try mu = {2.0 / (17 * cfg.experiment.sample_rate / fmin):.2g})"
+        )
+    return out
+
+
+# ----------------------------------------------------------------------------- run
+
+
+@app.command()
+@clean_errors
+def run(
+    config: Path = typer.Argument(..., help="YAML config file."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Results file (HDF5); default: the config's output, else results/<name>.h5."),
+    workers: int = typer.Option(0, "--workers", help="Local worker processes running S-curves in parallel; 0 = one per available core, 1 = serial."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask distributed scheduler (tcp://host:port) to run the S-curves on instead of local processes."),
+    resume: bool = typer.Option(False, "--resume", help="Continue a partial results file: keep its complete S-curves, run the rest."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing results file."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar (the summary table is still printed)."),
+):
+    """Identify the S-curves of a config on the simulated rig and store them in HDF5."""
+    cfg = _load(config)
+    from .store import ResultsError, check_writable
+
+    out = output or cfg.output_path()
+    if workers < 0:
+        _fail("--workers: must be >= 0")
+    check_writable(out)
+    if out.exists() and not (resume or force):
+        _fail(f"{out}: exists; use --force to overwrite it or --resume to continue it")
+    from . import batch
+    from .store import ResultsWriter, read_results
+
+    existing = {}
+    if resume and out.exists():
+        prior = read_results(out, require_scurves=False)
+        if prior.config_yaml.strip() != cfg.to_yaml().strip():
+            raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
+        existing = {i: s for i, s in prior.scurves.items() if s.status == "complete"}
+    freqs = cfg.experiment.frequency_list
+    todo = [i for i in range(len(freqs)) if i not in existing]
+    for warning in _warnings(cfg):
+        typer.echo(f"warning: {warning}", err=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = ResultsWriter(out, cfg.to_yaml(), existing=existing)
+    if not todo:
+        writer.commit_many({})
+    n_workers = workers or batch.default_workers()
+    from .progress import run_with_progress
+
+    outcome = run_with_progress(cfg, todo, writer.commit, n_workers, scheduler, quiet)
+    all_curves = {**existing, **outcome.scurves}
+    from .progress import print_summary
+
+    print_summary(cfg, all_curves, out, outcome.wall_time_s, resumed=sorted(existing))
+    if outcome.interrupted:
+        typer.echo("interrupted: finished S-curves are kept; run again with --resume to complete", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    failed = [i for i, s in all_curves.items() if s.status != "complete"]
+    if failed:
+        typer.echo(f"{len(failed)} S-curve(s) did not complete: " + ", ".join(
+            f"{i} ({all_curves[i].status}: {all_curves[i].message})" for i in sorted(failed)), err=True)
+        raise typer.Exit(EXIT_FAILED_SCURVES)
+
+
+# ----------------------------------------------------------------------------- reference
+
+
+@app.command()
+@clean_errors
+def reference(
+    config: Path = typer.Argument(..., help="YAML config file (its system and frequencies are used)."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Results file; default results/<name>-reference.h5."),
+    harmonics: int = typer.Option(15, "--harmonics", help="Harmonics in the harmonic balance (truth model; 15 is converged to 1e-6 for the paper's systems)."),
+    points: int = typer.Option(100, "--points", help="Points per S-curve, evenly spaced in response amplitude X_f [m] from amplitude_start to amplitude_stop."),
+    force_levels: List[float] = typer.Option([], "--force", help="Forcing amplitude F0 [N] of an FRC to compute (repeatable); writes /frc/<j>/ with stability."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing output file."),
+):
+    """Harmonic balance of the config's model: S-curves at its frequencies, FRCs at --force levels."""
+    cfg = _load(config)
+    if harmonics < 1:
+        _fail("--harmonics: must be >= 1")
+    if points < 2:
+        _fail("--points: must be >= 2")
+    for F in force_levels:
+        if not F > 0:
+            _fail(f"--force: {F:g} N must be positive")
+    from .store import check_writable
+
+    out = output or Path("results") / f"{cfg.name}-reference.h5"
+    check_writable(out)
+    if out.exists() and not overwrite:
+        _fail(f"{out}: exists; use --overwrite to replace it")
+    from .reference.api import write_reference
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    summary = write_reference(cfg, out, harmonics=harmonics, points=points, force_levels=force_levels)
+    typer.echo(summary)
+
+
+# ----------------------------------------------------------------------------- plot
+
+
+@app.command()
+@clean_errors
+def plot(
+    results: Path = typer.Argument(..., help="Results file written by cbc run / compare / reference / manifold."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="PNG file; default <results>.png beside the results."),
+    reference_overlay: bool = typer.Option(True, "--reference/--no-reference", help="Overlay the harmonic-balance S-curves of the stored config's model."),
+):
+    """Plot S-curves (F_f against X_f per frequency) and the invasiveness history (PNG)."""
+    from .store import read_results
+
+    res = read_results(results)
+    out = output or results.with_suffix(".png")
+    from .store import check_writable
+
+    check_writable(out)
+    from . import plots
+
+    written = plots.plot_results(res, out, reference=reference_overlay)
+    for path in written:
+        typer.echo(f"wrote {path}")
+
+
+def main():  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

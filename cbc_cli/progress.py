@@ -1,0 +1,82 @@
+"""Terminal output of ``cbc run``: a rich progress bar across workers and the summary table."""
+
+from __future__ import annotations
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from . import batch
+
+
+def mmss(seconds: float) -> str:
+    """Seconds as mm:ss (the paper's Tables 4-5 format)."""
+    seconds = int(round(seconds))
+    return f"{seconds // 60:02d}:{seconds % 60:02d}"
+
+
+def run_with_progress(cfg, indices, commit, workers, scheduler, quiet) -> batch.BatchOutcome:
+    """Run the batch with a progress bar of points and a line of S-curves done/running/failed."""
+    console = Console(stderr=True)
+    totals = {i: batch.expected_points(cfg, i) for i in indices}
+    done_points = {i: 0 for i in indices}
+    state = {"done": 0, "failed": 0, "running": set()}
+    show = not quiet and console.is_terminal
+    progress = Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("points"),
+        TextColumn("[dim]{task.fields[curves]}"), TimeElapsedColumn(), console=console,
+        disable=not show, transient=False,
+    )
+
+    def curves_text():
+        return (f"S-curves {state['done']}/{len(indices)} done, {len(state['running'])} running, "
+                f"{state['failed']} failed")
+
+    with progress:
+        task = progress.add_task(cfg.name, total=sum(totals.values()) or 1, curves=curves_text())
+
+        def started(i):
+            state["running"].add(i)
+            progress.update(task, curves=curves_text())
+
+        def point(i, done, total):
+            if total != totals[i]:
+                progress.update(task, total=progress.tasks[0].total + total - totals[i])
+                totals[i] = total
+            progress.advance(task, done - done_points[i])
+            done_points[i] = done
+
+        def finished(i, scurve):
+            state["running"].discard(i)
+            state["done"] += 1
+            if scurve.status != "complete":
+                state["failed"] += 1
+            progress.advance(task, max(0, totals[i] - done_points[i]))
+            done_points[i] = totals[i]
+            progress.update(task, curves=curves_text())
+
+        events = batch.BatchEvents(started=started, point=point, finished=finished)
+        return batch.run_batch(cfg, indices, commit, workers=workers, events=events, scheduler=scheduler)
+
+
+def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
+    """The table at the end of a run: one row per S-curve, then the totals."""
+    console = Console()
+    table = Table(title=f"{cfg.name}: {cfg.strategy.type} CBC -> {out}")
+    for col in ("#", "f [Hz]", "status", "points", "exp. time", "wall [s]", "max|F_nf| [N]", "note"):
+        table.add_column(col, justify="right" if col not in ("status", "note") else "left")
+    exp_total = 0.0
+    for i in sorted(scurves):
+        s = scurves[i]
+        exp_total += s.experiment_time_s
+        inv = f"{s.invasiveness.max():.3g}" if s.points else "-"
+        note = "resumed" if i in resumed else (s.message or "")
+        if s.converged is not None and s.points and s.converged.min() == 0 and s.strategy != "swept":
+            note = (note + "; " if note else "") + f"{int((s.converged == 0).sum())} point(s) without steady state"
+        table.add_row(str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
+                      f"{s.wall_time_s:.3f}", inv, note)
+    console.print(table)
+    sim = sum(s.wall_time_s for s in scurves.values())
+    ratio = f", {exp_total / sim:.0f}x real time per core" if sim > 0 else ""
+    console.print(f"experiment time {mmss(exp_total)} ({exp_total:.1f} s of rig time); wall {wall_time_s:.2f} s "
+                  f"in all, {sim:.2f} s simulating{ratio}")
