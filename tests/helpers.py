@@ -1,0 +1,38 @@
+"""Configs and tools shared by the tests."""
+
+from pathlib import Path
+
+from cbc_cli.config import load_config, parse_config
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIGS = ROOT / "configs"
+CHECK_RESULTS = ROOT.parent / "shared" / "tools" / "check_results.py"
+
+BEAM_SYSTEM = {
+    "mass": 1.0,
+    "natural_frequency": 78.3,
+    "damping_ratio": 0.0035,
+    "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 3.0e11}}],
+}
+
+
+def beam_config(strategy="stepped", frequencies=(83.25,), system=None, experiment=None, **strategy_changes):
+    """The paper's beam mode 3 with cubic stiffness (eq. 25), kd = 400, Table 3 defaults."""
+    strat = {"type": strategy, "amplitude_start": 1e-5, "amplitude_stop": 5e-4, **strategy_changes}
+    exp = {"frequencies": list(frequencies), "sample_rate": 10000.0, "harmonics": 5, **(experiment or {})}
+    return parse_config({
+        "name": f"beam-{strategy}",
+        "system": system or BEAM_SYSTEM,
+        "controller": {"kp": 0.0, "kd": 400.0},
+        "strategy": strat,
+        "experiment": exp,
+    })
+
+
+def linear_beam_config(frequency, **strategy_changes):
+    system = {k: v for k, v in BEAM_SYSTEM.items() if k != "nonlinearity"}
+    return beam_config("uncorrected", frequencies=(frequency,), system=system, **strategy_changes)
+
+
+def shipped(name):
+    return load_config(CONFIGS / f"{name}.yaml")

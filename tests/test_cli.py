@@ -1,0 +1,147 @@
+"""The command line: cbc run writes a valid file; bad input gets one line, exit != 0, no output."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cbc_cli.cli import app
+from cbc_cli.store import read_results
+
+from .helpers import CHECK_RESULTS, CONFIGS
+
+runner = CliRunner()
+
+GOOD = """\
+system:
+  mass: 1.0
+  natural_frequency: 78.3
+  damping_ratio: 0.0035
+  nonlinearity:
+    - {type: polynomial_stiffness, coefficients: {3: 3.0e11}}
+controller: {kp: 0.0, kd: 400.0}
+strategy:
+  type: stepped
+  amplitude_start: 1.0e-5
+  amplitude_stop: 1.0e-4
+  amplitude_step: 1.0e-5
+experiment:
+  frequencies: [83.25]
+"""
+
+
+def write(tmp_path, text, name="c.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_run_writes_checked_results(tmp_path):
+    cfg = write(tmp_path, GOOD)
+    out = tmp_path / "out" / "r.h5"
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert "complete" in res.output and "points" in res.output
+    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout
+    s = read_results(out).scurves[0]
+    assert s.points == 10 and s.strategy == "stepped"
+
+
+def test_run_refuses_to_overwrite_without_force(tmp_path):
+    cfg = write(tmp_path, GOOD)
+    out = tmp_path / "r.h5"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1"]).exit_code == 0
+    stamp = out.stat().st_mtime_ns
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1"])
+    assert res.exit_code == 2 and "--force" in res.output
+    assert out.stat().st_mtime_ns == stamp
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1", "--force"]).exit_code == 0
+
+
+def test_validate_prints_resolved_defaults(tmp_path):
+    res = runner.invoke(app, ["validate", str(write(tmp_path, GOOD))])
+    assert res.exit_code == 0
+    assert "lms_step: 0.001" in res.output  # the paper's 10/fs
+    assert "tol_convergence: 2.0e-07" in res.output  # Table 3
+
+
+BAD = {
+    "unknown key": (GOOD.replace("amplitude_step:", "amplitude_stpe:"), "strategy.amplitude_stpe: unknown key (did you mean 'amplitude_step'?)"),
+    "wrong type": (GOOD.replace("mass: 1.0", "mass: heavy"), "system.mass"),
+    "zero mass": (GOOD.replace("mass: 1.0", "mass: 0.0"), "system.mass"),
+    "negative stiffness": (GOOD.replace("natural_frequency: 78.3", "stiffness: -5.0"), "system.stiffness"),
+    "nan": (GOOD.replace("damping_ratio: 0.0035", "damping_ratio: .nan"), "system.damping_ratio: must be a finite number"),
+    "inf": (GOOD.replace("kd: 400.0", "kd: .inf"), "controller.kd: must be a finite number"),
+    "unknown strategy": (GOOD.replace("type: stepped", "type: bisection"), "strategy.type: unknown strategy 'bisection'"),
+    "unknown term": (GOOD.replace("polynomial_stiffness", "cubic_spring"), "system.nonlinearity[0].type: unknown term type 'cubic_spring'"),
+    "stop below start": (GOOD.replace("amplitude_stop: 1.0e-4", "amplitude_stop: 1.0e-6"), "amplitude_stop (1e-06 m) must be greater than amplitude_start"),
+    "sample rate": (GOOD.replace("frequencies: [83.25]", "frequencies: [83.25]\n  sample_rate: 1000.0"), "experiment.sample_rate: 1000 Hz cannot resolve harmonic 5 of 83.25 Hz"),
+    "both stiffness forms": (GOOD.replace("natural_frequency: 78.3", "natural_frequency: 78.3\n  stiffness: 2.0e5"), "exactly one of natural_frequency"),
+    "malformed yaml": ("system:\n  mass: [1.0\nstrategy: {}\n", "malformed YAML at line"),
+    "python tag": ("!!python/object/apply:os.system ['echo hacked > HACKED']\n", "malformed YAML"),
+    "empty": ("", "config file is empty"),
+    "not a mapping": ("- 1\n- 2\n", "top level must be a mapping"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+@pytest.mark.parametrize("command", ["run", "validate"])
+def test_bad_config_one_line_no_output(tmp_path, case, command):
+    text, expected = BAD[case]
+    cfg = write(tmp_path, text)
+    out = tmp_path / "never.h5"
+    args = [command, str(cfg)] + (["-o", str(out)] if command == "run" else [])
+    os.chdir(tmp_path)
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, res.output
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert len(lines) == 1, res.output
+    assert lines[0].startswith("error: ") and expected in lines[0], lines[0]
+    assert "Traceback" not in res.output
+    assert not out.exists()
+    assert not (tmp_path / "HACKED").exists()
+    assert not (tmp_path / "results").exists()
+
+
+def test_missing_config_file(tmp_path):
+    res = runner.invoke(app, ["run", str(tmp_path / "nope.yaml")])
+    assert res.exit_code == 2 and "config file not found" in res.output
+
+
+def test_unwritable_output_reported_before_simulation(tmp_path):
+    cfg = write(tmp_path, GOOD)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    res = runner.invoke(app, ["run", str(cfg), "-o", str(blocker / "sub" / "r.h5")])
+    assert res.exit_code == 2 and "not writable" in res.output
+
+
+@pytest.mark.parametrize("content", [b"", b"not hdf5 at all", None])
+def test_plot_rejects_missing_or_corrupt_results(tmp_path, content):
+    path = tmp_path / "r.h5"
+    if content is not None:
+        path.write_bytes(content)
+    res = runner.invoke(app, ["plot", str(path), "-o", str(tmp_path / "p.png")])
+    assert res.exit_code == 2
+    assert len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_plot_writes_png(tmp_path):
+    cfg = write(tmp_path, GOOD)
+    out = tmp_path / "r.h5"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1"]).exit_code == 0
+    res = runner.invoke(app, ["plot", str(out), "-o", str(tmp_path / "p.png")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_console_script_and_shipped_configs_validate():
+    exe = os.path.join(os.path.dirname(sys.executable), "cbc")
+    for cfg in sorted(CONFIGS.glob("*.yaml")):
+        out = subprocess.run([exe, "validate", str(cfg)], capture_output=True, text=True)
+        assert out.returncode == 0, (cfg, out.stderr)
