@@ -25,7 +25,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import InputError
-from ..nonlinearity import is_smooth, total_derivatives, total_force
+from ..nonlinearity import CoulombFriction, is_smooth, total_derivatives, total_force
 
 DEFAULT_HARMONICS = 15
 SMOOTH_TIME_SAMPLES = 256
@@ -57,8 +57,12 @@ class HarmonicBalance:
     def __init__(self, model: Model, harmonics: int = DEFAULT_HARMONICS, n_time: Optional[int] = None):
         self.model = model
         self.harmonics = int(harmonics)
+        # Coulomb friction is integrated exactly between the zero crossings of x' (below);
+        # the other terms go through AFT
+        self.friction = sum(t.force for t in model.terms if isinstance(t, CoulombFriction))
+        self.aft_terms = tuple(t for t in model.terms if not isinstance(t, CoulombFriction))
         if n_time is None:
-            n_time = SMOOTH_TIME_SAMPLES if is_smooth(model.terms) else NONSMOOTH_TIME_SAMPLES
+            n_time = SMOOTH_TIME_SAMPLES if is_smooth(self.aft_terms) else NONSMOOTH_TIME_SAMPLES
         self.n_time = max(int(n_time), 4 * self.harmonics + 4)
         nb = 2 * self.harmonics + 1
         self.nb = nb
@@ -112,15 +116,101 @@ class HarmonicBalance:
     def residual(self, coefficients: np.ndarray, omega: float) -> np.ndarray:
         """R(X, w) = L X + F_nl: the force coefficients the motion X needs [N]."""
         x, v = self.motion(coefficients, omega)
-        return self.linear(omega) @ coefficients + self.project @ total_force(self.model.terms, x, v)
+        r = self.linear(omega) @ coefficients + self.project @ total_force(self.aft_terms, x, v)
+        if self.friction:
+            r += self.friction * self.sign_coefficients(coefficients)[0]
+        return r
 
     def jacobian(self, coefficients: np.ndarray, omega: float):
         """(dR/dX, dR/dw)."""
         x, v = self.motion(coefficients, omega)
-        dfdx, dfdv = total_derivatives(self.model.terms, x, v)
+        dfdx, dfdv = total_derivatives(self.aft_terms, x, v)
         dx = self.project @ (dfdx[:, None] * self.q + omega * dfdv[:, None] * self.dq)
         dw = self.dlinear(omega) @ coefficients + self.project @ (dfdv * (self.dq @ coefficients))
-        return self.linear(omega) + dx, dw
+        jac = self.linear(omega) + dx
+        if self.friction:
+            jac += self.friction * self.sign_coefficients(coefficients)[1]  # sgn(x') ignores w
+        return jac, dw
+
+    def sign_coefficients(self, coefficients: np.ndarray):
+        """Exact Fourier coefficients of sgn(x'(tau)) and their derivative with respect to X.
+
+        sgn(x') is +-1 between the zero crossings tau_c of x' (found on the grid, refined by
+        Newton on the trigonometric polynomial), so its coefficients are sums of exact
+        integrals of the basis; moving a crossing by d tau changes them by the jump times the
+        basis at tau_c, and d tau_c / dX = -(d x'/dX)(tau_c) / x''(tau_c).
+        """
+        nb, H = self.nb, self.harmonics
+        k = np.arange(1, H + 1)
+        dq = self.dq
+        vel = dq @ coefficients  # x' / w on the grid
+        scale = np.max(np.abs(vel))
+        out = np.zeros(nb)
+        jac = np.zeros((nb, nb))
+        if scale == 0.0:
+            return out, jac
+        n = self.n_time
+        sgn = np.sign(vel)
+        change = np.nonzero(sgn != np.roll(sgn, -1))[0]
+        if change.size == 0:
+            out[0] = sgn[0]
+            return out, jac
+        step = 2.0 * math.pi / n
+
+        def basis_d(tau):  # d q / d tau at tau
+            b = np.zeros(nb)
+            b[1::2] = k * np.cos(k * tau)
+            b[2::2] = -k * np.sin(k * tau)
+            return b
+
+        def basis_dd(tau):
+            b = np.zeros(nb)
+            b[1::2] = -k * k * np.sin(k * tau)
+            b[2::2] = -k * k * np.cos(k * tau)
+            return b
+
+        crossings = []
+        for j in change:
+            tau = (j + 0.5) * step
+            if vel[j] != 0.0 and vel[(j + 1) % n] != 0.0:
+                tau = j * step + step * vel[j] / (vel[j] - vel[(j + 1) % n])
+            for _ in range(30):
+                f = basis_d(tau) @ coefficients
+                fp = basis_dd(tau) @ coefficients
+                if fp == 0.0:
+                    break
+                d = f / fp
+                tau -= d
+                if abs(d) < 1e-15:
+                    break
+            crossings.append((tau % (2.0 * math.pi), basis_dd(tau) @ coefficients, tau))
+        crossings.sort()
+        taus = np.array([c[0] for c in crossings])
+        # sign on each arc [tau_i, tau_{i+1}]: evaluate x' at the arc's middle
+        ends = np.append(taus[1:], taus[0] + 2.0 * math.pi)
+        mids = 0.5 * (taus + ends)
+        signs = np.sign(np.array([basis_d(t) @ coefficients for t in mids]))
+
+        def primitive(tau):  # integral of [1, sin k, cos k] from 0 to tau
+            p = np.empty(nb)
+            p[0] = tau
+            p[1::2] = (1.0 - np.cos(k * tau)) / k
+            p[2::2] = np.sin(k * tau) / k
+            return p
+
+        weights = np.full(nb, 1.0 / math.pi)
+        weights[0] = 1.0 / (2.0 * math.pi)
+        for a, b, sg in zip(taus, ends, signs):
+            out += sg * (primitive(b) - primitive(a)) * weights
+        # derivative: crossing i separates sign signs[i-1] (before) and signs[i] (after)
+        q_at = lambda tau: np.concatenate([[1.0], np.ravel(np.column_stack([np.sin(k * tau), np.cos(k * tau)]))])
+        for i, (tau, curvature, _) in enumerate(crossings):
+            if curvature == 0.0:
+                continue
+            jump = signs[i - 1] - signs[i]  # d/d tau_c of the integral over the two arcs
+            dtau = -basis_d(tau) / curvature  # d tau_c / dX
+            jac += np.outer(jump * q_at(tau) * weights, dtau)
+        return out, jac
 
     # -- S-curve mode --------------------------------------------------------------------
     def solve_point(self, amplitude: float, omega: float, guess: Optional[np.ndarray] = None,
@@ -198,15 +288,20 @@ STABILITY_MARGIN = 1e-6  # |multiplier| <= 1 + margin counts as stable (finite-d
 
 
 class _FrcSystem:
-    """G(y) = [R_nf(X, w); (hypot(R1s, R1c) - F0)/F0] in scaled unknowns y = [X\\X1c / a, w / wn]."""
+    """G(y) = [R_nf(X, w); (hypot(R1s, R1c) - F0)/F0] in scaled unknowns y = [X\\X1c / a, w / b].
+
+    a is the linear resonant amplitude F0 / (c wn) and b the half-power bandwidth c / m, so a
+    unit step crosses the resonance peak whatever the damping.
+    """
 
     def __init__(self, hb: HarmonicBalance, force_amplitude: float):
         self.hb = hb
         self.F0 = float(force_amplitude)
         m = hb.model
-        self.wn = math.sqrt(m.stiffness / m.mass) if m.stiffness > 0 else 1.0
-        damping = m.damping if m.damping > 0 else 1e-3 * math.sqrt(m.stiffness * m.mass)
-        self.a = self.F0 / (damping * self.wn)  # linear resonant amplitude: the length scale
+        wn = math.sqrt(m.stiffness / m.mass) if m.stiffness > 0 else 1.0
+        damping = max(m.damping, 2e-4 * math.sqrt(max(m.stiffness, 1e-300) * m.mass))
+        self.a = self.F0 / (damping * wn)  # linear resonant amplitude: the length scale
+        self.wn = damping / m.mass  # named for the role in unpack/pack: the frequency scale
         self.free = np.array([j for j in range(hb.nb) if j != 2], dtype=int)  # X1c = 0 fixes the phase
         self.nf = hb.nf
 
@@ -248,8 +343,8 @@ def _tangent(J, previous):
 
 
 def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int = DEFAULT_HARMONICS,
-        n_time: Optional[int] = None, max_points: int = 4000, stability: bool = True,
-        max_step: float = 0.02) -> ReferenceCurve:
+        n_time: Optional[int] = None, max_points: int = 20000, stability: bool = True,
+        max_step: float = 0.1) -> ReferenceCurve:
     """FRC at forcing F0 [N] from the low to the high end of the span [Hz], through the folds.
 
     Pseudo-arclength continuation with a Newton corrector (scaled unknowns, adaptive step);
@@ -301,7 +396,13 @@ def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int 
                                            f"{sysf.unpack(y)[1] / (2 * math.pi):.5g} Hz")
             continue
         G, J, r = sysf.evaluate(y_new)
-        t = _tangent(J, t)
+        t_new = _tangent(J, t)
+        # guard against branch jumping at folds: the corrector must stay near the predictor
+        # and the curve must not turn sharply within one step
+        if (np.linalg.norm(y_new - y_pred) > 0.3 * step or t_new @ t < math.cos(0.45)) and step > 1e-6:
+            step *= 0.5
+            continue
+        t = t_new
         y = y_new
         ys.append(y.copy())
         forces.append(r.copy())
@@ -343,4 +444,10 @@ def floquet_stable(model: Model, response_harmonics, force_harmonics, omegas) ->
     for j, w in enumerate(omegas):
         mult = floquet_multipliers(model, response_harmonics[j], force_harmonics[j], w)
         out[j] = np.max(np.abs(mult)) <= 1.0 + STABILITY_MARGIN
+        if not out[j]:
+            # confirm at 4x the resolution: a finite difference straddling a jump of the
+            # force (Coulomb friction) can fake an instability at one step count only
+            mult = floquet_multipliers(model, response_harmonics[j], force_harmonics[j], w,
+                                       steps=4 * MONODROMY_STEPS + 1)
+            out[j] = np.max(np.abs(mult)) <= 1.0 + STABILITY_MARGIN
     return out
