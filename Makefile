@@ -20,9 +20,12 @@ install: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# the main job: the paper's beam-mode Duffing study (section 4.3)
+# the main job: the paper's beam-mode Duffing study (section 4.3): S-curves around mode 3,
+# the response manifold, FRCs at 1 N and 0.5 N against the model, plots
 run: $(STAMP)
 	$(CBC) run configs/beam-cubic-manifold.yaml --force
+	$(CBC) manifold results/beam-cubic-manifold.h5 --force 1.0 --force 0.5 --reference \
+		--plot results/beam-cubic-manifold-frc.png --csv results/beam-cubic-manifold-frc
 	$(CBC) plot results/beam-cubic-manifold.h5 -o results/beam-cubic-manifold-scurves.png
 
 batch: $(STAMP)

@@ -201,6 +201,81 @@ def plot(
         typer.echo(f"wrote {path}")
 
 
+# ----------------------------------------------------------------------------- manifold
+
+
+@app.command()
+@clean_errors
+def manifold(
+    results: Path = typer.Argument(..., help="Results file with S-curves at 2 or more frequencies (cbc run or cbc import)."),
+    force_levels: List[float] = typer.Option(..., "--force", help="Forcing amplitude F0 [N] of an FRC to slice (repeatable)."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write a copy of RESULTS with the manifold here; default: add to RESULTS in place."),
+    plot_path: Optional[Path] = typer.Option(None, "--plot", help="PNG: the manifold in 3-D with the S-curves, and the FRCs (stable solid, unstable dashed)."),
+    csv_dir: Optional[Path] = typer.Option(None, "--csv", help="Directory for one CSV per FRC (frequency_hz, response_amplitude, amplitude_std, stable)."),
+    reference_overlay: bool = typer.Option(False, "--reference", help="Also compute the harmonic-balance FRCs of the stored model, overlay and score them."),
+):
+    """Fit the GP response manifold to the S-curves and slice FRCs at constant force, with stability and folds."""
+    for F in force_levels:
+        if not F > 0:
+            _fail(f"--force: {F:g} N must be positive")
+    from .store import check_writable, read_results
+
+    res = read_results(results)
+    target = output or results
+    check_writable(target)
+    if plot_path:
+        check_writable(plot_path)
+    from . import manifold as mf
+
+    report = mf.run_manifold(res, force_levels, reference=reference_overlay)
+    if output:
+        import shutil
+
+        output.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(results, output)
+    mf.write_manifold(target, report)
+    from .progress import print_manifold_summary
+
+    print_manifold_summary(report, target)
+    if csv_dir:
+        from .csvio import write_frc_csv
+
+        for path in write_frc_csv(csv_dir, report.frcs):
+            typer.echo(f"wrote {path}")
+    if plot_path:
+        from . import plots
+        from .store import read_group
+
+        sweeps = {d: read_group(target, f"sweeps/{d}") for d in ("up", "down")}
+        plots.plot_manifold(res, report, plot_path, sweeps=sweeps)
+        typer.echo(f"wrote {plot_path}")
+
+
+# ----------------------------------------------------------------------------- import
+
+
+@app.command(name="import")
+@clean_errors
+def import_csv(
+    csv_path: Path = typer.Argument(..., metavar="CSV", help="Measured S-curves: columns frequency_hz [Hz], response_amplitude [m], force_amplitude [N], phase_lag_deg [deg] (response behind force), optional invasiveness [N]; one row per point."),
+    output: Path = typer.Option(..., "-o", "--output", help="Results file to write (HDF5, the cbc run layout)."),
+    overwrite: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+):
+    """Import S-curves measured on a real rig into the results layout (then: cbc manifold)."""
+    from .csvio import read_scurves_csv
+    from .store import Results, check_writable, write_results
+
+    check_writable(output)
+    if output.exists() and not overwrite:
+        _fail(f"{output}: exists; use --force to overwrite it")
+    curves = read_scurves_csv(csv_path)
+    import yaml
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_results(output, Results(yaml.safe_dump({"imported_from": str(csv_path)}), dict(enumerate(curves))))
+    typer.echo(f"wrote {output}: {len(curves)} S-curve(s), {sum(c.points for c in curves)} points")
+
+
 def main():  # pragma: no cover - console entry point
     app()
 

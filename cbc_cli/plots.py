@@ -76,3 +76,77 @@ def plot_results(results, out: Path, reference: bool = True) -> list[Path]:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return [out]
+
+
+def _runs(mask):
+    """(start, stop) index pairs of the runs of equal values in a boolean array."""
+    edges = np.nonzero(mask[1:] != mask[:-1])[0] + 1
+    bounds = np.concatenate([[0], edges, [mask.size]])
+    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def plot_frc(ax, frequency, amplitude, stable, color, label=None, lw=1.6):
+    """Stable parts solid, unstable parts dashed (runs joined so the curve stays continuous)."""
+    first = True
+    for a, b in _runs(np.asarray(stable, dtype=bool)):
+        sl = slice(max(a - 1, 0), b)
+        ax.plot(frequency[sl], amplitude[sl] * 1e3, "-" if stable[a] else "--", color=color, lw=lw,
+                label=label if first else None)
+        first = False
+
+
+def plot_manifold(results, report, out: Path, sweeps=None) -> Path:
+    """Fig. 13b and Fig. 14 analogues: the manifold in 3-D with the S-curves, and the FRCs."""
+    man = report.manifold
+    g = man.grid()
+    fig = plt.figure(figsize=(14, 5.6))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    F, X = np.meshgrid(g.frequency_hz, g.response_amplitude * 1e3)
+    ax3.plot_surface(F, X, np.ma.masked_invalid(g.force_amplitude), cmap="viridis", alpha=0.55,
+                     linewidth=0, antialiased=True, rstride=1, cstride=1)
+    for s in results.scurves.values():
+        if s.points and s.strategy != "harmonic_balance":
+            ax3.plot(np.full(s.points, s.frequency_hz), s.response_amplitude * 1e3, s.force_amplitude,
+                     ".", ms=1.5, color="k")
+    for c in report.frcs:
+        ax3.plot(c.frequency_hz, c.response_amplitude * 1e3, np.full(c.frequency_hz.size, c.force_amplitude),
+                 color="r", lw=1.2)
+    ax3.set_xlabel("frequency [Hz]")
+    ax3.set_ylabel("$X_f$ [mm]")
+    ax3.set_zlabel("$F_f$ [N]")
+    ax3.set_title("response manifold (GP over $F_p$, $F_q$) and S-curves")
+    ax3.view_init(elev=28, azim=-125)
+
+    ax = fig.add_subplot(1, 2, 2)
+    colors = plt.get_cmap("tab10")
+    for j, c in enumerate(report.frcs):
+        color = colors(j % 10)
+        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, label=f"CBC manifold, {c.force_amplitude:g} N")
+        lower, upper = man.band(c.force_amplitude)
+        for k, piece in enumerate(lower + upper):
+            ax.plot(piece[:, 0], piece[:, 1] * 1e3, color=color, lw=0.5, alpha=0.45,
+                    label=r"$\pm 2\sigma$" if (k == 0 and j == 0) else None)
+        ff, fx = c.folds()
+        ax.plot(ff, fx * 1e3, "o", mfc="none", color=color, ms=6, label="folds" if j == 0 else None)
+        ref = report.reference.get(c.force_amplitude)
+        if ref is not None:
+            plot_frc(ax, ref.frequency_hz, ref.response_amplitude, ref.stable, "k",
+                     label="harmonic balance (model)" if j == 0 else None, lw=0.9)
+    for direction, style in (("up", "-"), ("down", "-")):
+        sw = (sweeps or {}).get(direction)
+        if sw:
+            d = sw["datasets"]
+            ax.plot(d["frequency_hz"], d["response_amplitude"] * 1e3, style, lw=0.8,
+                    color="tab:orange" if direction == "up" else "tab:purple",
+                    label=f"open-loop sweep {direction}, {float(sw['attrs'].get('force_amplitude', np.nan)):g} N")
+    ax.set_xlabel("excitation frequency [Hz]")
+    ax.set_ylabel("response amplitude $X_f$ [mm]")
+    ax.set_title("FRCs: stable solid, unstable dashed")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -59,9 +59,17 @@ def run_with_progress(cfg, indices, commit, workers, scheduler, quiet) -> batch.
         return batch.run_batch(cfg, indices, commit, workers=workers, events=events, scheduler=scheduler)
 
 
+def _console() -> Console:
+    """stdout console; tables keep their columns when piped (rich would squeeze them to 80)."""
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=140)
+    return console
+
+
 def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
     """The table at the end of a run: one row per S-curve, then the totals."""
-    console = Console()
+    console = _console()
     table = Table(title=f"{cfg.name}: {cfg.strategy.type} CBC -> {out}")
     for col in ("#", "f [Hz]", "status", "points", "exp. time", "wall [s]", "max|F_nf| [N]", "note"):
         table.add_column(col, justify="right" if col not in ("status", "note") else "left")
@@ -80,3 +88,39 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
     ratio = f", {exp_total / sim:.0f}x real time per core" if sim > 0 else ""
     console.print(f"experiment time {mmss(exp_total)} ({exp_total:.1f} s of rig time); wall {wall_time_s:.2f} s "
                   f"in all, {sim:.2f} s simulating{ratio}")
+
+
+def print_manifold_summary(report, out):
+    """One row per FRC: peak, folds, unstable points; model errors with --reference."""
+    import numpy as np
+
+    console = _console()
+    man = report.manifold
+    table = Table(title=f"manifold of {man.n_points_} points -> {out}")
+    cols = ["F0 [N]", "points", "peak X_f [m]", "at [Hz]", "folds [Hz]", "unstable"]
+    if report.reference:
+        cols += ["model peak [m]", "peak err", "model folds [Hz]"]
+    for col in cols:
+        table.add_column(col, justify="right")
+    for c in report.frcs:
+        p = int(np.argmax(c.response_amplitude))
+        ff, _ = c.folds()
+        row = [f"{c.force_amplitude:g}", str(c.frequency_hz.size), f"{c.response_amplitude[p]:.4g}",
+               f"{c.frequency_hz[p]:.4g}", ", ".join(f"{v:.3f}" for v in ff) or "-", str(int((~c.stable).sum()))]
+        if report.reference:
+            ref = report.reference[c.force_amplitude]
+            rp = float(ref.response_amplitude.max())
+            turns = _turns(ref.frequency_hz)
+            row += [f"{rp:.4g}", f"{c.response_amplitude[p] / rp - 1:+.2%}",
+                    ", ".join(f"{ref.frequency_hz[t]:.3f}" for t in turns) or "-"]
+        table.add_row(*row)
+    console.print(table)
+    console.print(f"fit {report.fit_time_s:.2f} s, slicing {report.slice_time_s:.2f} s; kernels: "
+                  f"F_p {man.gp_in_phase_.kernel_}, F_q {man.gp_quadrature_.kernel_}")
+
+
+def _turns(frequency):
+    import numpy as np
+
+    d = np.diff(frequency)
+    return list(np.nonzero(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1)

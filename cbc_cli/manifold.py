@@ -1,0 +1,436 @@
+"""Response manifold over (frequency, X_f) from S-curves, FRCs at constant force, folds.
+
+Not the force magnitude: along the backbone |F| has a valley about 2 zeta f wide, narrower
+than any practical S-curve spacing, and a GP over |F| misses it (DESIGN.md, Manifold). The
+fundamental force relative to the response phase is fitted instead, one GP each:
+  F_p = (F1s X1s + F1c X1c) / X_f   (in phase, stiffness-like)
+  F_q = (F1c X1s - F1s X1c) / X_f   (in quadrature, damping-like)
+Both are smooth, nearly polynomial in (f, X_f). The FRC at F0 is the level set
+hypot(F_p, F_q) = F0, traced by contourpy on a fine grid and refined by Newton along the
+gradient; an orbit is open-loop stable where dF/dX_f > 0 (single-mode orbits lose stability
+at the folds, where dF/dX_f = 0), and the fold locus is the contour dF/dX_f = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .analysis.harmonics import force_components
+from .errors import InputError
+
+GRID_FREQUENCIES = 161      # fine grid for the level sets (mean only; points are then refined)
+GRID_AMPLITUDES = 161
+HYPERPARAMETER_POINTS = 300  # the kernel is optimised on at most this many points, then fixed
+ISLAND_CELLS = 3            # closed contours smaller than this many grid cells are GP wiggles
+STD_GRID = 61               # coarser grid for the GP standard deviation stored in /manifold
+NEWTON_STEPS = 6
+
+
+class ManifoldError(InputError):
+    """The S-curves cannot support a manifold (too few, degenerate), or a slice is empty."""
+
+
+@dataclass
+class FRC:
+    """One frequency response curve sliced from the manifold at ``force_amplitude`` [N]."""
+
+    force_amplitude: float
+    frequency_hz: np.ndarray        # (m,) ordered along the curve
+    response_amplitude: np.ndarray  # (m,) X_f [m]
+    stable: np.ndarray              # (m,) bool, dF/dX_f > 0
+    amplitude_std: np.ndarray       # (m,) [m], sigma_F / |dF/dX_f|, capped (see ResponseManifold.frc)
+    force_error: np.ndarray         # (m,) |F(f, X) - F0| / F0 after refinement
+
+    def folds(self):
+        """(frequency_hz, response_amplitude) where the stability label changes."""
+        change = np.nonzero(self.stable[1:] != self.stable[:-1])[0]
+        f = 0.5 * (self.frequency_hz[change] + self.frequency_hz[change + 1])
+        x = 0.5 * (self.response_amplitude[change] + self.response_amplitude[change + 1])
+        return f, x
+
+
+@dataclass
+class ManifoldGrid:
+    frequency_hz: np.ndarray        # (nf,)
+    response_amplitude: np.ndarray  # (nx,)
+    force_amplitude: np.ndarray     # (nx, nf), NaN outside the measured envelope
+    force_std: np.ndarray           # (nx, nf)
+
+
+def training_data(scurves):
+    """(frequency [Hz], X_f [m], F_p [N], F_q [N]) of every point of the S-curves."""
+    fs, xs, fp, fq = [], [], [], []
+    for s in scurves:
+        if not s.points:
+            continue
+        p, q = force_components(s.response_harmonics, s.force_harmonics)
+        fs.append(np.full(s.points, s.frequency_hz))
+        xs.append(s.response_amplitude)
+        fp.append(p)
+        fq.append(q)
+    if not fs:
+        raise ManifoldError("no S-curve points to fit a manifold to")
+    return tuple(np.concatenate(a) for a in (fs, xs, fp, fq))
+
+
+class ResponseManifold:
+    """GP response manifold (scikit-learn conventions: __init__ stores, fit computes, ``_`` = fitted).
+
+    Parameters
+    ----------
+    length_scale : initial length scales of the anisotropic RBF in scaled inputs
+        (frequency and X_f each mapped to [0, 1]).
+    noise_level : initial white-noise variance in normalised target units.
+    n_restarts_optimizer : restarts of the hyperparameter optimiser.
+    random_state : seed of the restarts.
+    """
+
+    def __init__(self, length_scale=(0.5, 0.5), noise_level=1e-6, n_restarts_optimizer=1, random_state=0):
+        self.length_scale = length_scale
+        self.noise_level = noise_level
+        self.n_restarts_optimizer = n_restarts_optimizer
+        self.random_state = random_state
+
+    # -- fitting ---------------------------------------------------------------------------
+    def _gp(self):
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+        kernel = (ConstantKernel(1.0, (1e-3, 1e4)) * RBF(list(self.length_scale), (1e-2, 1e2))
+                  + WhiteKernel(self.noise_level, (1e-9, 1e-1)))
+        return GaussianProcessRegressor(kernel=kernel, normalize_y=True,
+                                        n_restarts_optimizer=self.n_restarts_optimizer,
+                                        random_state=self.random_state)
+
+    def fit(self, frequency_hz, response_amplitude, in_phase, quadrature):
+        """Fit F_p and F_q [N] over (frequency [Hz], X_f [m])."""
+        f = np.asarray(frequency_hz, dtype=float)
+        x = np.asarray(response_amplitude, dtype=float)
+        freqs = np.unique(f)
+        if freqs.size < 2:
+            raise ManifoldError(f"a manifold needs S-curves at 2 or more frequencies, got {freqs.size}")
+        if f.size < 10:
+            raise ManifoldError(f"a manifold needs at least 10 points, got {f.size}")
+        self.frequency_range_ = (float(f.min()), float(f.max()))
+        self.amplitude_range_ = (float(x.min()), float(x.max()))
+        # the measured envelope: X_f range of each S-curve, interpolated between frequencies
+        lo = np.array([x[f == g].min() for g in freqs])
+        hi = np.array([x[f == g].max() for g in freqs])
+        self.envelope_ = (freqs, lo, hi)
+        z = self._scale(f, x)
+        import warnings
+
+        from sklearn.exceptions import ConvergenceWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            self.gp_in_phase_ = self._fit_one(z, np.asarray(in_phase, dtype=float))
+            self.gp_quadrature_ = self._fit_one(z, np.asarray(quadrature, dtype=float))
+        self.n_points_ = f.size
+        return self
+
+    def _fit_one(self, z, y):
+        """Optimise the kernel on an even subsample, then condition on every point with it fixed.
+
+        The likelihood's cost is cubic in the points; 300 evenly spread points pin the four
+        hyperparameters as well as 1000 do, and the final fit uses all the data.
+        """
+        from sklearn.base import clone
+
+        gp = self._gp()
+        if z.shape[0] > HYPERPARAMETER_POINTS:
+            pick = np.linspace(0, z.shape[0] - 1, HYPERPARAMETER_POINTS).round().astype(int)
+            kernel = clone(gp).fit(z[pick], y[pick]).kernel_
+            gp.set_params(kernel=kernel, optimizer=None)
+        # dense S-curves can make the kernel matrix singular to round-off: add jitter until
+        # the Cholesky factor exists (alpha is in normalised target units)
+        for alpha in (1e-10, 1e-9, 1e-8, 1e-7, 1e-6):
+            try:
+                return gp.set_params(alpha=alpha).fit(z, y)
+            except np.linalg.LinAlgError:
+                continue
+        raise ManifoldError("the S-curves are too close to duplicate points for a GP fit")
+
+    def _scale(self, f, x):
+        f0, f1 = self.frequency_range_
+        x0, x1 = self.amplitude_range_
+        return np.column_stack([(np.ravel(f) - f0) / (f1 - f0), (np.ravel(x) - x0) / (x1 - x0)])
+
+    # -- prediction ------------------------------------------------------------------------
+    def predict(self, frequency_hz, response_amplitude, return_std=False):
+        """F_p, F_q [N] at (frequency [Hz], X_f [m]) (same shapes), and their std if asked."""
+        f = np.asarray(frequency_hz, dtype=float)
+        x = np.asarray(response_amplitude, dtype=float)
+        shape = np.broadcast(f, x).shape
+        z = self._scale(np.broadcast_to(f, shape), np.broadcast_to(x, shape))
+        if return_std:
+            import warnings
+
+            with warnings.catch_warnings():
+                # round-off can make a posterior variance slightly negative; sklearn clips it to 0
+                warnings.filterwarnings("ignore", message="Predicted variances smaller than 0")
+                p, sp = self.gp_in_phase_.predict(z, return_std=True)
+                q, sq = self.gp_quadrature_.predict(z, return_std=True)
+            return p.reshape(shape), q.reshape(shape), sp.reshape(shape), sq.reshape(shape)
+        return self.gp_in_phase_.predict(z).reshape(shape), self.gp_quadrature_.predict(z).reshape(shape)
+
+    def force(self, frequency_hz, response_amplitude, return_std=False):
+        """F = hypot(F_p, F_q) [N], and its std by linearisation if asked."""
+        if return_std:
+            p, q, sp, sq = self.predict(frequency_hz, response_amplitude, return_std=True)
+            F = np.hypot(p, q)
+            return F, np.sqrt((p * sp) ** 2 + (q * sq) ** 2) / np.maximum(F, 1e-300)
+        return np.hypot(*self.predict(frequency_hz, response_amplitude))
+
+    def phase_lag_deg(self, frequency_hz, response_amplitude):
+        """Phase lag of the response behind the force [deg]."""
+        p, q = self.predict(frequency_hz, response_amplitude)
+        return np.degrees(np.arctan2(q, p))
+
+    def inside(self, frequency_hz, response_amplitude):
+        """True inside the measured envelope (no extrapolation beyond the S-curves)."""
+        freqs, lo, hi = self.envelope_
+        f = np.asarray(frequency_hz, dtype=float)
+        x = np.asarray(response_amplitude, dtype=float)
+        return ((f >= freqs[0]) & (f <= freqs[-1]) & (x >= np.interp(f, freqs, lo) * (1 - 1e-9))
+                & (x <= np.interp(f, freqs, hi) * (1 + 1e-9)))
+
+    def _grid_axes(self, nf, nx):
+        f0, f1 = self.frequency_range_
+        x0, x1 = self.amplitude_range_
+        return np.linspace(f0, f1, nf), np.linspace(x0, x1, nx)
+
+    def grid(self, nf=STD_GRID, nx=STD_GRID) -> ManifoldGrid:
+        """F and its std on a regular grid, NaN outside the envelope ((nx, nf) arrays)."""
+        fg, xg = self._grid_axes(nf, nx)
+        F, G = np.meshgrid(fg, xg)
+        force, std = self.force(F, G, return_std=True)
+        outside = ~self.inside(F, G)
+        force[outside] = np.nan
+        std[outside] = np.nan
+        return ManifoldGrid(fg, xg, force, std)
+
+    def _fine(self):
+        if getattr(self, "_fine_cache", None) is None:
+            fg, xg = self._grid_axes(GRID_FREQUENCIES, GRID_AMPLITUDES)
+            F, G = np.meshgrid(fg, xg)
+            force = self.force(F, G)
+            # dF/dX by central differences along the amplitude axis
+            dfdx = np.gradient(force, xg, axis=0)
+            mask = ~self.inside(F, G)
+            self._fine_cache = (fg, xg, force, dfdx, mask)
+        return self._fine_cache
+
+    def _gradient(self, f, x):
+        """(F, dF/df, dF/dX) at points, by central differences of the GP mean."""
+        f0, f1 = self.frequency_range_
+        x0, x1 = self.amplitude_range_
+        hf = 1e-4 * (f1 - f0)
+        hx = 1e-4 * (x1 - x0)
+        ff = np.concatenate([f, f + hf, f - hf, f, f])
+        xx = np.concatenate([x, x, x, x + hx, x - hx])
+        val = self.force(ff, xx).reshape(5, -1)
+        return val[0], (val[1] - val[2]) / (2 * hf), (val[3] - val[4]) / (2 * hx)
+
+    # -- slicing ---------------------------------------------------------------------------
+    def _valley_grid(self, force_amplitude: float):
+        """A curvilinear grid whose frequency nodes crowd around the backbone of each X_f row.
+
+        Near the FRC's peak the region F < F0 narrows to zero width along the backbone
+        (F_p = 0): a uniform grid cuts that tip off. Each row of constant X_f gets nodes with
+        density 1 + 30 exp(-((f - f_b)/w)^2) about the row's backbone frequency f_b, with
+        w = F0 / |dF_p/df| the width of the valley at this force level.
+        """
+        fg, xg = self._grid_axes(GRID_FREQUENCIES, GRID_AMPLITUDES)
+        F, G = np.meshgrid(fg, xg)
+        fp, _ = self.predict(F, G)
+        dense = np.linspace(fg[0], fg[-1], 8 * fg.size)
+        rows = np.empty_like(F)
+        for j in range(xg.size):
+            row = fp[j]
+            cross = np.nonzero(np.sign(row[1:]) != np.sign(row[:-1]))[0]
+            if cross.size == 0:
+                rows[j] = fg
+                continue
+            c = cross[0]
+            fb = fg[c] + (fg[c + 1] - fg[c]) * row[c] / (row[c] - row[c + 1])
+            slope = abs(row[c + 1] - row[c]) / (fg[c + 1] - fg[c])
+            width = max(force_amplitude / max(slope, 1e-300), 0.5 * (fg[1] - fg[0]))
+            density = 1.0 + 30.0 * np.exp(-(((dense - fb) / width) ** 2))
+            cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(dense))])
+            rows[j] = np.interp(np.linspace(0.0, cdf[-1], fg.size), cdf, dense)
+        return rows, G
+
+    def frc(self, force_amplitude: float) -> FRC:
+        """The FRC at F0 [N]: level set of F, ordered along the curve, refined, labelled."""
+        import contourpy
+
+        fgrid, xgrid = self._valley_grid(float(force_amplitude))
+        force = self.force(fgrid, xgrid)
+        mask = ~self.inside(fgrid, xgrid)
+        z = np.ma.masked_array(force, mask=mask)
+        lines = contourpy.contour_generator(fgrid, xgrid, z, line_type="Separate").lines(float(force_amplitude))
+        fg, xg = self._grid_axes(GRID_FREQUENCIES, GRID_AMPLITUDES)
+        cell = np.array([fg[1] - fg[0], xg[1] - xg[0]])
+        lines = [ln for ln in lines if len(ln) >= 2 and not _island(ln, cell)]
+        if not lines:
+            raise ManifoldError(f"--force {force_amplitude:g} N: no FRC at this level inside the measured "
+                                f"S-curves (their forces span {np.nanmin(force):.3g} to {np.nanmax(force):.3g} N)")
+        pts = _chain(lines, cell)
+        f, x = pts[:, 0].copy(), pts[:, 1].copy()
+        # Newton along the scaled gradient: move each point onto F = F0
+        f0, f1 = self.frequency_range_
+        x0, x1 = self.amplitude_range_
+        sf, sx = f1 - f0, x1 - x0
+        for _ in range(NEWTON_STEPS):
+            val, gf, gx = self._gradient(f, x)
+            gfs, gxs = gf * sf, gx * sx
+            norm2 = gfs**2 + gxs**2
+            step = (val - force_amplitude) / np.maximum(norm2, 1e-300)
+            f = np.clip(f - step * gfs * sf, f0, f1)
+            x = np.clip(x - step * gxs * sx, x0, x1)
+        val, gf, gx = self._gradient(f, x)
+        _, std = self.force(f, x, return_std=True)
+        stable = gx > 0
+        # amplitude uncertainty sigma_F / |dF/dX|, capped at 10 % of X where dF/dX -> 0 (folds)
+        amplitude_std = np.minimum(std / np.maximum(np.abs(gx), 1e-300), 0.1 * x)
+        return FRC(float(force_amplitude), f, x, stable, amplitude_std, np.abs(val / force_amplitude - 1))
+
+    def band(self, force_amplitude: float, sigmas: float = 2.0):
+        """Contours of F -+ sigmas*std = F0: the (lower, upper) curves of the uncertainty band."""
+        import contourpy
+
+        g = self.grid()
+        z_mask = np.isnan(g.force_amplitude)
+        out = []
+        for sign in (-1.0, 1.0):
+            z = np.ma.masked_array(np.nan_to_num(g.force_amplitude + sign * sigmas * g.force_std), mask=z_mask)
+            lines = contourpy.contour_generator(g.frequency_hz, g.response_amplitude, z,
+                                                line_type="Separate").lines(float(force_amplitude))
+            out.append([ln for ln in lines if len(ln) >= 2])
+        return out
+
+    def fold_locus(self):
+        """The saddle-node locus dF/dX_f = 0: (frequency [Hz], X_f [m], F [N]) along it."""
+        import contourpy
+
+        fg, xg, force, dfdx, mask = self._fine()
+        z = np.ma.masked_array(dfdx, mask=mask)
+        lines = contourpy.contour_generator(fg, xg, z, line_type="Separate").lines(0.0)
+        lines = [ln for ln in lines if len(ln) >= 2]
+        if not lines:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        pts = np.concatenate(sorted(lines, key=len, reverse=True)[:2])
+        order = np.argsort(pts[:, 0])
+        pts = pts[order]
+        return pts[:, 0], pts[:, 1], self.force(pts[:, 0], pts[:, 1])
+
+
+def _island(line, cell) -> bool:
+    """A closed contour spanning fewer than ISLAND_CELLS grid cells both ways."""
+    closed = np.allclose(line[0], line[-1])
+    extent = (line.max(axis=0) - line.min(axis=0)) / cell
+    return closed and bool(np.all(extent < ISLAND_CELLS))
+
+
+def _chain(lines, cell) -> np.ndarray:
+    """Join contour pieces into one ordered curve: start at the lowest frequency, then append
+    the piece whose nearer end is closest (in grid cells) to the current end."""
+    pieces = [np.asarray(ln) for ln in lines]
+    start = min(range(len(pieces)), key=lambda j: min(pieces[j][0, 0], pieces[j][-1, 0]))
+    cur = pieces.pop(start)
+    if cur[-1, 0] < cur[0, 0]:
+        cur = cur[::-1]
+    out = [cur]
+    while pieces:
+        end = out[-1][-1]
+        dist = [(np.hypot(*((p[0] - end) / cell)), j, False) for j, p in enumerate(pieces)]
+        dist += [(np.hypot(*((p[-1] - end) / cell)), j, True) for j, p in enumerate(pieces)]
+        _, j, flip = min(dist)
+        p = pieces.pop(j)
+        out.append(p[::-1] if flip else p)
+    return np.concatenate(out)
+
+
+def fit_scurves(scurves, **kwargs) -> ResponseManifold:
+    """Fit a :class:`ResponseManifold` to S-curves (any iterable of SCurve)."""
+    return ResponseManifold(**kwargs).fit(*training_data(list(scurves)))
+
+
+@dataclass
+class ManifoldReport:
+    """What ``cbc manifold`` computed: the fitted manifold, FRCs, folds, optional model FRCs."""
+
+    manifold: ResponseManifold
+    frcs: list
+    fold_locus: tuple
+    reference: dict          # force level -> harmonic-balance ReferenceCurve (with --reference)
+    fit_time_s: float
+    slice_time_s: float
+
+
+def model_config(results):
+    """The config stored in a results file, or None for imported / foreign files."""
+    from .config import parse_config, safe_load
+
+    try:
+        return parse_config(safe_load(results.config_yaml))
+    except Exception:
+        return None
+
+
+def run_manifold(results, force_levels, reference: bool = False) -> ManifoldReport:
+    """Fit the manifold to a results file's S-curves and slice FRCs at ``force_levels`` [N]."""
+    import time
+
+    curves = [s for s in results.scurves.values() if s.points and s.strategy != "harmonic_balance"]
+    if not curves:
+        curves = [s for s in results.scurves.values() if s.points]
+    start = time.perf_counter()
+    man = fit_scurves(curves)
+    fit_time = time.perf_counter() - start
+    start = time.perf_counter()
+    frcs = [man.frc(level) for level in force_levels]
+    locus = man.fold_locus()
+    slice_time = time.perf_counter() - start
+    refs = {}
+    if reference:
+        cfg = model_config(results)
+        if cfg is None:
+            raise ManifoldError("--reference: the results file holds no simulation config (imported data has no model)")
+        from .reference.harmonic_balance import Model, frc as model_frc
+
+        model = Model.from_config(cfg)
+        span = man.frequency_range_
+        for level in force_levels:
+            refs[level] = model_frc(model, level, span, harmonics=max(7, cfg.experiment.harmonics))
+    return ManifoldReport(man, frcs, locus, refs, fit_time, slice_time)
+
+
+def write_manifold(path, report: ManifoldReport) -> None:
+    """/frc/<j>/, /manifold/ and /folds/ into the results file (atomic)."""
+    from .store import replace_groups
+
+    man = report.manifold
+    g = man.grid()
+    groups = {
+        "manifold": {
+            "attrs": {"in_phase_kernel": str(man.gp_in_phase_.kernel_),
+                      "quadrature_kernel": str(man.gp_quadrature_.kernel_), "points": man.n_points_},
+            "datasets": {"frequency_hz": g.frequency_hz, "response_amplitude": g.response_amplitude,
+                         "force_amplitude": g.force_amplitude, "force_std": g.force_std},
+        },
+        "folds": {"datasets": dict(zip(("frequency_hz", "response_amplitude", "force_amplitude"), report.fold_locus))},
+    }
+    for j, c in enumerate(report.frcs):
+        ff, fx = c.folds()
+        groups[f"frc/{j}"] = {
+            "attrs": {"force_amplitude": c.force_amplitude, "fold_frequency_hz": ff, "fold_response_amplitude": fx},
+            "datasets": {"frequency_hz": c.frequency_hz, "response_amplitude": c.response_amplitude,
+                         "stable": c.stable, "amplitude_std": c.amplitude_std},
+        }
+    replace_groups(path, groups)
