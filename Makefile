@@ -24,6 +24,7 @@ test: $(STAMP)
 # the response manifold, FRCs at 1 N and 0.5 N against the model, plots
 run: $(STAMP)
 	$(CBC) run configs/beam-cubic-manifold.yaml --force
+	$(CBC) sweep configs/beam-cubic-manifold.yaml --force 1.0
 	$(CBC) manifold results/beam-cubic-manifold.h5 --force 1.0 --force 0.5 --reference \
 		--plot results/beam-cubic-manifold-frc.png --csv results/beam-cubic-manifold-frc
 	$(CBC) plot results/beam-cubic-manifold.h5 -o results/beam-cubic-manifold-scurves.png

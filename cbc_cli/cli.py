@@ -276,6 +276,116 @@ def import_csv(
     typer.echo(f"wrote {output}: {len(curves)} S-curve(s), {sum(c.points for c in curves)} points")
 
 
+# ----------------------------------------------------------------------------- sweep
+
+
+@app.command()
+@clean_errors
+def sweep(
+    config: Path = typer.Argument(..., help="YAML config file (its system and frequency range are used)."),
+    force_level: float = typer.Option(..., "--force", help="Forcing amplitude F [N] of the open-loop sine F sin(phi(t))."),
+    rate: float = typer.Option(0.1, "--rate", help="Sweep rate [Hz/s], up and down across the config's frequencies."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Results file to add /sweeps/up and /sweeps/down to; default the config's output (created if missing)."),
+):
+    """Open-loop sine sweeps up and down (no controller): the jumps at the folds (Fig. 14)."""
+    import numpy as np
+
+    cfg = _load(config)
+    if not force_level > 0:
+        _fail(f"--force: {force_level:g} N must be positive")
+    if not rate > 0:
+        _fail(f"--rate: {rate:g} Hz/s must be positive")
+    from .store import Results, check_writable, read_results, replace_groups, write_results
+
+    out = output or cfg.output_path()
+    check_writable(out)
+    if out.exists():
+        read_results(out, require_scurves=False)  # refuse a corrupt or foreign file before simulating
+    from .reference.sweeps import sweeps_up_down
+
+    up, down = sweeps_up_down(cfg, force_level, rate)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.exists():
+        write_results(out, Results(cfg.to_yaml(), {}))
+    groups = {}
+    for sw in (up, down):
+        groups[f"sweeps/{sw.direction}"] = {
+            "attrs": {"force_amplitude": sw.force_amplitude, "rate_hz_per_s": sw.rate_hz_per_s},
+            "datasets": {"frequency_hz": sw.frequency_hz, "response_amplitude": sw.response_amplitude},
+        }
+    replace_groups(out, groups)
+    for sw in (up, down):
+        j = int(np.argmax(np.abs(np.diff(sw.response_amplitude)))) if sw.frequency_hz.size > 1 else 0
+        typer.echo(f"sweep {sw.direction}: {sw.frequency_hz.size} cycles, largest jump {sw.response_amplitude[j]:.4g} -> "
+                   f"{sw.response_amplitude[j + 1]:.4g} m at {sw.frequency_hz[j]:.3f} Hz")
+    typer.echo(f"wrote {out}")
+
+
+# ----------------------------------------------------------------------------- compare
+
+
+@app.command()
+@clean_errors
+def compare(
+    config: Path = typer.Argument(..., help="YAML config file; each strategy runs on its frequencies with its other settings."),
+    strategies_text: str = typer.Option("offline,stepped,swept,uncorrected", "--strategies", help="Comma-separated strategies to compare."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Results file; default results/<name>-compare.h5 (the table goes beside it as .md)."),
+    match: bool = typer.Option(True, "--match-rate/--no-match-rate", help="Find the sweep rate [m/s] at which swept matches stepped's force error (median and max)."),
+    overwrite: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+):
+    """Run several strategies on one config and print a Table 4 analogue scored against the model."""
+    import numpy as np
+
+    cfg = _load(config)
+    from .strategies import REGISTRY
+
+    names = [n.strip() for n in strategies_text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in REGISTRY]
+    if not names or unknown:
+        _fail(f"--strategies: unknown strategy {', '.join(unknown) or '(none given)'} (known: {', '.join(REGISTRY)})")
+    from .store import check_writable
+
+    out = output or Path("results") / f"{cfg.name}-compare.h5"
+    check_writable(out)
+    if out.exists() and not overwrite:
+        _fail(f"{out}: exists; use --force to overwrite it")
+    from . import compare as cmp
+    from .reference.harmonic_balance import Model
+    from .store import Results, replace_groups, write_results
+
+    model = Model.from_config(cfg)
+    scores, curves = [], {}
+    for name in names:
+        got, wall = cmp.run_strategy(cfg, name)
+        scores.append(cmp.score(model, name, got, wall))
+        for s in got:
+            curves[len(curves)] = s
+    findings = []
+    by_name = {sc.strategy: sc for sc in scores}
+    if match and "stepped" in by_name and "swept" in by_name:
+        stepped_curve = by_name["stepped"].scurves[0]
+        for statistic in ("median", "max"):
+            findings.append(cmp.match_sweep_rate(cfg, stepped_curve, cfg.strategy.sweep_rate, statistic))
+    table = cmp.markdown_table(scores, len(cfg.experiment.frequency_list), findings)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_results(out, Results(cfg.to_yaml(), curves))
+    groups = {}
+    index = 0
+    for sc in scores:
+        n = len(sc.scurves)
+        groups[f"compare/{sc.strategy}"] = {"attrs": {
+            "scurves": np.arange(index, index + n), "experiment_time_s": sc.experiment_time_s,
+            "force_error_median": sc.force_error_median, "force_error_max": sc.force_error_max,
+            "invasiveness_median": sc.invasiveness_median, "invasiveness_max": sc.invasiveness_max}}
+        index += n
+    groups["compare"] = {"attrs": {"table_markdown": table}}
+    replace_groups(out, groups)
+    md = out.with_suffix(".md")
+    md.write_text(f"# {cfg.name}: strategy comparison\n\n{table}\n")
+    typer.echo(table)
+    typer.echo(f"wrote {out} and {md}")
+
+
 def main():  # pragma: no cover - console entry point
     app()
 

@@ -20,39 +20,55 @@ def _model_config(results):
         return None
 
 
+STRATEGY_COLORS = {"uncorrected": "tab:red", "offline": "tab:blue", "stepped": "tab:green",
+                   "swept": "tab:orange", "imported": "tab:purple"}
+
+
 def plot_scurves(ax, scurves, config=None, reference=True, label_strategy=False):
-    """F_f [N] against X_f [mm] for each S-curve; the harmonic-balance model dashed."""
+    """F_f [N] against X_f [mm] for each S-curve; the harmonic-balance model dashed (Fig. 11)."""
     cmap = plt.get_cmap("viridis")
     n = max(len(scurves), 1)
+    drawn_reference = set()
     for j, (i, s) in enumerate(sorted(scurves.items())):
         if not s.points:
             continue
-        color = cmap(j / max(n - 1, 1))
-        label = f"{s.strategy}" if label_strategy else f"{s.frequency_hz:.4g} Hz"
+        color = STRATEGY_COLORS.get(s.strategy, "k") if label_strategy else cmap(j / max(n - 1, 1))
+        label = f"{s.strategy} {s.frequency_hz:.4g} Hz" if label_strategy else f"{s.frequency_hz:.4g} Hz"
         ax.plot(s.response_amplitude * 1e3, s.force_amplitude, ".-", ms=3, lw=1, color=color, label=label)
-        if reference and config is not None:
+        if reference and config is not None and s.frequency_hz not in drawn_reference:
             from .reference.api import reference_scurve
 
+            drawn_reference.add(s.frequency_hz)
             amps = np.linspace(s.response_amplitude.min(), s.response_amplitude.max(), 200)
             ref = reference_scurve(config, s.frequency_hz, amps, harmonics=max(7, config.experiment.harmonics))
             ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color="k", lw=0.8,
-                    label="harmonic balance" if j == 0 else None)
+                    label="harmonic balance" if len(drawn_reference) == 1 else None)
     ax.set_xlabel("response amplitude $X_f$ [mm]")
     ax.set_ylabel("force amplitude $F_f$ [N]")
     ax.grid(alpha=0.3)
 
 
-def plot_history(ax, scurves, most=4):
-    """max|F_nf| [N] against experiment time [s] for up to ``most`` S-curves (log scale)."""
+def plot_history(ax, scurves, most=4, by_strategy=False):
+    """max|F_nf| [N] against experiment time [s] for up to ``most`` S-curves (log scale, Fig. 12).
+
+    With ``by_strategy`` one curve per strategy (its first S-curve), in the strategy's colour.
+    """
     keys = sorted(scurves)
-    if len(keys) > most:
+    if by_strategy:
+        first = {}
+        for i in keys:
+            first.setdefault(scurves[i].strategy, i)
+        keys = list(first.values())
+    elif len(keys) > most:
         keys = [keys[j] for j in np.linspace(0, len(keys) - 1, most).round().astype(int)]
     for i in keys:
         s = scurves[i]
         h = s.history
         if h is None or not h.time.size:
             continue
-        ax.semilogy(h.time, np.maximum(h.invasiveness, 1e-12), lw=0.8, label=f"{s.strategy} {s.frequency_hz:.4g} Hz")
+        color = STRATEGY_COLORS.get(s.strategy) if by_strategy else None
+        ax.semilogy(h.time, np.maximum(h.invasiveness, 1e-12), lw=0.8, color=color,
+                    label=f"{s.strategy} {s.frequency_hz:.4g} Hz")
     ax.set_xlabel("experiment time [s]")
     ax.set_ylabel(r"invasiveness max$|F_{nf}|$ [N]")
     ax.grid(alpha=0.3, which="both")
@@ -63,11 +79,12 @@ def plot_results(results, out: Path, reference: bool = True) -> list[Path]:
     config = _model_config(results)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     scurves = results.scurves
-    plot_scurves(axes[0], scurves, config, reference=reference)
+    several = len({s.strategy for s in scurves.values()}) > 1
+    plot_scurves(axes[0], scurves, config, reference=reference, label_strategy=several)
     axes[0].set_title("S-curves")
     if len(scurves) <= 12:
         axes[0].legend(fontsize=7)
-    plot_history(axes[1], scurves)
+    plot_history(axes[1], scurves, by_strategy=several)
     axes[1].set_title("invasiveness per period")
     axes[1].legend(fontsize=7)
     fig.tight_layout()

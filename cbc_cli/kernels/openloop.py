@@ -73,57 +73,66 @@ def sine_sweep(x, v, force_amplitude, f_start, f_stop, rate, dt, substeps, mass,
                poly, terms, out_frequency, out_amplitude):
     """Open-loop sine sweep f(t) = F sin(phi(t)), dphi/dt = 2 pi (f_start + rate t), up or down.
 
-    One row per excitation period: the instantaneous frequency [Hz] and the response
-    amplitude over that period (half the peak-to-peak of x) [m]. Returns rows written.
+    One row per excitation cycle: the mean instantaneous frequency over the cycle [Hz] and
+    the response's fundamental amplitude X_f = hypot(X1s, X1c) over it [m], X1s and X1c the
+    projections of x on sin(phi) and cos(phi) (trapezoidal in phi). Returns rows written.
     """
     inv_mass = 1.0 / mass
     h = dt / substeps
     direction = 1.0 if f_stop >= f_start else -1.0
     rate = abs(rate) * direction
+    two_pi = 2.0 * math.pi
     phi = 0.0
     t = 0.0
     fr = f_start
-    xmax = -1e300
-    xmin = 1e300
     rows = 0
-    cycle = 0.0
     n_max = out_frequency.size
+    acc_s = 0.0
+    acc_c = 0.0
+    acc_f = 0.0
+    acc_n = 0
+    cycle_end = two_pi
+    prev = x * math.sin(phi), x * math.cos(phi)
     while rows < n_max:
         if (direction > 0 and fr >= f_stop) or (direction < 0 and fr <= f_stop):
             break
-        for _ in range(substeps):
-            wa = 2.0 * math.pi * fr
-            f1 = force_amplitude * math.sin(phi)
-            phm = phi + 0.5 * h * wa + 0.125 * h * h * 2.0 * math.pi * rate
-            fm = force_amplitude * math.sin(phm)
-            ph4 = phi + h * wa + 0.5 * h * h * 2.0 * math.pi * rate
-            f4 = force_amplitude * math.sin(ph4)
-            a1 = acceleration(x, v, f1, inv_mass, damping, stiffness, poly, terms)
-            x2 = x + 0.5 * h * v
-            v2 = v + 0.5 * h * a1
-            a2 = acceleration(x2, v2, fm, inv_mass, damping, stiffness, poly, terms)
-            x3 = x + 0.5 * h * v2
-            v3 = v + 0.5 * h * a2
-            a3 = acceleration(x3, v3, fm, inv_mass, damping, stiffness, poly, terms)
-            x4 = x + h * v3
-            v4 = v + h * a3
-            a4 = acceleration(x4, v4, f4, inv_mass, damping, stiffness, poly, terms)
-            x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            phi = ph4
-            t += h
-            fr = f_start + rate * t
-        if x > xmax:
-            xmax = x
-        if x < xmin:
-            xmin = x
-        if phi >= 2.0 * math.pi * (cycle + 1.0):
-            cycle = math.floor(phi / (2.0 * math.pi))
-            out_frequency[rows] = fr
-            out_amplitude[rows] = 0.5 * (xmax - xmin)
+        wa = two_pi * fr
+        f1 = force_amplitude * math.sin(phi)
+        phm = phi + 0.5 * h * wa + 0.25 * math.pi * rate * h * h
+        fm = force_amplitude * math.sin(phm)
+        ph4 = phi + h * wa + math.pi * rate * h * h
+        f4 = force_amplitude * math.sin(ph4)
+        a1 = acceleration(x, v, f1, inv_mass, damping, stiffness, poly, terms)
+        x2 = x + 0.5 * h * v
+        v2 = v + 0.5 * h * a1
+        a2 = acceleration(x2, v2, fm, inv_mass, damping, stiffness, poly, terms)
+        x3 = x + 0.5 * h * v2
+        v3 = v + 0.5 * h * a2
+        a3 = acceleration(x3, v3, fm, inv_mass, damping, stiffness, poly, terms)
+        x4 = x + h * v3
+        v4 = v + h * a3
+        a4 = acceleration(x4, v4, f4, inv_mass, damping, stiffness, poly, terms)
+        x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        dphi = ph4 - phi
+        phi = ph4
+        t += h
+        fr = f_start + rate * t
+        cur = x * math.sin(phi), x * math.cos(phi)
+        acc_s += 0.5 * (prev[0] + cur[0]) * dphi
+        acc_c += 0.5 * (prev[1] + cur[1]) * dphi
+        prev = cur
+        acc_f += fr
+        acc_n += 1
+        if phi >= cycle_end:
+            out_frequency[rows] = acc_f / acc_n
+            out_amplitude[rows] = math.hypot(acc_s, acc_c) / math.pi
             rows += 1
-            xmax = -1e300
-            xmin = 1e300
+            acc_s = 0.0
+            acc_c = 0.0
+            acc_f = 0.0
+            acc_n = 0
+            cycle_end += two_pi
         if not (abs(x) < 1e30):
             break
     return rows
