@@ -29,8 +29,13 @@ run: $(STAMP)
 		--plot results/beam-cubic-manifold-frc.png --csv results/beam-cubic-manifold-frc
 	$(CBC) plot results/beam-cubic-manifold.h5 -o results/beam-cubic-manifold-scurves.png
 
-batch: $(STAMP)
-	$(CBC) run $(CONFIGS) --force
+# several configs, one cbc run each; parallel with make -j (WORKERS processes per run)
+WORKERS ?= 1
+BATCH_TARGETS := $(addprefix batch/,$(CONFIGS))
+.PHONY: $(BATCH_TARGETS)
+batch: $(BATCH_TARGETS)
+$(BATCH_TARGETS): batch/%: % $(STAMP)
+	$(CBC) run $< --force --workers $(WORKERS) --quiet
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py

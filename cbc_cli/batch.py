@@ -36,6 +36,32 @@ def run_scurve(config: Config, index: int, on_point=None) -> SCurve:
     return strategy.run(config, frequency, seed=scurve_seed(config.experiment.seed, index), on_point=on_point)
 
 
+def failed_scurve(config: Config, index: int, exc: BaseException) -> SCurve:
+    """An empty S-curve recording an unexpected error (status 'diverged', the layout's failure)."""
+    from .results import History
+
+    nb = 2 * config.experiment.harmonics + 1
+    z = np.zeros(0)
+    return SCurve(frequency_hz=config.experiment.frequency_list[index], strategy=config.strategy.type,
+                  status="diverged", experiment_time_s=0.0, wall_time_s=0.0, response_amplitude=z,
+                  force_amplitude=z, reference_amplitude=z, invasiveness=z, time=z,
+                  response_harmonics=np.zeros((0, nb)), force_harmonics=np.zeros((0, nb)),
+                  converged=np.zeros(0, dtype=np.int8), history=History.empty(),
+                  message=f"failed: {type(exc).__name__}: {exc}")
+
+
+def guarded_scurve(config: Config, index: int, on_point=None) -> SCurve:
+    """run_scurve, with an unexpected error turned into that S-curve's failure (others go on)."""
+    from .strategies import Interrupted
+
+    try:
+        return run_scurve(config, index, on_point)
+    except (Interrupted, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # a bug or an impossible state: record it, keep the batch going
+        return failed_scurve(config, index, exc)
+
+
 def expected_points(config: Config, index: int) -> int:
     from . import strategies
 
@@ -73,12 +99,17 @@ def _worker(config: Config, index: int, progress_queue) -> SCurve:
             except Exception:  # progress is best effort
                 pass
 
+    import signal
+
     from .strategies import Interrupted
 
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # the parent forwards Ctrl-C
     try:
-        return run_scurve(config, index, on_point)
+        return guarded_scurve(config, index, on_point)
     except Interrupted as exc:
         return exc.scurve
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve], None],
@@ -112,7 +143,7 @@ def _run_serial(config, indices, commit, events, outcome):
     for index in indices:
         events.started(index)
         try:
-            scurve = run_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
+            scurve = guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
         except Interrupted as exc:
             _finish(index, exc.scurve, commit, events, outcome)
             outcome.interrupted = True
@@ -120,37 +151,53 @@ def _run_serial(config, indices, commit, events, outcome):
         _finish(index, scurve, commit, events, outcome)
 
 
+def _worker_init():
+    """Workers ignore SIGINT from the terminal until told: the parent decides (see below)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_processes(config, indices, commit, workers, events, outcome):
+    """A process pool; Ctrl-C in the parent interrupts the running S-curves, which come back
+    partial with status 'interrupted', and drops the queued ones."""
+    import signal
+
     ctx = multiprocessing.get_context("spawn")
     manager = ctx.Manager()
     progress = manager.Queue()
     pending = {}
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx, initializer=_worker_init)
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx) as pool:
-            for index in indices:
-                pending[pool.submit(_worker, config, index, progress)] = index
-            running = set()
-            try:
-                while pending:
-                    done, _ = wait(list(pending), timeout=0.1, return_when=FIRST_COMPLETED)
-                    _drain(progress, events, running)
-                    for fut in done:
-                        index = pending.pop(fut)
-                        running.discard(index)
-                        _finish(index, fut.result(), commit, events, outcome)
-            except KeyboardInterrupt:
-                outcome.interrupted = True
-                for fut in pending:
-                    fut.cancel()
-                # workers got the SIGINT too: those that were running return 'interrupted' curves
-                for fut, index in list(pending.items()):
-                    if fut.cancelled():
-                        continue
-                    try:
-                        _finish(index, fut.result(timeout=30), commit, events, outcome)
-                    except Exception:
-                        pass
+        for index in indices:
+            pending[pool.submit(_worker, config, index, progress)] = index
+        running = set()
+        try:
+            while pending:
+                done, _ = wait(list(pending), timeout=0.1, return_when=FIRST_COMPLETED)
+                _drain(progress, events, running)
+                for fut in done:
+                    index = pending.pop(fut)
+                    running.discard(index)
+                    _finish(index, fut.result(), commit, events, outcome)
+        except KeyboardInterrupt:
+            outcome.interrupted = True
+            for fut in pending:
+                fut.cancel()
+            for pid in list(getattr(pool, "_processes", {}) or {}):
+                try:
+                    os.kill(pid, signal.SIGINT)
+                except OSError:
+                    pass
+            for fut, index in list(pending.items()):
+                if fut.cancelled():
+                    continue
+                try:
+                    _finish(index, fut.result(timeout=30), commit, events, outcome)
+                except Exception:
+                    pass
     finally:
+        pool.shutdown(wait=True, cancel_futures=True)
         manager.shutdown()
 
 

@@ -92,7 +92,7 @@ def run(
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Results file (HDF5); default: the config's output, else results/<name>.h5."),
     workers: int = typer.Option(0, "--workers", help="Local worker processes running S-curves in parallel; 0 = one per available core, 1 = serial."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of a Dask distributed scheduler (tcp://host:port) to run the S-curves on instead of local processes."),
-    resume: bool = typer.Option(False, "--resume", help="Continue a partial results file: keep its complete S-curves, run the rest."),
+    resume: bool = typer.Option(False, "--resume", help="Continue a partial results file: keep its complete (and diverged) S-curves, run the interrupted and missing ones."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing results file."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar (the summary table is still printed)."),
 ):
@@ -114,15 +114,16 @@ def run(
         prior = read_results(out, require_scurves=False)
         if prior.config_yaml.strip() != cfg.to_yaml().strip():
             raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
-        existing = {i: s for i, s in prior.scurves.items() if s.status == "complete"}
+        # complete and diverged S-curves are final (a rerun would diverge again); the rest run
+        existing = {i: s for i, s in prior.scurves.items() if s.status in ("complete", "diverged")
+                    and not s.message.startswith("failed:")}
     freqs = cfg.experiment.frequency_list
     todo = [i for i in range(len(freqs)) if i not in existing]
     for warning in _warnings(cfg):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     writer = ResultsWriter(out, cfg.to_yaml(), existing=existing)
-    if not todo:
-        writer.commit_many({})
+    writer.commit_many({})  # a valid file from the start: a kill at any moment leaves one
     n_workers = workers or batch.default_workers()
     from .progress import run_with_progress
 

@@ -1,0 +1,189 @@
+"""Parallel and distributed batches with real processes; kill-safety and resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cbc_cli import batch
+from cbc_cli.cli import app
+from cbc_cli.config import parse_config
+from cbc_cli.results import SCurve
+from cbc_cli.store import read_results
+
+from .helpers import CHECK_RESULTS
+
+CBC = os.path.join(os.path.dirname(sys.executable), "cbc")
+
+# nondimensional Duffing, 6 frequencies, noisy: ~0.4 s of wall time per S-curve, so a run
+# lasts a few seconds and can be killed between and during S-curves
+SLOW = {
+    "name": "slow",
+    "system": {"mass": 1.0, "stiffness": 1.0, "damping": 1.0,
+               "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 1.0}}]},
+    "controller": {"kp": 0.0, "kd": 2.0},
+    "strategy": {"type": "stepped", "amplitude_start": 0.1, "amplitude_stop": 6.0, "amplitude_step": 0.1,
+                 "tol_convergence": 1e-6, "lms_step": 4e-4},
+    "experiment": {"frequencies": [0.60, 0.62, 0.64, 0.66, 0.68, 0.70], "sample_rate": 200.0,
+                   "measurement_noise": 1e-7, "seed": 11},
+}
+
+
+def slow_config():
+    return parse_config(SLOW)
+
+
+def write_config(tmp_path):
+    import yaml
+
+    path = tmp_path / "slow.yaml"
+    path.write_text(yaml.safe_dump(SLOW))
+    return path
+
+
+def assert_same_scurves(a: dict, b: dict):
+    assert sorted(a) == sorted(b)
+    for i in a:
+        for name in SCurve.dataset_names():
+            x, y = getattr(a[i], name), getattr(b[i], name)
+            assert (x is None) == (y is None), name
+            if x is not None:
+                assert np.array_equal(x, y), (i, name)
+        assert np.array_equal(a[i].history.time, b[i].history.time)
+        assert np.array_equal(a[i].history.invasiveness, b[i].history.invasiveness)
+        assert a[i].status == b[i].status and a[i].experiment_time_s == b[i].experiment_time_s
+
+
+@pytest.fixture(scope="module")
+def serial():
+    cfg = slow_config()
+    out = batch.run_batch(cfg, list(range(6)), lambda i, s: None, workers=1)
+    assert all(s.status == "complete" for s in out.scurves.values())
+    return out.scurves
+
+
+def test_local_processes_equal_serial(serial):
+    out = batch.run_batch(slow_config(), list(range(6)), lambda i, s: None, workers=2)
+    assert_same_scurves(out.scurves, serial)
+
+
+def test_dask_local_cluster_equals_serial(serial):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      host="127.0.0.1") as cluster:
+        out = batch.run_batch(slow_config(), list(range(6)), lambda i, s: None,
+                              scheduler=cluster.scheduler_address)
+    assert_same_scurves(out.scurves, serial)
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path):
+    res = CliRunner().invoke(app, ["run", str(write_config(tmp_path)), "-o", str(tmp_path / "r.h5"),
+                                   "--scheduler", "tcp://127.0.0.1:9"])
+    assert res.exit_code == 2 and "cannot connect" in res.output
+
+
+def wait_for(path, committed, proc, timeout=120):
+    """Poll until the results file holds ``committed`` S-curves (or the process ends)."""
+    start = time.time()
+    while time.time() - start < timeout:
+        if proc.poll() is not None:
+            return
+        try:
+            if path.exists() and len(read_results(path, require_scurves=False).scurves) >= committed:
+                return
+        except Exception:
+            pass  # the file is replaced atomically; a read can race the rename
+        time.sleep(0.02)
+
+
+@pytest.mark.parametrize("committed", [0, 1, 3])
+def test_sigkill_leaves_readable_file_and_resume_completes(tmp_path, serial, committed):
+    cfg_path = write_config(tmp_path)
+    out = tmp_path / "r.h5"
+    proc = subprocess.Popen([CBC, "run", str(cfg_path), "-o", str(out), "--workers", "1", "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_for(out, committed, proc)
+    if committed:
+        time.sleep(0.15)  # kill in the middle of the next S-curve, not on a boundary
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout
+    partial = read_results(out, require_scurves=False).scurves
+    assert len(partial) >= committed
+    assert len(partial) < 6
+    res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", "1", "--quiet"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert_same_scurves(read_results(out).scurves, serial)
+
+
+def test_ctrl_c_marks_running_interrupted_and_exits_130(tmp_path, serial):
+    cfg_path = write_config(tmp_path)
+    out = tmp_path / "r.h5"
+    proc = subprocess.Popen([CBC, "run", str(cfg_path), "-o", str(out), "--workers", "1", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(out, 2, proc)
+    time.sleep(0.15)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    scurves = read_results(out).scurves
+    statuses = [scurves[i].status for i in sorted(scurves)]
+    assert statuses.count("interrupted") == 1 and statuses[-1] == "interrupted"
+    assert statuses.count("complete") >= 2
+    interrupted = scurves[max(scurves)]
+    assert 0 < interrupted.points < serial[max(scurves)].points  # the partial curve is kept
+    res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", "1", "--quiet"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert_same_scurves(read_results(out).scurves, serial)
+
+
+def test_resume_refuses_another_configs_file(tmp_path):
+    cfg_path = write_config(tmp_path)
+    out = tmp_path / "r.h5"
+    other = tmp_path / "other.yaml"
+    other.write_text(cfg_path.read_text().replace("seed: 11", "seed: 12"))
+    CliRunner().invoke(app, ["validate", str(cfg_path)])
+    from cbc_cli.store import ResultsWriter
+
+    ResultsWriter(out, slow_config().to_yaml()).commit_many({})
+    res = CliRunner().invoke(app, ["run", str(other), "-o", str(out), "--resume"])
+    assert res.exit_code == 2 and "different config" in res.output
+
+
+def test_failed_scurve_does_not_stop_the_others(tmp_path, monkeypatch):
+    real = batch.run_scurve
+
+    def flaky(config, index, on_point=None):
+        if index == 1:
+            raise RuntimeError("simulated worker fault")
+        return real(config, index, on_point)
+
+    monkeypatch.setattr(batch, "run_scurve", flaky)
+    cfg_path = write_config(tmp_path)
+    res = CliRunner().invoke(app, ["run", str(cfg_path), "-o", str(tmp_path / "r.h5"), "--workers", "1"])
+    assert res.exit_code == 1
+    assert "1 S-curve(s) did not complete: 1 (diverged: failed: RuntimeError: simulated worker fault)" in res.output
+    scurves = read_results(tmp_path / "r.h5").scurves
+    assert [scurves[i].status for i in range(6)] == ["complete", "diverged"] + ["complete"] * 4
+
+
+def test_diverged_scurves_reported_in_summary_and_exit_code(tmp_path):
+    import yaml
+
+    cfg = dict(SLOW, controller={"kp": 0.0, "kd": -5.0})  # negative damping: the loop runs away
+    cfg["experiment"] = dict(SLOW["experiment"], frequencies=[0.6, 0.7])
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    res = CliRunner().invoke(app, ["run", str(path), "-o", str(tmp_path / "r.h5"), "--workers", "1"])
+    assert res.exit_code == 1
+    assert "2 S-curve(s) did not complete" in res.output and "diverged" in res.output
