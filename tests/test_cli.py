@@ -145,3 +145,13 @@ def test_console_script_and_shipped_configs_validate():
     for cfg in sorted(CONFIGS.glob("*.yaml")):
         out = subprocess.run([exe, "validate", str(cfg)], capture_output=True, text=True)
         assert out.returncode == 0, (cfg, out.stderr)
+
+
+@pytest.mark.parametrize("args", [["--help"], ["validate", str(CONFIGS / "beam-cubic-stepped.yaml")]])
+def test_fast_commands_do_not_import_heavy_modules(args):
+    # start-up speed is a property of what gets imported; timing itself is benchmarked
+    code = ("import sys\nfrom cbc_cli.cli import app\ntry:\n    app(%r)\nexcept SystemExit:\n    pass\n"
+            "heavy = [m for m in ('numba', 'sklearn', 'h5py', 'matplotlib', 'dask', 'scipy') if m in sys.modules]\n"
+            "print('HEAVY', heavy)\n") % (args,)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "HEAVY []" in out.stdout, out.stdout + out.stderr

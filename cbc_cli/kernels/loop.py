@@ -23,6 +23,10 @@ from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, 
 from .plant import rk4_hold
 from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 
+# reassociation and contraction only: sums may be reordered (the 11-term LMS prediction is on
+# the loop-carried path), but NaN and infinity keep their meaning for the divergence checks
+FAST = {"reassoc", "contract"}
+
 MODE_UNCORRECTED = 0
 MODE_LMS = 1
 MODE_FIXED = 2
@@ -76,7 +80,7 @@ def steady_state_indicator(history, end, buffer):
     return worst
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def advance(plant, poly, terms, settings, options, state, counters, reference,
             reference_nf, weights, out_x, out_f, out_time, out_reference):
     """Run the closed loop period by period until the stop rule fires.
@@ -154,24 +158,23 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
             xm = x
             if noise > 0.0:
                 xm += noise * np.random.standard_normal()
-            if mode == MODE_LMS:
-                e = xm
-                for b in range(nb):
-                    e -= weights[b] * q[b]
-                me = mu * e
-                for b in range(nb):
-                    weights[b] += me * q[b]
             xr = x1s * s1 + x1c * c1
             vr = omega * (x1s * c1 - x1c * s1) + ramp * s1
             if use_nf:
-                xr += rnf[0]
+                # x*_nf = r.q without the fundamental (eq. 22); its derivative analytically
+                rq = 0.0
+                for b in range(nb):
+                    rq += rnf[b] * q[b]
+                xr += rq - rnf[1] * s1 - rnf[2] * c1
+                dv = 0.0
                 for k in range(2, harmonics + 1):
-                    ws = rnf[2 * k - 1]
-                    wc = rnf[2 * k]
-                    qs = q[2 * k - 1]
-                    qc = q[2 * k]
-                    xr += ws * qs + wc * qc
-                    vr += k * omega * (ws * qc - wc * qs)
+                    dv += k * (rnf[2 * k - 1] * q[2 * k] - rnf[2 * k] * q[2 * k - 1])
+                vr += omega * dv
+                if mode == MODE_LMS:
+                    # e = x - w.q with the same w.q; then w += mu q e (eq. 23)
+                    me = mu * (xm - rq)
+                    for b in range(nb):
+                        weights[b] += me * q[b]
             f = kp * (xr - xm) + kd * (vr - v)
             for b in range(nb):
                 bx[b] += q[b] * xm

@@ -2,8 +2,8 @@
 
 Packed nonlinearity (built by ``cbc_cli.nonlinearity.pack``):
 
-- ``poly``: dense coefficients ``k_n`` of ``sum_n k_n |x|^n sgn(x)`` for integer ``n``
-  (index = exponent), evaluated by Horner's rule in ``|x|``.
+- ``poly``: dense coefficients ``k_n`` of ``sum_n k_n |x|^n sgn(x)`` for integer ``n >= 1``
+  (index = exponent; ``poly[0]`` is 0), evaluated as ``x * sum_n k_n |x|^(n-1)`` by Horner.
 - ``terms``: rows ``(code, a, b)`` for everything else:
   ``TERM_POWER`` (exponent a, coefficient b: ``b |x|^a sgn(x)``, non-integer a),
   ``TERM_PIECEWISE`` (stiffness a, clearance b: ``a (|x| - b) sgn(x)`` outside the gap),
@@ -17,18 +17,16 @@ from numba import njit
 from .codes import TERM_PIECEWISE, TERM_POWER, TERM_QUADRATIC_DAMPING
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
 def nonlinear_force(x, v, poly, terms):
     """f_nl(x, v) [N] of the packed term list (DESIGN.md Physics; paper eqs. 24-29)."""
+    # sum_n k_n |x|^n sgn(x) = x sum_n k_n |x|^(n-1) for n >= 1 (poly[0] is always 0):
+    # one Horner step fewer and no sign branch on the RK4 stages' critical path
     ax = abs(x)
     s = 0.0
-    for n in range(poly.size - 1, -1, -1):
+    for n in range(poly.size - 1, 0, -1):
         s = s * ax + poly[n]
-    f = 0.0
-    if x > 0.0:
-        f = s
-    elif x < 0.0:
-        f = -s
+    f = x * s
     for j in range(terms.shape[0]):
         code = terms[j, 0]
         a = terms[j, 1]
@@ -53,13 +51,13 @@ def nonlinear_force(x, v, poly, terms):
     return f
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
 def acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms):
     """x'' = (f - c x' - k x - f_nl(x, x')) / m  [m/s^2]."""
     return (force - damping * v - stiffness * x - nonlinear_force(x, v, poly, terms)) * inv_mass
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
 def rk4_hold(x, v, force, h, substeps, inv_mass, damping, stiffness, poly, terms):
     """Advance (x, v) by ``substeps`` classical RK4 steps of ``h`` [s] with the force held constant.
 

@@ -63,6 +63,12 @@ class Segment:
     def diverged(self) -> bool:
         return self.status in status.DIVERGED
 
+    def point(self, buffer: int):
+        """The identified point: means of the last ``buffer`` periods (x, f coefficients, X*_f)."""
+        n = min(buffer, len(self.time))
+        return (np.add.reduce(self.x[-n:]) / n, np.add.reduce(self.f[-n:]) / n,
+                float(np.add.reduce(self.reference[-n:])) / n)
+
     def not_periodic(self, buffer: int) -> bool:
         """No steady state, and the per-period coefficients scatter by > 10 % of X_f."""
         if self.status != status.NOT_CONVERGED or len(self.time) < buffer:
@@ -178,9 +184,8 @@ class Recorder:
 
     def add_steady_point(self, seg: Segment, buffer: int, t: float, corrections=0) -> None:
         """The point of a steady segment: mean of its last ``buffer`` periods."""
-        last = slice(max(0, len(seg.time) - buffer), len(seg.time))
-        self.add_point(seg.x[last].mean(axis=0), seg.f[last].mean(axis=0), seg.reference[last].mean(),
-                       t, corrections, seg.status == status.STEADY)
+        x, f, reference = seg.point(buffer)
+        self.add_point(x, f, reference, t, corrections, seg.status == status.STEADY)
 
     def history(self) -> History:
         segs = [s for s in self.segments if len(s.time)]

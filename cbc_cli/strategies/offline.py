@@ -28,14 +28,12 @@ class Offline(_StepAtSteadyState):
             recorder.add_segment(seg)
             if failed(seg, s.buffer_periods):
                 return seg
-            last = slice(max(0, len(seg.time) - s.buffer_periods), len(seg.time))
-            x = seg.x[last].mean(axis=0)
-            f = seg.f[last].mean(axis=0)
+            x, f, reference = seg.point(s.buffer_periods)
             nf = float(invasiveness(f))
             ff = float(fundamental_amplitude(f))
             met = nf < s.tol_invasiveness_abs or (ff > 0.0 and nf / ff < s.tol_invasiveness_rel)
             if met or corrections >= s.max_corrections:
-                recorder.add_point(x, f, seg.reference[last].mean(), rig.time, corrections,
+                recorder.add_point(x, f, reference, rig.time, corrections,
                                    met and seg.status == status.STEADY)
                 return seg
             nf_reference = x.copy()

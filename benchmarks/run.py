@@ -1,0 +1,244 @@
+"""``make bench``: speed of cbc_cli measured in one run, written to benchmarks/RESULTS.md.
+
+Every timing is the best of several repeats on one core unless said otherwise; ratios are
+formed from timings taken in this same run, side by side.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from cbc_cli.config import parse_config  # noqa: E402
+from cbc_cli.strategies import get  # noqa: E402
+
+BIN = Path(sys.executable).parent
+CBC = str(BIN / "cbc")
+BEAM = {
+    "mass": 1.0, "natural_frequency": 78.3, "damping_ratio": 0.0035,
+    "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 3.0e11}}],
+}
+
+
+def beam(strategy="stepped", frequencies=(83.25,), sample_rate=10000.0, harmonics=5, **strategy_changes):
+    return parse_config({
+        "name": f"bench-{strategy}", "system": BEAM, "controller": {"kp": 0.0, "kd": 400.0},
+        "strategy": {"type": strategy, "amplitude_start": 1e-5, "amplitude_stop": 5e-4, **strategy_changes},
+        "experiment": {"frequencies": list(frequencies), "sample_rate": sample_rate, "harmonics": harmonics},
+    })
+
+
+def best_of(fn, repeats=5):
+    best = math.inf
+    out = None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def real_time_factor(cfg, strategy=None, repeats=5):
+    strat = get(strategy or cfg.strategy.type)
+    f = cfg.experiment.frequency_list[0]
+    strat.run(cfg, f)  # compile / load from cache
+    wall, s = best_of(lambda: strat.run(cfg, f), repeats)
+    return s.experiment_time_s / wall, s.experiment_time_s, wall
+
+
+def scipy_loop(seconds=1.0, frequency=83.25, amplitude=3e-4):
+    """The loop as a user would write it without cbc_cli: solve_ivp, PD on a fixed reference."""
+    from scipy.integrate import solve_ivp
+
+    m, k = 1.0, (2 * math.pi * 78.3) ** 2
+    c = 2 * 0.0035 * math.sqrt(k * m)
+    k3, kp, kd = 3e11, 0.0, 400.0
+    w = 2 * math.pi * frequency
+
+    def rhs(t, y):
+        x, v = y
+        xr = amplitude * math.sin(w * t)
+        vr = amplitude * w * math.cos(w * t)
+        f = kp * (xr - x) + kd * (vr - v)
+        return [v, (f - c * v - k * x - k3 * x**3) / m]
+
+    t_eval = np.arange(0.0, seconds, 1e-4)  # the samples a rig would record
+    wall, sol = best_of(lambda: solve_ivp(rhs, (0.0, seconds), [0.0, 0.0], method="RK45", t_eval=t_eval,
+                                          rtol=1e-8, atol=1e-12), repeats=3)
+    return seconds / wall, wall
+
+
+def cbc_fixed_reference(seconds=1.0, frequency=83.25, amplitude=3e-4):
+    """The same loop in cbc_cli (uncorrected reference, no steady-state stop)."""
+    from cbc_cli.kernels import loop
+    from cbc_cli.strategies.base import Rig
+
+    cfg = beam("uncorrected", frequencies=(frequency,))
+    periods = int(round(seconds * frequency))
+
+    def once():
+        rig = Rig(cfg, frequency)
+        rig.reference[0] = amplitude
+        rig.settings[loop.S_TOL] = 0.0
+        return rig.run(loop.MODE_UNCORRECTED, periods)
+
+    once()
+    wall, _ = best_of(once, repeats=5)
+    return periods / frequency / wall, wall
+
+
+def process_time(args, repeats=3, env=None):
+    best = math.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        subprocess.run(args, check=True, capture_output=True, env=env)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def compile_times(tmp: Path):
+    """First S-curve in a fresh process: with an empty numba cache (cold) and a filled one (warm)."""
+    code = ("import time; t=time.perf_counter(); "
+            "from tests.helpers import shipped; from cbc_cli.strategies import get; "
+            "c=shipped('beam-cubic-stepped'); get('stepped').run(c, 83.25); "
+            "print(time.perf_counter()-t)")
+    cache = tmp / "numba-cache"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT))
+    cold = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                                env=env, cwd=ROOT).stdout)
+    warm = min(float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                                    env=env, cwd=ROOT).stdout) for _ in range(3))
+    return cold, warm
+
+
+def write_config(path: Path, cfg):
+    path.write_text(cfg.to_yaml())
+    return path
+
+
+def main():
+    lines = []
+    add = lines.append
+    cpu = platform.processor() or ""
+    try:
+        for row in Path("/proc/cpuinfo").read_text().splitlines():
+            if row.startswith("model name"):
+                cpu = row.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    add("# Benchmarks")
+    add("")
+    add(f"Machine: {cpu}, {cores} cores available, Python {platform.python_version()}, "
+        f"numpy {np.__version__}. Written by `make bench` ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).")
+    add("")
+
+    add("## Real-time factor (simulated rig seconds per wall second, one core, compile excluded)")
+    add("")
+    add("Beam mode 3 with cubic stiffness (eq. 25), 83.25 Hz, fs = 10 kHz, H = 5, Table 3 parameters, one S-curve")
+    add("from 1e-5 to 5e-4 m. Target: >= 1000 for stepped (aim 3000).")
+    add("")
+    add("| strategy | rig time [s] | wall [ms] | real-time factor |")
+    add("|---|---|---|---|")
+    rtf = {}
+    for name in ("stepped", "uncorrected", "offline", "swept"):
+        factor, exp, wall = real_time_factor(beam(name))
+        rtf[name] = factor
+        add(f"| {name} | {exp:.2f} | {wall * 1e3:.1f} | {factor:.0f} |")
+    add("")
+
+    add("## Against a scipy implementation")
+    add("")
+    sp_rtf, sp_wall = scipy_loop()
+    cb_rtf, cb_wall = cbc_fixed_reference()
+    add("The closed loop (PD on a fixed reference X* sin wt, cubic beam) written as a user would: "
+        "`solve_ivp(RK45, rtol=1e-8, atol=1e-12)` with the samples of a 10 kHz rig as `t_eval`, "
+        "against cbc_cli's kernel on the same loop (sampled controller, RK4, Fourier per period), 1 s of rig time each.")
+    add("")
+    add("| implementation | wall for 1 s of rig time [ms] | real-time factor |")
+    add("|---|---|---|")
+    add(f"| scipy solve_ivp | {sp_wall * 1e3:.1f} | {sp_rtf:.2f} |")
+    add(f"| cbc_cli kernel | {cb_wall * 1e3:.2f} | {cb_rtf:.0f} |")
+    add("")
+    add(f"Ratio: cbc_cli is **{cb_rtf / sp_rtf:.0f}x** faster (target >= 500x).")
+    add("")
+
+    add("## Scaling (stepped CBC, real-time factor)")
+    add("")
+    add("| harmonics H | 5 | 10 | 20 |")
+    add("|---|---|---|---|")
+    row = [f"{real_time_factor(beam('stepped', harmonics=h, lms_step=1e-3), repeats=3)[0]:.0f}" for h in (5, 10, 20)]
+    add("| real-time factor | " + " | ".join(row) + " |")
+    add("")
+    add("| sample rate [kHz] (mu = 10/fs) | 5 | 10 | 20 |")
+    add("|---|---|---|---|")
+    row = [f"{real_time_factor(beam('stepped', sample_rate=fs), repeats=3)[0]:.0f}" for fs in (5000.0, 10000.0, 20000.0)]
+    add("| real-time factor | " + " | ".join(row) + " |")
+    add("")
+
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        add("## Start-up and whole-process times")
+        add("")
+        cold, warm = compile_times(tmp)
+        add(f"- First S-curve in a fresh process, numba cache empty (compiles): {cold:.2f} s; "
+            f"cache filled (loads, no recompilation): {warm:.2f} s. Compile time ~ {cold - warm:.1f} s, paid once per machine.")
+        t_help = process_time([CBC, "--help"], repeats=5)
+        add(f"- `cbc --help`: {t_help:.3f} s (target < 0.5 s; numba, scikit-learn and h5py are not imported).")
+        t_val = process_time([CBC, "validate", str(ROOT / "configs" / "beam-cubic-stepped.yaml")], repeats=5)
+        add(f"- `cbc validate`: {t_val:.3f} s.")
+        one = write_config(tmp / "one.yaml", beam("stepped"))
+        t_run = process_time([CBC, "run", str(one), "-o", str(tmp / "one.h5"), "--force", "--workers", "1", "--quiet"])
+        add(f"- warm `cbc run` of one S-curve: {t_run:.2f} s whole process (target < 2 s).")
+        sixteen = write_config(tmp / "sixteen.yaml", beam("stepped", frequencies=tuple(np.linspace(76, 91, 16)),
+                                                          amplitude_stop=6e-4))
+        subprocess.run([CBC, "run", str(sixteen), "-o", str(tmp / "m.h5"), "--force", "--workers", "1", "--quiet"],
+                       check=True, capture_output=True)
+        t0 = time.perf_counter()
+        out = subprocess.run([CBC, "manifold", str(tmp / "m.h5"), "--force", "1.0", "-o", str(tmp / "m2.h5")],
+                             check=True, capture_output=True, text=True).stdout
+        t_man = time.perf_counter() - t0
+        fit_line = [ln for ln in out.splitlines() if ln.startswith("fit ")]
+        add(f"- `cbc manifold` on 16 S-curves x 60 points, FRC at 1 N: {t_man:.2f} s whole process "
+            f"({fit_line[0].split(';')[0] if fit_line else ''}; target < 10 s for fit and slicing).")
+        add("")
+
+        add("## Parallel batch (2 workers against 1)")
+        add("")
+        heavy = write_config(tmp / "heavy.yaml", beam("swept", frequencies=tuple(np.linspace(76, 91, 16)),
+                                                      sweep_rate=3e-7))
+        t1 = process_time([CBC, "run", str(heavy), "-o", str(tmp / "h1.h5"), "--force", "--workers", "1", "--quiet"], repeats=1)
+        t2 = process_time([CBC, "run", str(heavy), "-o", str(tmp / "h2.h5"), "--force", "--workers", "2", "--quiet"], repeats=1)
+        add("16 frequencies (76-91 Hz), swept CBC at 3e-7 m/s (27 min of rig time per S-curve), whole `cbc run` process:")
+        add("")
+        add(f"| workers | wall [s] |\n|---|---|\n| 1 | {t1:.2f} |\n| 2 | {t2:.2f} |")
+        add("")
+        add(f"Speed-up: **{t1 / t2:.2f}x** (target >= 1.7x on this {cores}-core machine; each spawned worker "
+            "pays ~1 s of imports and cache loading, so short campaigns gain less).")
+        add("")
+
+    add("## Accuracy is not traded for speed")
+    add("")
+    add("The plant integrator is classical RK4 at <= 0.1 rad per step (one step per sample for the beam preset). "
+        "Against the exact discretisation of the linear plant its error falls as h^4; halving the step changes "
+        "the identified forces by < 1e-4 (tests/test_kernels.py), and the accuracy tests run unchanged.")
+    text = "\n".join(lines) + "\n"
+    (ROOT / "benchmarks" / "RESULTS.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
