@@ -78,8 +78,31 @@ class BatchEvents:
 
 
 @dataclass
+class Summary:
+    """What the summary table needs of a finished S-curve (the arrays stay in the file)."""
+
+    frequency_hz: float
+    strategy: str
+    status: str
+    points: int
+    experiment_time_s: float
+    wall_time_s: float
+    max_invasiveness: float
+    unconverged: int
+    message: str
+
+
+def summarise(s: SCurve) -> Summary:
+    unconverged = int((s.converged == 0).sum()) if s.converged is not None and s.strategy != "swept" else 0
+    return Summary(s.frequency_hz, s.strategy, s.status, s.points, s.experiment_time_s, s.wall_time_s,
+                   float(s.invasiveness.max()) if s.points else float("nan"), unconverged, s.message)
+
+
+@dataclass
 class BatchOutcome:
-    scurves: dict[int, SCurve] = field(default_factory=dict)
+    """S-curves by index: full SCurve objects when the batch keeps them, else Summary rows."""
+
+    scurves: dict = field(default_factory=dict)
     interrupted: bool = False
     wall_time_s: float = 0.0
 
@@ -114,11 +137,16 @@ def _worker(config: Config, index: int, progress_queue) -> SCurve:
 
 def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve], None],
               workers: int = 1, events: Optional[BatchEvents] = None,
-              scheduler: Optional[str] = None) -> BatchOutcome:
-    """Run the S-curves ``indices``, committing each as it finishes; Ctrl-C marks the rest."""
+              scheduler: Optional[str] = None, keep: bool = True) -> BatchOutcome:
+    """Run the S-curves ``indices``, committing each as it finishes; Ctrl-C marks the rest.
+
+    With ``keep`` the outcome holds the SCurve objects; without, only Summary rows (a long
+    campaign then holds no arrays in memory: they are in the results file).
+    """
     events = events or BatchEvents()
     start = time.perf_counter()
     outcome = BatchOutcome()
+    outcome.keep = keep
     if scheduler:
         from .distributed import run_on_dask
 
@@ -132,9 +160,9 @@ def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve]
 
 
 def _finish(index, scurve, commit, events, outcome):
-    outcome.scurves[index] = scurve
     commit(index, scurve)
     events.finished(index, scurve)
+    outcome.scurves[index] = scurve if getattr(outcome, "keep", True) else summarise(scurve)
 
 
 def _run_serial(config, indices, commit, events, outcome):

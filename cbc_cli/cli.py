@@ -110,7 +110,8 @@ def run(
     from .store import ResultsWriter, read_results
 
     existing = {}
-    if resume and out.exists():
+    resuming = resume and out.exists()
+    if resuming:
         prior = read_results(out, require_scurves=False)
         if prior.config_yaml.strip() != cfg.to_yaml().strip():
             raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
@@ -122,13 +123,13 @@ def run(
     for warning in _warnings(cfg):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    writer = ResultsWriter(out, cfg.to_yaml(), existing=existing)
-    writer.commit_many({})  # a valid file from the start: a kill at any moment leaves one
+    # a valid file from the start (kept when resuming): a kill at any moment leaves one
+    writer = ResultsWriter(out, cfg.to_yaml(), keep_existing=resuming)
     n_workers = workers or batch.default_workers()
     from .progress import run_with_progress
 
     outcome = run_with_progress(cfg, todo, writer.commit, n_workers, scheduler, quiet)
-    all_curves = {**existing, **outcome.scurves}
+    all_curves = {**{i: batch.summarise(s) for i, s in existing.items()}, **outcome.scurves}
     from .progress import print_summary
 
     print_summary(cfg, all_curves, out, outcome.wall_time_s, resumed=sorted(existing))

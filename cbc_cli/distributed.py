@@ -46,10 +46,9 @@ def run_on_dask(config, indices, commit, address, events, outcome, timeout: floa
         try:
             for fut in as_completed(futures):
                 index = index_of[fut.key]
-                scurve = fut.result()
-                outcome.scurves[index] = scurve
-                commit(index, scurve)
-                events.finished(index, scurve)
+                from .batch import _finish
+
+                _finish(index, fut.result(), commit, events, outcome)
         except KeyboardInterrupt:
             outcome.interrupted = True
             client.cancel(futures)

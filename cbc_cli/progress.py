@@ -56,7 +56,8 @@ def run_with_progress(cfg, indices, commit, workers, scheduler, quiet) -> batch.
             progress.update(task, curves=curves_text())
 
         events = batch.BatchEvents(started=started, point=point, finished=finished)
-        return batch.run_batch(cfg, indices, commit, workers=workers, events=events, scheduler=scheduler)
+        return batch.run_batch(cfg, indices, commit, workers=workers, events=events, scheduler=scheduler,
+                               keep=False)
 
 
 def _console() -> Console:
@@ -77,10 +78,10 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
     for i in sorted(scurves):
         s = scurves[i]
         exp_total += s.experiment_time_s
-        inv = f"{s.invasiveness.max():.3g}" if s.points else "-"
+        inv = f"{s.max_invasiveness:.3g}" if s.points else "-"
         note = "resumed" if i in resumed else (s.message or "")
-        if s.converged is not None and s.points and s.converged.min() == 0 and s.strategy != "swept":
-            note = (note + "; " if note else "") + f"{int((s.converged == 0).sum())} point(s) without steady state"
+        if s.unconverged:
+            note = (note + "; " if note else "") + f"{s.unconverged} point(s) without steady state"
         table.add_row(str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
                       f"{s.wall_time_s:.3f}", inv, note)
     console.print(table)

@@ -109,21 +109,24 @@ def write_results(path, results: Results) -> None:
 
 
 class ResultsWriter:
-    """Commits S-curves to a results file one at a time, each commit a complete file."""
+    """Commits S-curves to a results file one at a time, each commit a complete file.
 
-    def __init__(self, path, config_yaml: str, attrs: Optional[dict] = None,
-                 existing: Optional[dict[int, SCurve]] = None):
+    Nothing is held in memory: a commit copies the file, adds (or replaces) one group in the
+    copy and renames it over the original, so memory stays flat however long the campaign.
+    """
+
+    def __init__(self, path, config_yaml: str, attrs: Optional[dict] = None, keep_existing: bool = False):
         self.path = Path(path)
-        created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        self.results = Results(config_yaml, dict(existing or {}), {"created": created, **(attrs or {})})
+        if not (keep_existing and self.path.exists()):
+            created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            write_results(self.path, Results(config_yaml, {}, {"created": created, **(attrs or {})}))
 
     def commit(self, index: int, scurve: SCurve) -> None:
-        self.results.scurves[index] = scurve
-        write_results(self.path, self.results)
-
-    def commit_many(self, scurves: dict[int, SCurve]) -> None:
-        self.results.scurves.update(scurves)
-        write_results(self.path, self.results)
+        with atomic_file(self.path, copy_existing=True) as f:
+            grp = f.require_group("scurves")
+            if str(index) in grp:
+                del grp[str(index)]
+            write_scurve(grp.create_group(str(index)), scurve)
 
 
 def open_results(path) -> h5py.File:

@@ -155,7 +155,7 @@ def test_resume_refuses_another_configs_file(tmp_path):
     CliRunner().invoke(app, ["validate", str(cfg_path)])
     from cbc_cli.store import ResultsWriter
 
-    ResultsWriter(out, slow_config().to_yaml()).commit_many({})
+    ResultsWriter(out, slow_config().to_yaml())
     res = CliRunner().invoke(app, ["run", str(other), "-o", str(out), "--resume"])
     assert res.exit_code == 2 and "different config" in res.output
 
