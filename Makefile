@@ -40,5 +40,12 @@ $(BATCH_TARGETS): batch/%: % $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
 
+# the paper's study: every config under configs/paper/ (in parallel), then the report
+PAPER_CONFIGS := $(wildcard configs/paper/*.yaml)
+paper: $(STAMP)
+	$(MAKE) -j2 batch CONFIGS="$(PAPER_CONFIGS)" WORKERS=1
+	$(BIN)/python -m cbc_cli.report --configs configs/paper --out results/paper --workers 2
+	@echo "report: results/paper/REPORT.md"
+
 clean:
 	rm -rf $(VENV) results .pytest_cache

@@ -26,6 +26,7 @@ GRID_FREQUENCIES = 161      # fine grid for the level sets (mean only; points ar
 GRID_AMPLITUDES = 161
 HYPERPARAMETER_POINTS = 300  # the kernel is optimised on at most this many points, then fixed
 ISLAND_CELLS = 3            # closed contours smaller than this many grid cells are GP wiggles
+MAX_POINTS_PER_SCURVE = 60  # swept S-curves (one point per period) are thinned evenly to this
 STD_GRID = 61               # coarser grid for the GP standard deviation stored in /manifold
 NEWTON_STEPS = 6
 
@@ -61,17 +62,25 @@ class ManifoldGrid:
     force_std: np.ndarray           # (nx, nf)
 
 
-def training_data(scurves):
-    """(frequency [Hz], X_f [m], F_p [N], F_q [N]) of every point of the S-curves."""
+def training_data(scurves, max_points_per_scurve: int = MAX_POINTS_PER_SCURVE):
+    """(frequency [Hz], X_f [m], F_p [N], F_q [N]) of the S-curves' points.
+
+    An S-curve with more points (swept CBC records one per period, ~1000) is thinned to
+    ``max_points_per_scurve`` evenly spaced ones, its first and last kept: the GP's cost is
+    cubic in the points, and adjacent swept points are a period apart, nearly duplicates.
+    """
     fs, xs, fp, fq = [], [], [], []
     for s in scurves:
         if not s.points:
             continue
         p, q = force_components(s.response_harmonics, s.force_harmonics)
-        fs.append(np.full(s.points, s.frequency_hz))
-        xs.append(s.response_amplitude)
-        fp.append(p)
-        fq.append(q)
+        pick = np.arange(s.points)
+        if s.points > max_points_per_scurve:
+            pick = np.unique(np.linspace(0, s.points - 1, max_points_per_scurve).round().astype(int))
+        fs.append(np.full(pick.size, s.frequency_hz))
+        xs.append(s.response_amplitude[pick])
+        fp.append(p[pick])
+        fq.append(q[pick])
     if not fs:
         raise ManifoldError("no S-curve points to fit a manifold to")
     return tuple(np.concatenate(a) for a in (fs, xs, fp, fq))
@@ -295,7 +304,7 @@ class ResponseManifold:
             x = np.clip(x - step * gxs * sx, x0, x1)
         val, gf, gx = self._gradient(f, x)
         _, std = self.force(f, x, return_std=True)
-        stable = gx > 0
+        stable = _debounce(gx > 0, f, x, cell)
         # amplitude uncertainty sigma_F / |dF/dX|, capped at 10 % of X where dF/dX -> 0 (folds)
         amplitude_std = np.minimum(std / np.maximum(np.abs(gx), 1e-300), 0.1 * x)
         return FRC(float(force_amplitude), f, x, stable, amplitude_std, np.abs(val / force_amplitude - 1))
@@ -328,6 +337,24 @@ class ResponseManifold:
         order = np.argsort(pts[:, 0])
         pts = pts[order]
         return pts[:, 0], pts[:, 1], self.force(pts[:, 0], pts[:, 1])
+
+
+def _debounce(stable, f, x, cell):
+    """Drop stability flips confined to one grid cell: near a fold dF/dX is ~0 and its sign
+    there is the GP's noise, so a run of labels spanning less than a cell both ways takes the
+    label of the run before it. Genuine branches span many cells."""
+    stable = np.asarray(stable, dtype=bool).copy()
+    changed = True
+    while changed:
+        changed = False
+        edges = np.nonzero(stable[1:] != stable[:-1])[0] + 1
+        bounds = np.concatenate([[0], edges, [stable.size]])
+        for a, b in zip(bounds[1:-2], bounds[2:-1]):  # inner runs only
+            if np.ptp(f[a:b]) < cell[0] and np.ptp(x[a:b]) < cell[1]:
+                stable[a:b] = stable[a - 1]
+                changed = True
+                break
+    return stable
 
 
 def _island(line, cell) -> bool:

@@ -167,3 +167,116 @@ def plot_manifold(results, report, out: Path, sweeps=None) -> Path:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+# ----------------------------------------------------------------------------- make paper figures
+
+
+def paper_scurves(cubic, out, config) -> Path:
+    """Fig. 11: the S-curve at 83.25 Hz by each strategy, with the model."""
+    fig, ax = plt.subplots(figsize=(7, 4.8))
+    for strategy, (s, _, _) in cubic.items():
+        style = "-" if strategy != "swept" else "-"
+        ax.plot(s.response_amplitude * 1e3, s.force_amplitude, style, lw=1.2 if strategy != "swept" else 0.9,
+                marker="." if strategy != "swept" else None, ms=3, color=STRATEGY_COLORS[strategy],
+                label="no corrections" if strategy == "uncorrected" else strategy)
+    s = cubic["stepped"][0]
+    from .reference.api import reference_scurve
+
+    amps = np.linspace(s.response_amplitude.min(), s.response_amplitude.max(), 300)
+    ref = reference_scurve(config, s.frequency_hz, amps, harmonics=9)
+    ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color="k", lw=1.0, label="model")
+    # inset: the resonance, where invasiveness shows (the S-curve's minimum of F_f)
+    j = int(np.argmin(np.where(ref.response_amplitude > 0.3 * ref.response_amplitude.max(), ref.force_amplitude, np.inf)))
+    x0, f0 = ref.response_amplitude[j] * 1e3, ref.force_amplitude[j]
+    ins = ax.inset_axes([0.08, 0.45, 0.38, 0.38])
+    for strategy, (sc, _, _) in cubic.items():
+        ins.plot(sc.response_amplitude * 1e3, sc.force_amplitude, "-", marker="." if strategy != "swept" else None,
+                 ms=3, lw=0.9, color=STRATEGY_COLORS[strategy])
+    ins.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color="k", lw=0.9)
+    ins.set_xlim(x0 - 0.04, x0 + 0.04)
+    ins.set_ylim(max(0.0, f0 - 0.6), f0 + 1.0)
+    ins.tick_params(labelsize=7)
+    ins.set_title("near resonance", fontsize=7)
+    ax.set_xlabel("response amplitude $X_f$ [mm]")
+    ax.set_ylabel("force amplitude $F_f$ [N]")
+    ax.set_title(f"S-curve at {s.frequency_hz:g} Hz")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+def paper_invasiveness(cubic, out) -> Path:
+    """Fig. 12: invasiveness per period at 83.25 Hz for each strategy."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for strategy, (s, _, _) in cubic.items():
+        h = s.history
+        ax.semilogy(h.time, np.maximum(h.invasiveness, 1e-9), lw=0.8, color=STRATEGY_COLORS[strategy],
+                    label="no corrections" if strategy == "uncorrected" else strategy)
+    ax.set_xlabel("experiment time [s]")
+    ax.set_ylabel(r"max$|F_{nf}|$ [N]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+def paper_manifold(results, grid, out) -> Path:
+    """Fig. 13: (a) the S-curves around mode 3, (b) the interpolated manifold."""
+    fg, xg, force = grid
+    fig = plt.figure(figsize=(12, 5))
+    ax = fig.add_subplot(1, 2, 1)
+    cmap = plt.get_cmap("viridis")
+    curves = sorted(results.scurves.values(), key=lambda s: s.frequency_hz)
+    for j, s in enumerate(curves):
+        ax.plot(s.response_amplitude * 1e3, s.force_amplitude, lw=0.9, color=cmap(j / max(len(curves) - 1, 1)))
+    ax.set_xlabel("$X_f$ [mm]")
+    ax.set_ylabel("$F_f$ [N]")
+    ax.set_title("(a) S-curves, stepped CBC, %.0f-%.0f Hz" % (curves[0].frequency_hz, curves[-1].frequency_hz))
+    ax.grid(alpha=0.3)
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    F, X = np.meshgrid(fg, xg * 1e3)
+    ax3.plot_surface(F, X, np.ma.masked_invalid(force), cmap="viridis", alpha=0.8, linewidth=0)
+    ax3.set_xlabel("frequency [Hz]")
+    ax3.set_ylabel("$X_f$ [mm]")
+    ax3.set_zlabel("$F_f$ [N]")
+    ax3.set_title("(b) manifold")
+    ax3.view_init(elev=28, azim=-125)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)
+
+
+def paper_frc(system, title, levels, strategies, model, out) -> Path:
+    """Figs. 14-18: FRCs of offline, stepped, swept against the model and open-loop sweeps."""
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for direction, color in (("up", "tab:cyan"), ("down", "tab:purple")):
+        f, x = model["sweeps"][direction]
+        ax.plot(f, x * 1e3, lw=0.7, color=color, label=f"open-loop sweep {direction} ({levels[0]:g} N)")
+    for k, level in enumerate(levels):
+        f, x, stable = model["frc"][level]
+        plot_frc(ax, f, x, stable, "k", label="model (harmonic balance)" if k == 0 else None, lw=1.0)
+        for st, res in strategies.items():
+            got = res["frcs"][level]
+            if isinstance(got, str):
+                continue
+            f, x, stable, (ff, fx) = got
+            plot_frc(ax, f, x, stable, STRATEGY_COLORS[st], label=f"{st} CBC" if k == 0 else None, lw=1.4)
+        ax.annotate(f"{level:g} N", xy=(model["frc"][level][0][np.argmax(model["frc"][level][1])],
+                                         model["frc"][level][1].max() * 1e3),
+                    xytext=(5, 5), textcoords="offset points", fontsize=8)
+    ax.set_xlabel("excitation frequency [Hz]")
+    ax.set_ylabel("response amplitude $X_f$ [mm]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)

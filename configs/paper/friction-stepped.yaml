@@ -1,0 +1,32 @@
+# eq. (29): cubic stiffness and Coulomb friction 0.5 N; stepped CBC with Table 3's parameters (generated for make paper)
+name: friction-stepped
+system:
+  mass: 1.0
+  natural_frequency: 78.3
+  damping_ratio: 0.0035
+  nonlinearity:
+  - type: polynomial_stiffness
+    coefficients:
+      3: 300000000000.0
+  - type: coulomb_friction
+    force: 0.5
+controller:
+  kp: 0.0
+  kd: 400.0
+strategy:
+  type: stepped
+  amplitude_start: 1.0e-05
+  amplitude_stop: 0.0008
+  amplitude_step: 1.0e-05
+  interval_periods: 10
+  buffer_periods: 5
+  tol_convergence: 2.0e-07
+  lms_step: 0.001
+experiment:
+  frequencies:
+    start: 74.0
+    stop: 96.0
+    num: 16
+  sample_rate: 10000.0
+  harmonics: 5
+output: results/paper/friction-stepped.h5
