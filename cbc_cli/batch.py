@@ -90,12 +90,19 @@ class Summary:
     max_invasiveness: float
     unconverged: int
     message: str
+    noise_floor: float = float("nan")   # median lowest indicator of the points that never converged [m]
+    saturated: int = 0                  # amplifier-clipped samples over the S-curve
 
 
 def summarise(s: SCurve) -> Summary:
     unconverged = int((s.converged == 0).sum()) if s.converged is not None and s.strategy != "swept" else 0
+    floor = float("nan")
+    if unconverged and s.steady_state_indicator is not None:
+        floor = float(np.nanmedian(s.steady_state_indicator[s.converged == 0]))
+    saturated = int(s.saturated.sum()) if s.saturated is not None and s.saturated.size else 0
     return Summary(s.frequency_hz, s.strategy, s.status, s.points, s.experiment_time_s, s.wall_time_s,
-                   float(s.invasiveness.max()) if s.points else float("nan"), unconverged, s.message)
+                   float(s.invasiveness.max()) if s.points else float("nan"), unconverged, s.message,
+                   floor, saturated)
 
 
 @dataclass

@@ -155,6 +155,7 @@ def reference(
     points: int = typer.Option(100, "--points", help="Points per S-curve, evenly spaced in response amplitude X_f [m] from amplitude_start to amplitude_stop."),
     force_levels: List[float] = typer.Option([], "--force", help="Forcing amplitude F0 [N] of an FRC to compute (repeatable); writes /frc/<j>/ with stability."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing output file."),
+    frf: Optional[Path] = typer.Option(None, "--frf", help="Also draw the linear drive-point FRF |X/F| [m/N] of the model (PNG)."),
 ):
     """Harmonic balance of the config's model: S-curves at its frequencies, FRCs at --force levels."""
     cfg = _load(config)
@@ -176,6 +177,10 @@ def reference(
     out.parent.mkdir(parents=True, exist_ok=True)
     summary = write_reference(cfg, out, harmonics=harmonics, points=points, force_levels=force_levels)
     typer.echo(summary)
+    if frf:
+        from .plots import plot_frf
+
+        typer.echo(f"wrote {plot_frf(cfg, frf)}")
 
 
 # ----------------------------------------------------------------------------- plot

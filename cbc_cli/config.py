@@ -48,16 +48,40 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
+class Mode(_Model):
+    """One mode seen at the drive point: x_drive = sum of the modal displacements."""
+
+    natural_frequency: float = Field(gt=0.0, description="[Hz]")
+    damping_ratio: float = Field(ge=0.0, description="[-]")
+    modal_mass: float = Field(gt=0.0, description="modal mass seen at the drive point [kg]")
+
+
+def _mck(mass, natural_frequency, stiffness, damping_ratio, damping):
+    """(m, c, k) from either description; one formula for single-mode and modal configs."""
+    k = stiffness if stiffness is not None else mass * (2.0 * math.pi * natural_frequency) ** 2
+    c = damping if damping is not None else 2.0 * damping_ratio * math.sqrt(k * mass)
+    return mass, c, k
+
+
 class System(_Model):
-    mass: float = Field(gt=0.0, description="modal mass [kg]")
+    mass: Optional[float] = Field(None, gt=0.0, description="modal mass [kg]")
     natural_frequency: Optional[float] = Field(None, gt=0.0, description="[Hz]")
     stiffness: Optional[float] = Field(None, gt=0.0, description="[N/m]")
     damping_ratio: Optional[float] = Field(None, ge=0.0, description="[-]")
     damping: Optional[float] = Field(None, ge=0.0, description="[N s/m]")
+    modes: Optional[list[Mode]] = Field(None, min_length=1, description="alternative: several modes at the drive point")
     nonlinearity: list[AnyTerm] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _one_of_each(self):
+        if self.modes is not None:
+            given = [k for k in ("mass", "natural_frequency", "stiffness", "damping_ratio", "damping")
+                     if getattr(self, k) is not None]
+            if given:
+                raise ValueError(f"give either modes or the single-mode keys, not both (found {', '.join(given)})")
+            return self
+        if self.mass is None:
+            raise ValueError("mass: required key missing (or give modes)")
         if (self.natural_frequency is None) == (self.stiffness is None):
             raise ValueError("give exactly one of natural_frequency [Hz] and stiffness [N/m]")
         if (self.damping_ratio is None) == (self.damping is None):
@@ -65,23 +89,33 @@ class System(_Model):
         return self
 
     @property
+    def modal(self) -> list[tuple[float, float, float]]:
+        """(m [kg], c [N s/m], k [N/m]) of each mode at the drive point (one for a single mode)."""
+        if self.modes is not None:
+            return [_mck(m.modal_mass, m.natural_frequency, None, m.damping_ratio, None) for m in self.modes]
+        return [_mck(self.mass, self.natural_frequency, self.stiffness, self.damping_ratio, self.damping)]
+
+    @property
+    def target_mode(self) -> tuple[float, float, float]:
+        """The mode whose (m, c, k) stand for the system in single-mode formulas: the one with the
+        largest drive-point receptance peak 1/(c w_n) (mode 3 of the beam preset)."""
+        return max(self.modal, key=lambda mck: 1.0 / max(mck[1] * math.sqrt(mck[2] / mck[0]), 1e-300))
+
+    @property
     def linear_stiffness(self) -> float:
-        """k [N/m]."""
-        if self.stiffness is not None:
-            return self.stiffness
-        return self.mass * (2.0 * math.pi * self.natural_frequency) ** 2
+        """k [N/m] (of the target mode for a modal system)."""
+        return self.target_mode[2]
 
     @property
     def linear_damping(self) -> float:
-        """c [N s/m]."""
-        if self.damping is not None:
-            return self.damping
-        return 2.0 * self.damping_ratio * math.sqrt(self.linear_stiffness * self.mass)
+        """c [N s/m] (of the target mode for a modal system)."""
+        return self.target_mode[1]
 
     @property
     def natural_angular_frequency(self) -> float:
         """w_n = sqrt(k/m) [rad/s]."""
-        return math.sqrt(self.linear_stiffness / self.mass)
+        m, c, k = self.target_mode
+        return math.sqrt(k / m)
 
 
 class Controller(_Model):
@@ -97,7 +131,8 @@ class Strategy(_Model):
     sweep_rate: float = Field(4.0e-5, gt=0.0, description="[m/s]")
     interval_periods: int = Field(10, ge=1)
     buffer_periods: int = Field(5, ge=2)
-    tol_convergence: float = Field(2.0e-7, gt=0.0, description="[m]")
+    tol_convergence: Union[float, Literal["auto"]] = Field(
+        2.0e-7, description="[m]; 'auto': 3x the steady-state indicator's noise floor, measured at the first point")
     tol_invasiveness_abs: float = Field(0.01, gt=0.0, description="[N]")
     tol_invasiveness_rel: float = Field(0.01, gt=0.0, description="[-]")
     max_corrections: int = Field(20, ge=0)
@@ -105,6 +140,8 @@ class Strategy(_Model):
 
     @model_validator(mode="after")
     def _range(self):
+        if self.tol_convergence != "auto" and not self.tol_convergence > 0:
+            raise ValueError(f"tol_convergence: must be > 0 m or 'auto', got {self.tol_convergence!r}")
         if self.amplitude_stop <= self.amplitude_start:
             raise ValueError(
                 f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
@@ -153,12 +190,33 @@ class Experiment(_Model):
         return [fr.start + (fr.stop - fr.start) * j / (fr.num - 1) for j in range(fr.num)]
 
 
+class Hardware(_Model):
+    """Sensor and actuator of the rig (``rig:``); every key optional, the default is ideal."""
+
+    velocity_noise: float = Field(0.0, ge=0.0, description="std of the velocity measurement noise [m/s]")
+    adc_bits: Optional[int] = Field(None, ge=2, le=32, description="ADC resolution of both channels [bits]")
+    displacement_range: Optional[float] = Field(None, gt=0.0, description="ADC full scale, displacement [m]")
+    velocity_range: Optional[float] = Field(None, gt=0.0, description="ADC full scale, velocity [m/s]")
+    delay_samples: int = Field(0, ge=0, le=1000, description="computation delay [whole samples]")
+    amplifier_gain: Optional[float] = Field(None, gt=0.0, description="force per volt of command [N/V]")
+    voltage_limit: Optional[float] = Field(None, gt=0.0, description="amplifier output limit [V]")
+
+    @model_validator(mode="after")
+    def _pairs(self):
+        if self.adc_bits is not None and (self.displacement_range is None or self.velocity_range is None):
+            raise ValueError("adc_bits needs displacement_range [m] and velocity_range [m/s]")
+        if (self.amplifier_gain is None) != (self.voltage_limit is None):
+            raise ValueError("give amplifier_gain [N/V] and voltage_limit [V] together")
+        return self
+
+
 class Config(_Model):
     name: Optional[str] = Field(None, min_length=1)
     system: System
     controller: Controller = Field(default_factory=Controller)
     strategy: Strategy
     experiment: Experiment
+    rig: Hardware = Field(default_factory=Hardware)
     output: Optional[str] = Field(None, min_length=1)
 
     @model_validator(mode="after")
@@ -188,9 +246,15 @@ class Config(_Model):
         return 10.0 / self.experiment.sample_rate if mu is None else mu
 
     def resolved(self) -> dict:
-        """The config with every default filled in (what ``cbc validate`` prints and files store)."""
+        """The config with every default filled in (what ``cbc validate`` prints and files store).
+
+        The ``rig`` section appears only when it is not the ideal default, so that configs in
+        DESIGN.md's schema resolve to DESIGN.md's schema.
+        """
         data = self.model_dump(mode="json", exclude_none=True)
         data["strategy"]["lms_step"] = self.lms_step
+        if self.rig == Hardware():
+            data.pop("rig", None)
         for term in data["system"]["nonlinearity"]:
             if "coefficients" in term:  # exponents back to numbers, integers written as such
                 term["coefficients"] = {
@@ -226,6 +290,7 @@ def _location(loc) -> str:
 
 _MODEL_AT = {
     (): Config,
+    ("rig",): Hardware,
     ("system",): System,
     ("controller",): Controller,
     ("strategy",): Strategy,

@@ -280,3 +280,30 @@ def paper_frc(system, title, levels, strategies, model, out) -> Path:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return Path(out)
+
+
+def plot_frf(config, out, f_min=1.0, f_max=None) -> Path:
+    """Drive-point receptance |H(f)| of the linear model (Fig. 8 analogue), log scales."""
+    from .reference.harmonic_balance import Model
+
+    model = Model.from_config(config)
+    modes = model.modes or ((model.mass, model.damping, model.stiffness),)
+    top = max(np.sqrt(k / m) for m, c, k in modes) / (2 * np.pi)
+    f = np.geomspace(f_min, f_max or 1.2 * top, 4000)
+    H = np.array([1.0 / abs(model.dynamic_stiffness(2 * np.pi * v)) for v in f])
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    ax.loglog(f, H, lw=1.0, label="drive point, all modes")
+    for j, (m, c, k) in enumerate(modes):
+        w = 2 * np.pi * f
+        ax.loglog(f, 1 / np.abs(k - m * w**2 + 1j * c * w), lw=0.5, alpha=0.6, label=f"mode {j + 1}")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("receptance |X/F| [m/N]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title("linear drive-point FRF of the model")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -82,9 +82,19 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
         note = "resumed" if i in resumed else (s.message or "")
         if s.unconverged:
             note = (note + "; " if note else "") + f"{s.unconverged} point(s) without steady state"
+        if s.saturated:
+            note = (note + "; " if note else "") + f"amplifier saturated on {s.saturated} sample(s)"
         table.add_row(str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
                       f"{s.wall_time_s:.3f}", inv, note)
     console.print(table)
+    floors = [s.noise_floor for s in scurves.values() if s.unconverged and s.noise_floor == s.noise_floor]
+    tol = cfg.strategy.tol_convergence
+    if floors and tol != "auto":
+        floor = float(sorted(floors)[len(floors) // 2])
+        Console(stderr=True).print(
+            f"warning: tol_convergence {tol:g} m is below the noise floor {floor:.3g} m of the steady-state "
+            f"indicator: {sum(s.unconverged for s in scurves.values())} point(s) waited the whole budget. Set "
+            f"strategy.tol_convergence to 'auto' or about {3 * floor:.2g} m.", highlight=False)
     sim = sum(s.wall_time_s for s in scurves.values())
     ratio = f", {exp_total / sim:.0f}x real time per core" if sim > 0 else ""
     console.print(f"experiment time {mmss(exp_total)} ({exp_total:.1f} s of rig time); wall {wall_time_s:.2f} s "

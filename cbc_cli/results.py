@@ -43,6 +43,8 @@ class SCurve:
     force_harmonics: np.ndarray      # (n, 2H+1)
     corrections: Optional[np.ndarray] = None  # (n,) offline only
     converged: Optional[np.ndarray] = None    # (n,) 1 where the steady-state test passed
+    saturated: Optional[np.ndarray] = None    # (n,) samples the amplifier clipped while reaching the point
+    steady_state_indicator: Optional[np.ndarray] = None  # (n,) lowest Fig. 10 indicator of the point's waits [m]
     history: Optional[History] = None
     message: str = ""                # why the S-curve ended, when not complete
 

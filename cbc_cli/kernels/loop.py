@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
-from .plant import rk4_hold
+from .plant import rk4_hold, rk4_modal
 from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 
 # reassociation and contraction only: sums may be reordered (the 11-term LMS prediction is on
@@ -42,7 +42,14 @@ S_RUNAWAY = 6
 S_RAMP = 7
 S_STOP_AMPLITUDE = 8
 S_TOL = 9
-N_SETTINGS = 10
+S_VELOCITY_NOISE = 10   # std of the velocity measurement noise [m/s]
+S_QUANT_X = 11          # ADC step of the displacement channel [m] (0: no quantisation)
+S_QUANT_V = 12          # ADC step of the velocity channel [m/s]
+S_RANGE_X = 13          # ADC full scale of displacement [m] (inf: none)
+S_RANGE_V = 14          # ADC full scale of velocity [m/s]
+S_GAIN = 15             # amplifier gain [N/V] (0: ideal actuator)
+S_VOLTAGE_LIMIT = 16    # amplifier output limit [V]
+N_SETTINGS = 17
 
 # indices into the ``options`` int64 array
 O_HARMONICS = 0
@@ -51,7 +58,8 @@ O_MODE = 2
 O_INTERVAL = 3
 O_BUFFER = 4
 O_MAX_PERIODS = 5
-N_OPTIONS = 6
+O_DELAY = 6             # computation delay [whole samples]
+N_OPTIONS = 7
 
 
 @njit(cache=True)
@@ -82,11 +90,15 @@ def steady_state_indicator(history, end, buffer):
 
 @njit(cache=True, fastmath=FAST)
 def advance(plant, poly, terms, settings, options, state, counters, reference,
-            reference_nf, weights, out_x, out_f, out_time, out_reference):
+            reference_nf, weights, delay_line, out_x, out_f, out_time, out_reference, out_saturated):
     """Run the closed loop period by period until the stop rule fires.
 
-    plant: [mass kg, damping N s/m, stiffness N/m]; poly, terms: packed nonlinearity.
-    settings/options: see the S_* and O_* indices. state: [x m, v m/s] in/out.
+    plant: (n, 3) rows [modal mass kg, damping N s/m, stiffness N/m] of the modes seen at the
+    drive point (n = 1: the single-mode plant); poly, terms: packed nonlinearity.
+    settings/options: see the S_* and O_* indices.
+    state: [q_1..q_n m, q_1'..q_n' m/s] in/out (drive point x = sum q, x' = sum q').
+    delay_line: (delay + 1,) force commands not yet applied [N], in/out.
+    out_saturated: per period, the samples whose command the amplifier clipped.
     counters: [sample index, completed periods] since the S-curve start, in/out; a call
     starts on a period boundary and ends on one (except on divergence).
     reference: [X*1s m, X*1c m] in/out (a sweep ramps X*1s at settings[S_RAMP] m/s).
@@ -116,18 +128,36 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     tol = settings[S_TOL]
 
     nb = 2 * harmonics + 1
-    mass = plant[0]
-    damping = plant[1]
-    stiffness = plant[2]
+    n_modes = plant.shape[0]
+    mass = plant[0, 0]
+    damping = plant[0, 1]
+    stiffness = plant[0, 2]
     inv_mass = 1.0 / mass
+    delay = options[O_DELAY]
+    vnoise = settings[S_VELOCITY_NOISE]
+    qx = settings[S_QUANT_X]
+    qv = settings[S_QUANT_V]
+    range_x = settings[S_RANGE_X]
+    range_v = settings[S_RANGE_V]
+    gain = settings[S_GAIN]
+    vlimit = settings[S_VOLTAGE_LIMIT]
+    qs = np.empty(n_modes)
+    qds = np.empty(n_modes)
+    scratch = np.zeros((6, n_modes))
+    for j in range(n_modes):
+        qs[j] = state[j]
+        qds[j] = state[n_modes + j]
     h = dt / substeps
     delta = omega * dt
     samples_per_period = 2.0 * math.pi / delta
     cd = math.cos(delta)
     sd = math.sin(delta)
 
-    x = state[0]
-    v = state[1]
+    x = 0.0
+    v = 0.0
+    for j in range(n_modes):
+        x += qs[j]
+        v += qds[j]
     i = counters[0]
     p = counters[1]
     x1s = reference[0]
@@ -153,11 +183,19 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
             bx[b] = 0.0
             bf[b] = 0.0
         ref_sum = 0.0
+        saturated = 0
         for _ in range(n):
             fill_basis(q, s1, c1, harmonics)
             xm = x
+            vm = v
             if noise > 0.0:
                 xm += noise * np.random.standard_normal()
+            if vnoise > 0.0:
+                vm += vnoise * np.random.standard_normal()
+            if qx > 0.0:
+                xm = min(max(qx * math.floor(xm / qx + 0.5), -range_x), range_x)
+            if qv > 0.0:
+                vm = min(max(qv * math.floor(vm / qv + 0.5), -range_v), range_v)
             xr = x1s * s1 + x1c * c1
             vr = omega * (x1s * c1 - x1c * s1) + ramp * s1
             if use_nf:
@@ -175,26 +213,29 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                     me = mu * (xm - rq)
                     for b in range(nb):
                         weights[b] += me * q[b]
-            f = kp * (xr - xm) + kd * (vr - v)
+            f = kp * (xr - xm) + kd * (vr - vm)
+            if delay > 0:  # the command computed now acts `delay` samples later
+                slot = i % (delay + 1)
+                delay_line[slot] = f
+                f = delay_line[(i + 1) % (delay + 1)]
+            if gain > 0.0 and abs(f) > gain * vlimit:
+                f = gain * vlimit if f > 0.0 else -gain * vlimit
+                saturated += 1
             for b in range(nb):
                 bx[b] += q[b] * xm
                 bf[b] += q[b] * f
             ref_sum += x1s
-            x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms)
+            if n_modes == 1:
+                x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms)
+            else:
+                x, v = rk4_modal(qs, qds, f, h, substeps, plant, poly, terms, scratch)
             i += 1
-            if not (abs(x) <= limit):
-                state[0] = x
-                state[1] = v
+            if not (abs(x) <= limit) or v != v:
+                _store(state, qs, qds, x, v)
                 counters[0] = i
                 counters[1] = p
                 reference[0] = x1s
-                return (NON_FINITE if x != x else RUNAWAY), written
-            if v != v:
-                state[0] = x
-                state[1] = v
-                counters[0] = i
-                counters[1] = p
-                return NON_FINITE, written
+                return (NON_FINITE if (x != x or v != v) else RUNAWAY), written
             sn = s1 * cd + c1 * sd
             c1 = c1 * cd - s1 * sd
             s1 = sn
@@ -207,6 +248,7 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
         zoh_correct(out_f[written], delta, harmonics)
         out_time[written] = i * dt
         out_reference[written] = math.hypot(ref_sum / n, x1c)
+        out_saturated[written] = saturated
         p += 1
         written += 1
         if ramp > 0.0:
@@ -217,9 +259,21 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
             if steady_state_indicator(out_x, written, buffer) < tol:
                 status = STEADY
                 break
-    state[0] = x
-    state[1] = v
+    _store(state, qs, qds, x, v)
     counters[0] = i
     counters[1] = p
     reference[0] = x1s
     return status, written
+
+
+@njit(cache=True, inline="always")
+def _store(state, qs, qds, x, v):
+    """Write the plant state back: the scalar path keeps x, v; the modal one its q, q'."""
+    n = qs.size
+    if n == 1:
+        state[0] = x
+        state[1] = v
+    else:
+        for j in range(n):
+            state[j] = qs[j]
+            state[n + j] = qds[j]

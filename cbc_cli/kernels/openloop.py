@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .plant import acceleration
+from .plant import acceleration, rk4_modal
 
 
 @njit(cache=True, inline="always")
@@ -65,6 +65,47 @@ def monodromy(x0, v0, force, omega, steps, eps_x, eps_v, mass, damping, stiffnes
         scale = 2.0 * (eps_x if j == 0 else eps_v)
         out[0, j] = (xp - xm) / scale
         out[1, j] = (vp - vm) / scale
+    return out
+
+
+@njit(cache=True)
+def integrate_forced_modal(q, qd, t0, duration, steps, force, omega, modal, poly, terms):
+    """Modal counterpart of integrate_forced (q, qd updated in place). The force is held at its
+    mid-step value over each step (second order in h for the forcing, which is smooth and slow
+    against the 2000 steps per period used here)."""
+    harmonics = (force.size - 1) // 2
+    h = duration / steps
+    scratch = np.zeros((6, q.size))
+    t = t0
+    for _ in range(steps):
+        f = _harmonic_force(force, omega, t + 0.5 * h, harmonics)
+        rk4_modal(q, qd, f, h, 1, modal, poly, terms, scratch)
+        t += h
+
+
+@njit(cache=True)
+def monodromy_modal(q0, v0, force, omega, steps, eps_x, eps_v, modal, poly, terms):
+    """Monodromy (2n x 2n) of one forcing period about the modal state (q0, v0), central differences."""
+    n = q0.size
+    period = 2.0 * math.pi / omega
+    out = np.empty((2 * n, 2 * n))
+    for col in range(2 * n):
+        res = np.empty((2, 2 * n))
+        for side in range(2):
+            sign = 1.0 if side == 0 else -1.0
+            q = q0.copy()
+            qd = v0.copy()
+            if col < n:
+                q[col] += sign * eps_x
+            else:
+                qd[col - n] += sign * eps_v
+            integrate_forced_modal(q, qd, 0.0, period, steps, force, omega, modal, poly, terms)
+            for r in range(n):
+                res[side, r] = q[r]
+                res[side, n + r] = qd[r]
+        scale = 2.0 * (eps_x if col < n else eps_v)
+        for r in range(2 * n):
+            out[r, col] = (res[0, r] - res[1, r]) / scale
     return out
 
 

@@ -38,17 +38,40 @@ class HarmonicBalanceError(InputError):
 
 @dataclass(frozen=True)
 class Model:
-    """The plant of a config, in SI units: m [kg], c [N s/m], k [N/m], nonlinearity terms."""
+    """The plant of a config, in SI units: m [kg], c [N s/m], k [N/m], nonlinearity terms.
+
+    A modal plant (``system.modes``) also carries ``modes`` = ((m_j, c_j, k_j), ...): the
+    drive-point receptance is H(W) = sum_j 1 / (k_j - m_j W^2 + i c_j W), the nonlinear force
+    acts at the drive point, so harmonic k obeys X_k = H(k w) (F_k - F_nl,k) exactly; m, c, k
+    are then those of the target mode (for scales only).
+    """
 
     mass: float
     damping: float
     stiffness: float
     terms: tuple = ()
+    modes: tuple = ()
 
     @classmethod
     def from_config(cls, config) -> "Model":
         s = config.system
-        return cls(s.mass, s.linear_damping, s.linear_stiffness, tuple(s.nonlinearity))
+        modal = s.modal
+        m, c, k = s.target_mode
+        return cls(m, c, k, tuple(s.nonlinearity), tuple(modal) if len(modal) > 1 else ())
+
+    def dynamic_stiffness(self, w: float) -> complex:
+        """D(W) = 1 / H(W) at the drive point [N/m]."""
+        if not self.modes:
+            return complex(self.stiffness - self.mass * w * w, self.damping * w)
+        return 1.0 / sum(1.0 / complex(k - m * w * w, c * w) for m, c, k in self.modes)
+
+    def dynamic_stiffness_derivative(self, w: float) -> complex:
+        """dD/dW."""
+        if not self.modes:
+            return complex(-2.0 * self.mass * w, self.damping)
+        D = self.dynamic_stiffness(w)
+        dH = sum(-complex(-2.0 * m * w, c) / complex(k - m * w * w, c * w) ** 2 for m, c, k in self.modes)
+        return -D * D * dH
 
 
 class HarmonicBalance:
@@ -88,6 +111,15 @@ class HarmonicBalance:
         """L(w): the linear dynamic stiffness acting on X [N/m]."""
         m, c, k = self.model.mass, self.model.damping, self.model.stiffness
         lin = np.zeros((self.nb, self.nb))
+        if self.model.modes:
+            lin[0, 0] = self.model.dynamic_stiffness(0.0).real
+            for h in range(1, self.harmonics + 1):
+                s, co = 2 * h - 1, 2 * h
+                D = self.model.dynamic_stiffness(h * omega)
+                lin[s, s] = lin[co, co] = D.real
+                lin[s, co] = -D.imag
+                lin[co, s] = D.imag
+            return lin
         lin[0, 0] = k
         for h in range(1, self.harmonics + 1):
             s, co = 2 * h - 1, 2 * h
@@ -102,6 +134,14 @@ class HarmonicBalance:
         """dL/dw."""
         m, c = self.model.mass, self.model.damping
         d = np.zeros((self.nb, self.nb))
+        if self.model.modes:
+            for h in range(1, self.harmonics + 1):
+                s, co = 2 * h - 1, 2 * h
+                dD = h * self.model.dynamic_stiffness_derivative(h * omega)
+                d[s, s] = d[co, co] = dD.real
+                d[s, co] = -dD.imag
+                d[co, s] = dD.imag
+            return d
         for h in range(1, self.harmonics + 1):
             s, co = 2 * h - 1, 2 * h
             d[s, s] = d[co, co] = -2.0 * m * h * h * omega
@@ -355,8 +395,7 @@ def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int 
     f_lo, f_hi = float(min(frequency_span_hz)), float(max(frequency_span_hz))
     w_lo, w_hi = 2 * math.pi * f_lo, 2 * math.pi * f_hi
     # first point: the linear response amplitude as guess, Newton at fixed w
-    m, c, k = model.mass, model.damping, model.stiffness
-    amp = force_amplitude / abs(complex(k - m * w_lo**2, c * w_lo))
+    amp = force_amplitude / abs(model.dynamic_stiffness(w_lo))
     X = hb.solve_point(amp, w_lo)
     for _ in range(100):
         r = hb.residual(X, w_lo)
@@ -423,13 +462,33 @@ def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int 
 def floquet_multipliers(model: Model, coefficients, force_coefficients, omega: float,
                         steps: int = MONODROMY_STEPS) -> np.ndarray:
     """Floquet multipliers of the orbit X at w under the forcing F (monodromy of one period)."""
-    from ..kernels.openloop import monodromy
+    from ..kernels.openloop import monodromy, monodromy_modal
     from ..nonlinearity import pack
 
     poly, terms = pack(model.terms)
     X = np.asarray(coefficients, dtype=float)
     H = (X.size - 1) // 2
     k = np.arange(1, H + 1)
+    if model.modes:
+        # modal state of the orbit: the force on the modes g = D X per harmonic, q_j = g / D_j
+        modal = np.array(model.modes, dtype=float)
+        q0 = np.zeros(len(model.modes))
+        v0 = np.zeros(len(model.modes))
+        for j, (m, c, kk) in enumerate(model.modes):
+            g0 = model.dynamic_stiffness(0.0).real * X[0]
+            q0[j] += g0 / kk
+            for h in range(1, H + 1):
+                Xh = complex(X[2 * h], -X[2 * h - 1])  # Re(A e^{i h w t}) with A = Xc - i Xs
+                Ah = model.dynamic_stiffness(h * omega) * Xh / complex(kk - m * (h * omega) ** 2, c * h * omega)
+                q0[j] += Ah.real
+                v0[j] += (1j * h * omega * Ah).real
+        amp = max(math.hypot(X[1], X[2]), 1e-300)
+        # RK4 steps for the fastest mode at <= 0.05 rad per step (and the forcing's harmonics)
+        w_max = max(max(math.sqrt(kk / m) for m, c, kk in model.modes), H * omega)
+        steps = max(400, int(math.ceil(w_max * 2.0 * math.pi / omega / 0.05)))
+        M = monodromy_modal(q0, v0, np.ascontiguousarray(force_coefficients, dtype=float), omega, steps,
+                            1e-6 * amp, 1e-6 * amp * omega, modal, poly, terms)
+        return np.linalg.eigvals(M)
     x0 = X[0] + X[2::2].sum()
     v0 = omega * (k * X[1::2]).sum()
     amp = max(math.hypot(X[1], X[2]), 1e-300)

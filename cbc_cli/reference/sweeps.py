@@ -34,6 +34,12 @@ def sine_sweep(config, force_amplitude: float, f_start: float, f_stop: float,
     from ..strategies.base import integration_substeps
 
     s = config.system
+    if len(s.modal) > 1:
+        from ..errors import InputError
+
+        raise InputError("cbc sweep: open-loop sweeps are implemented for single-mode systems; "
+                         "this config has system.modes")
+    m, c, k = s.modal[0]
     poly, terms = pack(s.nonlinearity)
     dt = 1.0 / config.experiment.sample_rate
     direction = 1.0 if f_stop >= f_start else -1.0
@@ -43,7 +49,7 @@ def sine_sweep(config, force_amplitude: float, f_start: float, f_stop: float,
     freq = np.zeros(rows)
     amp = np.zeros(rows)
     written = kernel(0.0, 0.0, float(force_amplitude), begin, f_stop, rate_hz_per_s, dt,
-                     integration_substeps(config), s.mass, s.linear_damping, s.linear_stiffness,
+                     integration_substeps(config), m, c, k,
                      poly, terms, freq, amp)
     keep = (freq[:written] - f_start) * direction >= 0
     return Sweep("up" if direction > 0 else "down", float(force_amplitude), float(rate_hz_per_s),

@@ -10,6 +10,7 @@ from typing import Callable, ClassVar, Optional
 import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
+from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, indicator_series, noise_floor
 from ..config import Config
 from ..kernels import loop, status
 from ..nonlinearity import pack, total_derivatives
@@ -39,12 +40,11 @@ def integration_substeps(config: Config) -> int:
     amp = config.strategy.amplitude_stop
     xs = np.linspace(-amp, amp, 201)
     dfdx, dfdv = total_derivatives(sysc.nonlinearity, xs, np.zeros_like(xs))
-    k_max = sysc.linear_stiffness + abs(config.controller.kp) + float(np.max(np.abs(dfdx)))
-    rates = [
-        math.sqrt(k_max / sysc.mass),
-        (sysc.linear_damping + abs(config.controller.kd)) / sysc.mass,
-        2.0 * math.pi * max(config.experiment.frequency_list),
-    ]
+    extra = abs(config.controller.kp) + float(np.max(np.abs(dfdx)))
+    rates = [2.0 * math.pi * max(config.experiment.frequency_list)]
+    for m, c, k in sysc.modal:  # the drive-point force acts on every mode
+        rates.append(math.sqrt((k + extra) / m))
+        rates.append((c + abs(config.controller.kd)) / m)
     dt = 1.0 / config.experiment.sample_rate
     return max(1, int(math.ceil(dt * max(rates) / MAX_PHASE_PER_STEP)))
 
@@ -58,6 +58,7 @@ class Segment:
     f: np.ndarray          # (p, 2H+1) force coefficients per period
     time: np.ndarray       # (p,) [s]
     reference: np.ndarray  # (p,) X*_f [m]
+    saturated: np.ndarray  # (p,) samples clipped by the amplifier in each period
 
     @property
     def diverged(self) -> bool:
@@ -89,7 +90,7 @@ class Rig:
         strat = config.strategy
         self.harmonics = exp.harmonics
         self.dt = 1.0 / exp.sample_rate
-        self.plant = np.array([sysc.mass, sysc.linear_damping, sysc.linear_stiffness])
+        self.plant = np.array(sysc.modal, dtype=np.float64).reshape(-1, 3)
         self.poly, self.terms = pack(sysc.nonlinearity)
         self.substeps = integration_substeps(config) if substeps is None else int(substeps)
         nb = 2 * self.harmonics + 1
@@ -102,14 +103,26 @@ class Rig:
         self.settings[loop.S_NOISE] = exp.measurement_noise
         self.settings[loop.S_RUNAWAY] = RUNAWAY_FACTOR * strat.amplitude_stop
         self.settings[loop.S_STOP_AMPLITUDE] = strat.amplitude_stop
-        self.settings[loop.S_TOL] = strat.tol_convergence
+        self.settings[loop.S_TOL] = strat.tol_convergence if strat.tol_convergence != "auto" else 0.0
+        hw = config.rig
+        self.settings[loop.S_VELOCITY_NOISE] = hw.velocity_noise
+        if hw.adc_bits is not None:
+            self.settings[loop.S_QUANT_X] = 2.0 * hw.displacement_range / 2**hw.adc_bits
+            self.settings[loop.S_QUANT_V] = 2.0 * hw.velocity_range / 2**hw.adc_bits
+            self.settings[loop.S_RANGE_X] = hw.displacement_range
+            self.settings[loop.S_RANGE_V] = hw.velocity_range
+        if hw.amplifier_gain is not None:
+            self.settings[loop.S_GAIN] = hw.amplifier_gain
+            self.settings[loop.S_VOLTAGE_LIMIT] = hw.voltage_limit
         self.options = np.zeros(loop.N_OPTIONS, dtype=np.int64)
         self.options[loop.O_HARMONICS] = self.harmonics
         self.options[loop.O_SUBSTEPS] = self.substeps
         self.options[loop.O_INTERVAL] = strat.interval_periods
         self.options[loop.O_BUFFER] = strat.buffer_periods
+        self.options[loop.O_DELAY] = hw.delay_samples
+        self.delay_line = np.zeros(hw.delay_samples + 1)
         self.wait_budget = max(MAX_INTERVALS_PER_WAIT * strat.interval_periods, strat.buffer_periods)
-        self.state = np.zeros(2)
+        self.state = np.zeros(2 * self.plant.shape[0])
         self.counters = np.zeros(2, dtype=np.int64)
         self.reference = np.zeros(2)
         self.reference_nf = np.zeros(nb)
@@ -128,22 +141,22 @@ class Rig:
         if self._out is None or self._out[2].size < max_periods:
             nb = 2 * self.harmonics + 1
             self._out = (np.zeros((max_periods, nb)), np.zeros((max_periods, nb)),
-                         np.zeros(max_periods), np.zeros(max_periods))
+                         np.zeros(max_periods), np.zeros(max_periods), np.zeros(max_periods, dtype=np.int64))
         return self._out
 
     def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
         """Advance the loop (see :func:`cbc_cli.kernels.loop.advance`) and return its periods."""
-        out_x, out_f, out_t, out_r = self._buffers(max_periods)
+        out_x, out_f, out_t, out_r, out_s = self._buffers(max_periods)
         self.settings[loop.S_RAMP] = ramp
         self.options[loop.O_MODE] = mode
         self.options[loop.O_MAX_PERIODS] = max_periods
         code, written = loop.advance(
             self.plant, self.poly, self.terms, self.settings, self.options, self.state,
-            self.counters, self.reference, self.reference_nf, self.weights,
-            out_x, out_f, out_t, out_r,
+            self.counters, self.reference, self.reference_nf, self.weights, self.delay_line,
+            out_x, out_f, out_t, out_r, out_s,
         )
         return Segment(int(code), out_x[:written].copy(), out_f[:written].copy(),
-                       out_t[:written].copy(), out_r[:written].copy())
+                       out_t[:written].copy(), out_r[:written].copy(), out_s[:written].copy())
 
     def wait_steady(self, mode: int) -> Segment:
         """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""
@@ -169,10 +182,20 @@ class Recorder:
         self.time: list[float] = []
         self.corrections: list[int] = []
         self.converged: list[int] = []
+        self.saturated: list[int] = []
+        self.indicator: list[float] = []
         self.segments: list[Segment] = []
+        self._saturated = 0
+        self._indicator = np.inf
+        self.interval = 1
+        self.buffer = 2
 
     def add_segment(self, seg: Segment) -> None:
         self.segments.append(seg)
+        self._saturated += int(seg.saturated.sum())
+        checks = indicator_series(seg.x, self.interval, self.buffer)
+        if checks.size:
+            self._indicator = min(self._indicator, float(checks.min()))
 
     def add_point(self, x, f, reference, t, corrections=0, converged=True) -> None:
         self.x.append(np.asarray(x, dtype=float))
@@ -181,6 +204,10 @@ class Recorder:
         self.time.append(float(t))
         self.corrections.append(int(corrections))
         self.converged.append(1 if converged else 0)
+        self.saturated.append(self._saturated)
+        self.indicator.append(self._indicator if np.isfinite(self._indicator) else np.nan)
+        self._saturated = 0
+        self._indicator = np.inf
 
     def add_steady_point(self, seg: Segment, buffer: int, t: float, corrections=0) -> None:
         """The point of a steady segment: mean of its last ``buffer`` periods."""
@@ -219,6 +246,8 @@ class Recorder:
             force_harmonics=f,
             corrections=np.array(self.corrections, dtype=float) if with_corrections else None,
             converged=np.array(self.converged, dtype=np.int8),
+            saturated=np.array(self.saturated, dtype=np.int64),
+            steady_state_indicator=np.array(self.indicator, dtype=float),
             history=self.history(),
             message=message,
         )
@@ -243,8 +272,12 @@ class ContinuationStrategy:
         rig = Rig(config, frequency_hz, substeps=substeps)
         rig.seed(seed)
         recorder = Recorder(config.experiment.harmonics)
+        recorder.interval = config.strategy.interval_periods
+        recorder.buffer = config.strategy.buffer_periods
         start = time.perf_counter()
         try:
+            if config.strategy.tol_convergence == "auto":
+                calibrate_tolerance(rig, recorder)
             status_text, message = self.identify(rig, recorder, on_point)
         except KeyboardInterrupt:
             scurve = recorder.scurve(frequency_hz, self.name, "interrupted", rig.time,
@@ -253,6 +286,26 @@ class ContinuationStrategy:
             raise Interrupted(scurve) from None
         return recorder.scurve(frequency_hz, self.name, status_text, rig.time,
                                time.perf_counter() - start, self.records_corrections, message)
+
+
+CALIBRATION_PERIODS = 50
+
+
+def calibrate_tolerance(rig: Rig, recorder: Recorder) -> float:
+    """tol_convergence: auto. Hold the loop at amplitude_start for CALIBRATION_PERIODS periods
+    (counted in the experiment time, as on a rig), measure the indicator's noise floor over the
+    second half, and use AUTO_TOLERANCE_FACTOR times it."""
+    s = rig.config.strategy
+    rig.reference[0] = s.amplitude_start
+    rig.settings[loop.S_TOL] = 0.0  # run the full calibration
+    seg = rig.run(loop.MODE_LMS if rig.config.strategy.type in ("stepped", "swept") else loop.MODE_UNCORRECTED,
+                  CALIBRATION_PERIODS)
+    recorder.segments.append(seg)
+    floor = noise_floor(seg.x, s.buffer_periods)
+    tol = AUTO_TOLERANCE_FACTOR * max(floor, 1e-15)
+    rig.settings[loop.S_TOL] = tol
+    rig.calibrated_tolerance = tol
+    return tol
 
 
 def step_amplitudes(config: Config) -> np.ndarray:
