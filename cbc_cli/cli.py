@@ -322,9 +322,22 @@ def sweep(
         }
     replace_groups(out, groups)
     for sw in (up, down):
-        j = int(np.argmax(np.abs(np.diff(sw.response_amplitude)))) if sw.frequency_hz.size > 1 else 0
-        typer.echo(f"sweep {sw.direction}: {sw.frequency_hz.size} cycles, largest jump {sw.response_amplitude[j]:.4g} -> "
-                   f"{sw.response_amplitude[j + 1]:.4g} m at {sw.frequency_hz[j]:.3f} Hz")
+        a, f = sw.response_amplitude, sw.frequency_hz
+        if a.size < 200:
+            typer.echo(f"sweep {sw.direction}: {a.size} cycles")
+            continue
+        # a jump takes tens of cycles (the decay time): a drop is the first cycle below half
+        # the running maximum; a rise the largest growth over 100 cycles
+        peak = np.maximum.accumulate(a)
+        drops = np.nonzero(a < 0.5 * peak)[0]
+        ratio = a[100:] / np.maximum(a[:-100], 1e-300)
+        rise = int(np.argmax(ratio))
+        text = f"sweep {sw.direction}: {a.size} cycles, peak {a.max():.4g} m at {f[int(np.argmax(a))]:.3f} Hz"
+        if drops.size:
+            text += f"; drops below half of {peak[drops[0]]:.4g} m at {f[drops[0]]:.3f} Hz"
+        if ratio[rise] > 1.5:
+            text += f"; jumps up {a[rise]:.4g} -> {a[rise + 100]:.4g} m from {f[rise]:.3f} Hz"
+        typer.echo(text)
     typer.echo(f"wrote {out}")
 
 
