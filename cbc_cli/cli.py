@@ -333,9 +333,9 @@ def sweep(
         ratio = a[100:] / np.maximum(a[:-100], 1e-300)
         rise = int(np.argmax(ratio))
         text = f"sweep {sw.direction}: {a.size} cycles, peak {a.max():.4g} m at {f[int(np.argmax(a))]:.3f} Hz"
-        if drops.size:
+        if sw.direction == "up" and drops.size:
             text += f"; drops below half of {peak[drops[0]]:.4g} m at {f[drops[0]]:.3f} Hz"
-        if ratio[rise] > 1.5:
+        if sw.direction == "down" and ratio[rise] > 1.5:
             text += f"; jumps up {a[rise]:.4g} -> {a[rise + 100]:.4g} m from {f[rise]:.3f} Hz"
         typer.echo(text)
     typer.echo(f"wrote {out}")
