@@ -11,6 +11,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _save(fig, out) -> Path:
+    """Write a figure as PNG (creating the folder) and free it."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
 def _model_config(results):
     from .config import parse_config, safe_load
 
@@ -87,12 +97,7 @@ def plot_results(results, out: Path, reference: bool = True) -> list[Path]:
     plot_history(axes[1], scurves, by_strategy=several)
     axes[1].set_title("invasiveness per period")
     axes[1].legend(fontsize=7)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return [out]
+    return [_save(fig, out)]
 
 
 def _runs(mask):
@@ -161,12 +166,7 @@ def plot_manifold(results, report, out: Path, sweeps=None) -> Path:
     ax.set_title("FRCs: stable solid, unstable dashed")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 # ----------------------------------------------------------------------------- make paper figures
@@ -203,10 +203,7 @@ def paper_scurves(cubic, out, config) -> Path:
     ax.set_title(f"S-curve at {s.frequency_hz:g} Hz")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out)
 
 
 def paper_invasiveness(cubic, out) -> Path:
@@ -220,10 +217,7 @@ def paper_invasiveness(cubic, out) -> Path:
     ax.set_ylabel(r"max$|F_{nf}|$ [N]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out)
 
 
 def paper_manifold(results, grid, out) -> Path:
@@ -247,10 +241,7 @@ def paper_manifold(results, grid, out) -> Path:
     ax3.set_zlabel("$F_f$ [N]")
     ax3.set_title("(b) manifold")
     ax3.view_init(elev=28, azim=-125)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out)
 
 
 def paper_frc(system, title, levels, strategies, model, out) -> Path:
@@ -276,10 +267,7 @@ def paper_frc(system, title, levels, strategies, model, out) -> Path:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out)
 
 
 def plot_frf(config, out, f_min=1.0, f_max=None) -> Path:
@@ -301,9 +289,4 @@ def plot_frf(config, out, f_min=1.0, f_max=None) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=2)
     ax.set_title("linear drive-point FRF of the model")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .plant import acceleration, rk4_modal
+from .plant import rk4_modal, rk4_step
 
 
 @njit(cache=True, inline="always")
@@ -36,18 +36,7 @@ def integrate_forced(x, v, t0, duration, steps, force, omega, mass, damping, sti
         f1 = _harmonic_force(force, omega, t, harmonics)
         fm = _harmonic_force(force, omega, t + 0.5 * h, harmonics)
         f4 = _harmonic_force(force, omega, t + h, harmonics)
-        a1 = acceleration(x, v, f1, inv_mass, damping, stiffness, poly, terms)
-        x2 = x + 0.5 * h * v
-        v2 = v + 0.5 * h * a1
-        a2 = acceleration(x2, v2, fm, inv_mass, damping, stiffness, poly, terms)
-        x3 = x + 0.5 * h * v2
-        v3 = v + 0.5 * h * a2
-        a3 = acceleration(x3, v3, fm, inv_mass, damping, stiffness, poly, terms)
-        x4 = x + h * v3
-        v4 = v + h * a3
-        a4 = acceleration(x4, v4, f4, inv_mass, damping, stiffness, poly, terms)
-        x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        x, v = rk4_step(x, v, f1, fm, f4, h, inv_mass, damping, stiffness, poly, terms)
         t += h
     return x, v
 
@@ -143,18 +132,7 @@ def sine_sweep(x, v, force_amplitude, f_start, f_stop, rate, dt, substeps, mass,
         fm = force_amplitude * math.sin(phm)
         ph4 = phi + h * wa + math.pi * rate * h * h
         f4 = force_amplitude * math.sin(ph4)
-        a1 = acceleration(x, v, f1, inv_mass, damping, stiffness, poly, terms)
-        x2 = x + 0.5 * h * v
-        v2 = v + 0.5 * h * a1
-        a2 = acceleration(x2, v2, fm, inv_mass, damping, stiffness, poly, terms)
-        x3 = x + 0.5 * h * v2
-        v3 = v + 0.5 * h * a2
-        a3 = acceleration(x3, v3, fm, inv_mass, damping, stiffness, poly, terms)
-        x4 = x + h * v3
-        v4 = v + h * a3
-        a4 = acceleration(x4, v4, f4, inv_mass, damping, stiffness, poly, terms)
-        x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        x, v = rk4_step(x, v, f1, fm, f4, h, inv_mass, damping, stiffness, poly, terms)
         dphi = ph4 - phi
         phi = ph4
         t += h

@@ -58,6 +58,23 @@ def acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms):
 
 
 @njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
+def rk4_step(x, v, f_start, f_mid, f_end, h, inv_mass, damping, stiffness, poly, terms):
+    """One classical RK4 step of h [s] with the external force at the step's start, middle
+    and end [N] (equal for a held force, samples of f(t) for continuous forcing)."""
+    a1 = acceleration(x, v, f_start, inv_mass, damping, stiffness, poly, terms)
+    x2 = x + 0.5 * h * v
+    v2 = v + 0.5 * h * a1
+    a2 = acceleration(x2, v2, f_mid, inv_mass, damping, stiffness, poly, terms)
+    x3 = x + 0.5 * h * v2
+    v3 = v + 0.5 * h * a2
+    a3 = acceleration(x3, v3, f_mid, inv_mass, damping, stiffness, poly, terms)
+    x4 = x + h * v3
+    v4 = v + h * a3
+    a4 = acceleration(x4, v4, f_end, inv_mass, damping, stiffness, poly, terms)
+    return x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4), v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+
+
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
 def rk4_hold(x, v, force, h, substeps, inv_mass, damping, stiffness, poly, terms):
     """Advance (x, v) by ``substeps`` classical RK4 steps of ``h`` [s] with the force held constant.
 
@@ -65,18 +82,7 @@ def rk4_hold(x, v, force, h, substeps, inv_mass, damping, stiffness, poly, terms
     so the ODE is smooth within a sample and RK4 keeps its fourth order there.
     """
     for _ in range(substeps):
-        a1 = acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms)
-        x2 = x + 0.5 * h * v
-        v2 = v + 0.5 * h * a1
-        a2 = acceleration(x2, v2, force, inv_mass, damping, stiffness, poly, terms)
-        x3 = x + 0.5 * h * v2
-        v3 = v + 0.5 * h * a2
-        a3 = acceleration(x3, v3, force, inv_mass, damping, stiffness, poly, terms)
-        x4 = x + h * v3
-        v4 = v + h * a3
-        a4 = acceleration(x4, v4, force, inv_mass, damping, stiffness, poly, terms)
-        x = x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        x, v = rk4_step(x, v, force, force, force, h, inv_mass, damping, stiffness, poly, terms)
     return x, v
 
 
