@@ -81,7 +81,8 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
         inv = f"{s.max_invasiveness:.3g}" if s.points else "-"
         note = "resumed" if i in resumed else (s.message or "")
         if s.unconverged:
-            note = (note + "; " if note else "") + f"{s.unconverged} point(s) without steady state"
+            floor = f", indicator floor {s.noise_floor:.2g} m" if s.noise_floor == s.noise_floor else ""
+            note = (note + "; " if note else "") + f"{s.unconverged} point(s) without steady state{floor}"
         if s.saturated:
             note = (note + "; " if note else "") + f"amplifier saturated on {s.saturated} sample(s)"
         table.add_row(str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
