@@ -220,14 +220,29 @@ def main():
         add("")
         heavy = write_config(tmp / "heavy.yaml", beam("swept", frequencies=tuple(np.linspace(76, 91, 16)),
                                                       sweep_rate=3e-7))
-        t1 = process_time([CBC, "run", str(heavy), "-o", str(tmp / "h1.h5"), "--force", "--workers", "1", "--quiet"], repeats=1)
-        t2 = process_time([CBC, "run", str(heavy), "-o", str(tmp / "h2.h5"), "--force", "--workers", "2", "--quiet"], repeats=1)
-        add("16 frequencies (76-91 Hz), swept CBC at 3e-7 m/s (27 min of rig time per S-curve), whole `cbc run` process:")
+        half = write_config(tmp / "half.yaml", beam("swept", frequencies=tuple(np.linspace(76, 91, 8)),
+                                                    sweep_rate=3e-7))
+        t1 = process_time([CBC, "run", str(heavy), "-o", str(tmp / "h1.h5"), "--force", "--workers", "1", "--quiet"], repeats=2)
+        t2 = process_time([CBC, "run", str(heavy), "-o", str(tmp / "h2.h5"), "--force", "--workers", "2", "--quiet"], repeats=2)
+        # the hardware's own ceiling: two independent serial processes at once, against one alone
+        alone = process_time([CBC, "run", str(half), "-o", str(tmp / "a.h5"), "--force", "--workers", "1", "--quiet"], repeats=2)
+        pair = math.inf
+        for _ in range(2):
+            t = time.perf_counter()
+            procs = [subprocess.Popen([CBC, "run", str(half), "-o", str(tmp / f"p{k}.h5"), "--force", "--workers", "1",
+                                       "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for k in range(2)]
+            for p in procs:
+                p.wait()
+            pair = min(pair, time.perf_counter() - t)
+        add("16 frequencies (76-91 Hz), swept CBC at 3e-7 m/s (27 min of rig time per S-curve), whole `cbc run` "
+            "process, best of two:")
         add("")
         add(f"| workers | wall [s] |\n|---|---|\n| 1 | {t1:.2f} |\n| 2 | {t2:.2f} |")
         add("")
-        add(f"Speed-up: **{t1 / t2:.2f}x** (target >= 1.7x on this {cores}-core machine; each spawned worker "
-            "pays ~1 s of imports and cache loading, so short campaigns gain less).")
+        add(f"Speed-up: **{t1 / t2:.2f}x** (target >= 1.7x on this {cores}-core machine). The machine's own "
+            f"ceiling, measured in the same run: one serial process on 8 of the frequencies takes {alone:.2f} s alone "
+            f"and {pair:.2f} s beside a second one, so two cores deliver {2 * alone / pair:.2f}x at most here; each "
+            "spawned worker also pays ~1 s of imports and kernel loading.")
         add("")
 
     add("## Accuracy is not traded for speed")

@@ -156,3 +156,16 @@ def test_saturation_is_detected_and_reported(tmp_path):
     assert s.saturated.sum() > 0
     assert np.all(s.saturated[s.force_amplitude < 2.0] == 0)  # no clipping while the force is small
     assert "amplifier saturated on" in res.output
+
+
+def test_offline_is_the_slowest_strategy_on_the_six_mode_rig():
+    # on the noise-free single mode, swept at the paper's rate is slowest (its ramp, 12.4 s, is
+    # longer than offline's 10.7 s of waits); with six modes and rig hardware the corrections
+    # converge slower and offline is the slowest, as on the paper's rig (Table 4)
+    from cbc_cli.compare import run_strategy
+
+    cfg = load_config(CONFIGS / "beam-six-modes-rig.yaml")
+    times = {name: run_strategy(cfg, name)[0][0].experiment_time_s
+             for name in ("offline", "stepped", "swept", "uncorrected")}
+    assert times["offline"] == max(times.values())
+    assert times["offline"] > 1.3 * times["swept"]

@@ -192,10 +192,16 @@ class Recorder:
 
     def add_segment(self, seg: Segment) -> None:
         self.segments.append(seg)
-        self._saturated += int(seg.saturated.sum())
-        checks = indicator_series(seg.x, self.interval, self.buffer)
-        if checks.size:
-            self._indicator = min(self._indicator, float(checks.min()))
+        if seg.saturated.any():
+            self._saturated += int(seg.saturated.sum())
+        n = len(seg.time)
+        if seg.status == status.STEADY and n >= self.buffer:
+            # the wait stopped at its lowest check: the last one
+            value = float(loop.steady_state_indicator(seg.x, n, self.buffer))
+        else:
+            checks = indicator_series(seg.x, self.interval, self.buffer)
+            value = float(checks.min()) if checks.size else np.inf
+        self._indicator = min(self._indicator, value)
 
     def add_point(self, x, f, reference, t, corrections=0, converged=True) -> None:
         self.x.append(np.asarray(x, dtype=float))
