@@ -400,16 +400,6 @@ class ManifoldReport:
     slice_time_s: float
 
 
-def model_config(results):
-    """The config stored in a results file, or None for imported / foreign files."""
-    from .config import parse_config, safe_load
-
-    try:
-        return parse_config(safe_load(results.config_yaml))
-    except Exception:
-        return None
-
-
 def run_manifold(results, force_levels, reference: bool = False) -> ManifoldReport:
     """Fit the manifold to a results file's S-curves and slice FRCs at ``force_levels`` [N]."""
     import time
@@ -426,7 +416,7 @@ def run_manifold(results, force_levels, reference: bool = False) -> ManifoldRepo
     slice_time = time.perf_counter() - start
     refs = {}
     if reference:
-        cfg = model_config(results)
+        cfg = results.model_config()
         if cfg is None:
             raise ManifoldError("--reference: the results file holds no simulation config (imported data has no model)")
         from .reference.harmonic_balance import Model, frc as model_frc

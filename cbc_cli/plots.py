@@ -21,15 +21,6 @@ def _save(fig, out) -> Path:
     return out
 
 
-def _model_config(results):
-    from .config import parse_config, safe_load
-
-    try:
-        return parse_config(safe_load(results.config_yaml))
-    except Exception:  # a foreign or imported file: no model to overlay
-        return None
-
-
 STRATEGY_COLORS = {"uncorrected": "tab:red", "offline": "tab:blue", "stepped": "tab:green",
                    "swept": "tab:orange", "imported": "tab:purple"}
 
@@ -86,7 +77,7 @@ def plot_history(ax, scurves, most=4, by_strategy=False):
 
 def plot_results(results, out: Path, reference: bool = True) -> list[Path]:
     """S-curves and invasiveness history of a results file, side by side, in one PNG."""
-    config = _model_config(results)
+    config = results.model_config()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
     scurves = results.scurves
     several = len({s.strategy for s in scurves.values()}) > 1

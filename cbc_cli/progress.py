@@ -122,7 +122,9 @@ def print_manifold_summary(report, out):
         if report.reference:
             ref = report.reference[c.force_amplitude]
             rp = float(ref.response_amplitude.max())
-            turns = _turns(ref.frequency_hz)
+            from .reference.harmonic_balance import turning_points
+
+            turns = turning_points(ref.frequency_hz)
             row += [f"{rp:.4g}", f"{c.response_amplitude[p] / rp - 1:+.2%}",
                     ", ".join(f"{ref.frequency_hz[t]:.3f}" for t in turns) or "-"]
         table.add_row(*row)
@@ -130,9 +132,3 @@ def print_manifold_summary(report, out):
     console.print(f"fit {report.fit_time_s:.2f} s, slicing {report.slice_time_s:.2f} s; kernels: "
                   f"F_p {man.gp_in_phase_.kernel_}, F_q {man.gp_quadrature_.kernel_}")
 
-
-def _turns(frequency):
-    import numpy as np
-
-    d = np.diff(frequency)
-    return list(np.nonzero(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1)

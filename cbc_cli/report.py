@@ -86,14 +86,10 @@ def _model_job(config_path, levels, span):
     return out
 
 
-def _turns(f):
-    d = np.diff(f)
-    return f[np.nonzero(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1]
-
-
 def build(configs: Path, out: Path, workers: int = 2) -> Path:
     from . import plots
     from .config import load_config
+    from .reference.harmonic_balance import turning_points
     from .store import read_results
 
     start = time.perf_counter()
@@ -207,7 +203,7 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
                 cells.append(f"{err:+.2%}")
                 folds.append(", ".join(f"{v:.2f}" for v in ff) or "-")
             add(f"| {system} | {level:g} | {xm[p] * 1e3:.4f} at {fm[p]:.2f} | "
-                f"{', '.join(f'{v:.2f}' for v in _turns(fm)) or '-'} | " + " | ".join(cells) + " | " + " / ".join(folds) + " |")
+                f"{', '.join(f'{v:.2f}' for v in fm[turning_points(fm)]) or '-'} | " + " | ".join(cells) + " | " + " / ".join(folds) + " |")
     add("")
     main_ok = {st: all(abs(peak_errors.get((sy, SYSTEMS[sy][2][0], st), np.inf)) < (0.05 if st == "swept" else 0.02)
                        for sy in SYSTEMS) for st in STRATEGIES}

@@ -74,6 +74,15 @@ class Results:
     scurves: dict[int, SCurve] = field(default_factory=dict)
     attrs: dict = field(default_factory=dict)
 
+    def model_config(self):
+        """The simulation config stored in the file, or None (imported or foreign data)."""
+        from .config import ConfigError, parse_config, safe_load
+
+        try:
+            return parse_config(safe_load(self.config_yaml))
+        except (ConfigError, ValueError, TypeError):
+            return None
+
 
 @contextlib.contextmanager
 def atomic_file(path: Path, copy_existing: bool = False) -> Iterator[h5py.File]:

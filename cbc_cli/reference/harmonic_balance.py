@@ -294,6 +294,12 @@ class ReferenceCurve:
         return np.hypot(self.force_harmonics[:, 1], self.force_harmonics[:, 2])
 
 
+def turning_points(frequency_hz) -> np.ndarray:
+    """Indices where an FRC's frequency reverses: its folds (saddle-nodes of a single mode)."""
+    d = np.diff(np.asarray(frequency_hz, dtype=float))
+    return np.nonzero(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1
+
+
 def scurve(model: Model, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS,
            n_time: Optional[int] = None) -> ReferenceCurve:
     """S-curve at ``frequency_hz`` [Hz]: the monoharmonic forcing that holds each X_f [m]."""
