@@ -220,6 +220,7 @@ def manifold(
     plot_path: Optional[Path] = typer.Option(None, "--plot", help="PNG: the manifold in 3-D with the S-curves, and the FRCs (stable solid, unstable dashed)."),
     csv_dir: Optional[Path] = typer.Option(None, "--csv", help="Directory for one CSV per FRC (frequency_hz, response_amplitude, amplitude_std, stable)."),
     reference_overlay: bool = typer.Option(False, "--reference", help="Also compute the harmonic-balance FRCs of the stored model, overlay and score them."),
+    strategy: Optional[str] = typer.Option(None, "--strategy", help="Use only the S-curves of this strategy (needed for files from cbc compare)."),
 ):
     """Fit the GP response manifold to the S-curves and slice FRCs at constant force, with stability and folds."""
     for F in force_levels:
@@ -234,7 +235,7 @@ def manifold(
         check_writable(plot_path)
     from . import manifold as mf
 
-    report = mf.run_manifold(res, force_levels, reference=reference_overlay)
+    report = mf.run_manifold(res, force_levels, reference=reference_overlay, strategy=strategy)
     if output:
         import shutil
 

@@ -400,13 +400,25 @@ class ManifoldReport:
     slice_time_s: float
 
 
-def run_manifold(results, force_levels, reference: bool = False) -> ManifoldReport:
-    """Fit the manifold to a results file's S-curves and slice FRCs at ``force_levels`` [N]."""
+def run_manifold(results, force_levels, reference: bool = False, strategy=None) -> ManifoldReport:
+    """Fit the manifold to a results file's S-curves and slice FRCs at ``force_levels`` [N].
+
+    A file holding several strategies (``cbc compare``) needs ``strategy``: S-curves of
+    different strategies are different measurements of the manifold and are not mixed.
+    """
     import time
 
     curves = [s for s in results.scurves.values() if s.points and s.strategy != "harmonic_balance"]
     if not curves:
         curves = [s for s in results.scurves.values() if s.points]
+    kinds = sorted({s.strategy for s in curves})
+    if strategy is not None:
+        curves = [s for s in curves if s.strategy == strategy]
+        if not curves:
+            raise ManifoldError(f"--strategy {strategy}: no S-curves of it in the file (it holds {', '.join(kinds)})")
+    elif len(kinds) > 1:
+        raise ManifoldError(f"the file holds S-curves of several strategies ({', '.join(kinds)}); "
+                            "choose one with --strategy")
     start = time.perf_counter()
     man = fit_scurves(curves)
     fit_time = time.perf_counter() - start

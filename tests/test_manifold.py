@@ -175,3 +175,24 @@ def test_import_bad_row_names_the_line(tmp_path, case):
     assert res.exit_code == 2
     assert expected in res.output and len(res.output.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_manifold_refuses_to_mix_strategies(tmp_path, campaign):
+    cfg, curves, *_ = campaign
+    from cbc_cli.store import ResultsWriter
+
+    path = tmp_path / "mixed.h5"
+    writer = ResultsWriter(path, cfg.to_yaml())
+    other = [get_swept(cfg, f) for f in (76.0, 77.0)]
+    for i, s in enumerate(curves[:3] + other):
+        writer.commit(i, s)
+    res = CliRunner().invoke(app, ["manifold", str(path), "--force", "1.0"])
+    assert res.exit_code == 2 and "several strategies (stepped, swept)" in res.output
+    res = CliRunner().invoke(app, ["manifold", str(path), "--force", "9.0", "--strategy", "stepped"])
+    assert "several strategies" not in res.output
+
+
+def get_swept(cfg, frequency):
+    from cbc_cli.strategies import get
+
+    return get("swept").run(cfg.with_strategy("swept", amplitude_stop=2e-4), frequency)
