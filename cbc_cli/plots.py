@@ -87,7 +87,11 @@ def plot_results(results, out: Path, reference: bool = True) -> list[Path]:
         axes[0].legend(fontsize=7)
     plot_history(axes[1], scurves, by_strategy=several)
     axes[1].set_title("invasiveness per period")
-    axes[1].legend(fontsize=7)
+    if axes[1].get_legend_handles_labels()[0]:
+        axes[1].legend(fontsize=7)
+    else:  # harmonic-balance or imported S-curves have no per-period history
+        axes[1].text(0.5, 0.5, "no per-period history in this file", ha="center", va="center",
+                     transform=axes[1].transAxes)
     return [_save(fig, out)]
 
 
