@@ -176,6 +176,27 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         f"{rig_periods / periods_per_point * s_step.experiment_time_s:.0f} s, behind swept, as in the paper.")
     add("")
 
+    # the same S-curve on the realistic rig: six modes, sensor noise, ADC, delay, amplifier
+    rig_cfg_path = configs.parent / "beam-six-modes-rig.yaml"
+    if rig_cfg_path.exists():
+        from .compare import run_strategy
+
+        rig_cfg = load_config(rig_cfg_path)
+        rig_times = {st: run_strategy(rig_cfg, st)[0][0].experiment_time_s
+                     for st in ("swept", "uncorrected", "stepped", "offline")}
+        add("**The same S-curve on a realistic rig** (`configs/beam-six-modes-rig.yaml`: the six modes of Table 2, "
+            "vibrometer noise on both channels, 16-bit ADC, one sample of delay, 160 N/V amplifier), measured in this run:")
+        add("")
+        add("| algorithm | six-mode rig (X*_f to 0.5 mm) | single mode (paper configs, to 0.6 mm) | paper |")
+        add("|---|---|---|---|")
+        for st, t in rig_times.items():
+            add(f"| {st} | {mmss(t)} ({t:.1f} s) | {mmss(cubic[st][0].experiment_time_s)} | {mmss(PAPER_TABLE4[st][0])} |")
+        add("")
+        slow = max(rig_times, key=rig_times.get)
+        add(f"On the six-mode rig the slowest is **{slow}**: the corrections converge more slowly with the other modes "
+            "present, as on the paper's rig, while stepped keeps its 10-period minimum per point.")
+        add("")
+
     # ---- accuracy tables
     add("## FRC accuracy against the model")
     add("")
