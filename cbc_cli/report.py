@@ -86,6 +86,30 @@ def _model_job(config_path, levels, span):
     return out
 
 
+def table5_on_rig(configs: Path, rig_path: Path, workers: int = 2) -> dict:
+    """Manifold times [s] of each system and strategy with the six-mode beam and rig hardware."""
+    import yaml
+
+    from . import batch
+    from .config import load_config, parse_config
+
+    rig = yaml.safe_load(load_config(rig_path).to_yaml())
+    out = {}
+    for system in SYSTEMS:
+        out[system] = {}
+        for st in STRATEGIES:
+            base = yaml.safe_load(load_config(configs / f"{system}-{st}.yaml").to_yaml())
+            base["system"] = {"modes": rig["system"]["modes"], "nonlinearity": base["system"]["nonlinearity"]}
+            base["experiment"].update(measurement_noise=rig["experiment"]["measurement_noise"], seed=1)
+            base["rig"] = rig["rig"]
+            base.pop("output", None)
+            cfg = parse_config(base)
+            got = batch.run_batch(cfg, list(range(len(cfg.experiment.frequency_list))), lambda i, s: None,
+                                  workers=workers, keep=False)
+            out[system][st] = sum(s.experiment_time_s for s in got.scurves.values())
+    return out
+
+
 def build(configs: Path, out: Path, workers: int = 2) -> Path:
     from . import plots
     from .config import load_config
@@ -195,6 +219,23 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         slow = max(rig_times, key=rig_times.get)
         add(f"On the six-mode rig the slowest is **{slow}**: the corrections converge more slowly with the other modes "
             "present, as on the paper's rig, while stepped keeps its 10-period minimum per point.")
+        add("")
+
+    # Table 5 again on the realistic rig: each system's nonlinearity on the six-mode beam
+    if rig_cfg_path.exists():
+        rig_t5 = table5_on_rig(configs, rig_cfg_path)
+        add("**Table 5 on the six-mode rig** (each system's nonlinearity on the six-mode beam with the same rig "
+            "hardware, same frequencies and strategies; manifold times):")
+        add("")
+        add("| algorithm | " + " | ".join(f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)) + " |")
+        add("|---|" + "---|" * len(SYSTEMS))
+        for st in ("swept", "stepped", "offline"):
+            add(f"| {st} | " + " | ".join(mmss(rig_t5[sy][st]) for sy in SYSTEMS) + " |")
+        add("")
+        slow_rig = {sy: max(STRATEGIES, key=lambda st: rig_t5[sy][st]) for sy in SYSTEMS}
+        n_off = sum(1 for v in slow_rig.values() if v == "offline")
+        add(f"Slowest on the six-mode rig: {', '.join(f'{sy} {st}' for sy, st in slow_rig.items())} "
+            f"(offline for {n_off} of 5 systems; the paper: all 5).")
         add("")
 
     # ---- accuracy tables
