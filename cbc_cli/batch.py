@@ -112,6 +112,7 @@ class BatchOutcome:
     scurves: dict = field(default_factory=dict)
     interrupted: bool = False
     wall_time_s: float = 0.0
+    keep: bool = True
 
 
 def default_workers() -> int:
@@ -152,8 +153,7 @@ def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve]
     """
     events = events or BatchEvents()
     start = time.perf_counter()
-    outcome = BatchOutcome()
-    outcome.keep = keep
+    outcome = BatchOutcome(keep=keep)
     if scheduler:
         from .distributed import run_on_dask
 
@@ -169,7 +169,7 @@ def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve]
 def _finish(index, scurve, commit, events, outcome):
     commit(index, scurve)
     events.finished(index, scurve)
-    outcome.scurves[index] = scurve if getattr(outcome, "keep", True) else summarise(scurve)
+    outcome.scurves[index] = scurve if outcome.keep else summarise(scurve)
 
 
 def _run_serial(config, indices, commit, events, outcome):

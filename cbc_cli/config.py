@@ -304,13 +304,8 @@ def _fields_at(loc, data) -> list[str]:
     if parent in _MODEL_AT:
         return list(_MODEL_AT[parent].model_fields)
     if parent[:2] == ("system", "nonlinearity"):
-        node = data
-        try:
-            for p in loc[:-1]:
-                node = node[p]
-            return list(REGISTRY[node["type"]].model_fields)
-        except (KeyError, IndexError, TypeError):
-            return []
+        term = REGISTRY.get((_node(data, loc[:-1]) or {}).get("type"))
+        return list(term.model_fields) if term else []
     if parent == ("experiment", "frequencies"):
         return list(FrequencyRange.model_fields)
     return []

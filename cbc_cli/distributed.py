@@ -31,6 +31,8 @@ def run_on_dask(config, indices, commit, address, events, outcome, timeout: floa
     """Submit one task per S-curve; commit each as it completes."""
     from dask.distributed import Client, as_completed
 
+    from .batch import _finish
+
     try:
         client = Client(address, timeout=timeout)
     except (OSError, TimeoutError) as exc:
@@ -46,8 +48,6 @@ def run_on_dask(config, indices, commit, address, events, outcome, timeout: floa
         try:
             for fut in as_completed(futures):
                 index = index_of[fut.key]
-                from .batch import _finish
-
                 _finish(index, fut.result(), commit, events, outcome)
         except KeyboardInterrupt:
             outcome.interrupted = True

@@ -131,6 +131,8 @@ class ResponseManifold:
         hi = np.array([x[f == g].max() for g in freqs])
         self.envelope_ = (freqs, lo, hi)
         z = self._scale(f, x)
+        self._fine_cache = None  # derived grids belong to one fit
+        self._grid_cache = None
         import warnings
 
         from sklearn.exceptions import ConvergenceWarning
@@ -214,14 +216,23 @@ class ResponseManifold:
         return np.linspace(f0, f1, nf), np.linspace(x0, x1, nx)
 
     def grid(self, nf=STD_GRID, nx=STD_GRID) -> ManifoldGrid:
-        """F and its std on a regular grid, NaN outside the envelope ((nx, nf) arrays)."""
+        """F and its std on a regular grid, NaN outside the envelope ((nx, nf) arrays).
+
+        The default grid is computed once per fit (the posterior std is the costly part) and
+        serves /manifold, the plots and every force level's band.
+        """
+        if (nf, nx) == (STD_GRID, STD_GRID) and getattr(self, "_grid_cache", None) is not None:
+            return self._grid_cache
         fg, xg = self._grid_axes(nf, nx)
         F, G = np.meshgrid(fg, xg)
         force, std = self.force(F, G, return_std=True)
         outside = ~self.inside(F, G)
         force[outside] = np.nan
         std[outside] = np.nan
-        return ManifoldGrid(fg, xg, force, std)
+        grid = ManifoldGrid(fg, xg, force, std)
+        if (nf, nx) == (STD_GRID, STD_GRID):
+            self._grid_cache = grid
+        return grid
 
     def _fine(self):
         if getattr(self, "_fine_cache", None) is None:

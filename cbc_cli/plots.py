@@ -171,8 +171,7 @@ def paper_scurves(cubic, out, config) -> Path:
     """Fig. 11: the S-curve at 83.25 Hz by each strategy, with the model."""
     fig, ax = plt.subplots(figsize=(7, 4.8))
     for strategy, (s, _, _) in cubic.items():
-        style = "-" if strategy != "swept" else "-"
-        ax.plot(s.response_amplitude * 1e3, s.force_amplitude, style, lw=1.2 if strategy != "swept" else 0.9,
+        ax.plot(s.response_amplitude * 1e3, s.force_amplitude, "-", lw=1.2 if strategy != "swept" else 0.9,
                 marker="." if strategy != "swept" else None, ms=3, color=STRATEGY_COLORS[strategy],
                 label="no corrections" if strategy == "uncorrected" else strategy)
     s = cubic["stepped"][0]

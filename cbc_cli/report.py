@@ -43,8 +43,9 @@ def mmss(seconds):
     return f"{seconds // 60:02d}:{seconds % 60:02d}"
 
 
-def _manifold_job(path, levels):
-    """Fit one strategy's manifold and slice its FRCs (runs in a worker process)."""
+def _manifold_job(path, levels, with_grid=False):
+    """Fit one strategy's manifold and slice its FRCs (runs in a worker process); the gridded
+    surface only when a figure draws it."""
     from .manifold import fit_scurves
     from .store import read_results
 
@@ -60,8 +61,9 @@ def _manifold_job(path, levels):
             frcs[level] = (c.frequency_hz, c.response_amplitude, c.stable, c.folds())
         except Exception as exc:  # a level outside the measured S-curves: report it, go on
             frcs[level] = str(exc)
-    grid = man.grid()
-    return {"frcs": frcs, "fit_s": fit, "grid": (grid.frequency_hz, grid.response_amplitude, grid.force_amplitude),
+    grid = man.grid() if with_grid else None
+    return {"frcs": frcs, "fit_s": fit,
+            "grid": (grid.frequency_hz, grid.response_amplitude, grid.force_amplitude) if grid else None,
             "status": [s.status for s in res.scurves.values()],
             "experiment_time_s": sum(s.experiment_time_s for s in res.scurves.values()),
             "invasiveness_max": max(float(s.invasiveness.max()) for s in curves),
@@ -127,7 +129,8 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             span = (min(freqs), max(freqs))
             jobs[(system, "model")] = pool.submit(_model_job, configs / f"{system}-stepped.yaml", levels, span)
             for strategy in STRATEGIES:
-                jobs[(system, strategy)] = pool.submit(_manifold_job, out / f"{system}-{strategy}.h5", levels)
+                jobs[(system, strategy)] = pool.submit(_manifold_job, out / f"{system}-{strategy}.h5", levels,
+                                                       (system, strategy) == ("cubic", "stepped"))
         eq24_job = pool.submit(_manifold_job, out / "cubic-eq24-stepped.h5", [1.0])
         eq24_model = pool.submit(_model_job, configs / "cubic-eq24-stepped.yaml", [1.0], (76.0, 91.0))
         for key, fut in jobs.items():

@@ -11,7 +11,7 @@ import contextlib
 import datetime as _dt
 import os
 import shutil
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Iterator, Optional
 
@@ -22,7 +22,7 @@ from . import __version__
 from .errors import InputError
 from .results import History, SCurve
 
-HISTORY_FIELDS = ("time", "reference_amplitude", "response_amplitude", "invasiveness")
+HISTORY_FIELDS = tuple(f.name for f in fields(History))  # /scurves/<i>/history/ datasets
 
 
 class ResultsError(InputError):

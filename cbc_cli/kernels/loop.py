@@ -143,7 +143,7 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     vlimit = settings[S_VOLTAGE_LIMIT]
     qs = np.empty(n_modes)
     qds = np.empty(n_modes)
-    scratch = np.zeros((6, n_modes))
+    scratch = np.zeros((4, n_modes))
     for j in range(n_modes):
         qs[j] = state[j]
         qds[j] = state[n_modes + j]

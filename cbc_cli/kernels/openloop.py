@@ -64,7 +64,7 @@ def integrate_forced_modal(q, qd, t0, duration, steps, force, omega, modal, poly
     against the 2000 steps per period used here)."""
     harmonics = (force.size - 1) // 2
     h = duration / steps
-    scratch = np.zeros((6, q.size))
+    scratch = np.zeros((4, q.size))
     t = t0
     for _ in range(steps):
         f = _harmonic_force(force, omega, t + 0.5 * h, harmonics)

@@ -91,18 +91,19 @@ def rk4_modal(q, qd, force, h, substeps, modal, poly, terms, scratch):
     """RK4 for n modes driven at one point: m_j q_j'' + c_j q_j' + k_j q_j = f - f_nl(x, x'),
     with x = sum_j q_j and x' = sum_j q_j' the drive-point displacement and velocity.
 
-    q, qd (n,) are updated in place; modal (n, 3) holds [m, c, k] per mode; scratch (6, n).
+    q, qd (n,) are updated in place; modal (n, 3) holds [m, c, k] per mode; scratch (4, n)
+    holds the weighted sums of the stage velocities and accelerations and the stage state.
     Returns the new drive-point (x, v).
     """
     n = q.size
-    k1q = scratch[0]
-    k1v = scratch[1]
-    acc = scratch[2]
-    qs = scratch[3]
-    vs = scratch[4]
+    dq = scratch[0]
+    dv = scratch[1]
+    qs = scratch[2]
+    vs = scratch[3]
     for _ in range(substeps):
         for j in range(n):
-            acc[j] = 0.0
+            dq[j] = 0.0
+            dv[j] = 0.0
             qs[j] = q[j]
             vs[j] = qd[j]
         for stage in range(4):
@@ -116,16 +117,14 @@ def rk4_modal(q, qd, force, h, substeps, modal, poly, terms, scratch):
             nxt = 0.5 * h if stage < 2 else h
             for j in range(n):
                 a = (g - modal[j, 1] * vs[j] - modal[j, 2] * qs[j]) / modal[j, 0]
-                k1q[j] = vs[j]
-                k1v[j] = a
-                acc[j] += w * a
-                scratch[5, j] = scratch[5, j] + w * vs[j] if stage > 0 else vs[j]
+                dq[j] += w * vs[j]
+                dv[j] += w * a
                 if stage < 3:
-                    qs[j] = q[j] + nxt * k1q[j]
-                    vs[j] = qd[j] + nxt * k1v[j]
+                    qs[j] = q[j] + nxt * vs[j]
+                    vs[j] = qd[j] + nxt * a
         for j in range(n):
-            q[j] += h / 6.0 * scratch[5, j]
-            qd[j] += h / 6.0 * acc[j]
+            q[j] += h / 6.0 * dq[j]
+            qd[j] += h / 6.0 * dv[j]
     x = 0.0
     v = 0.0
     for j in range(n):

@@ -174,8 +174,10 @@ class Interrupted(Exception):
 class Recorder:
     """Collects identified points and the per-period history of one S-curve."""
 
-    def __init__(self, harmonics: int):
+    def __init__(self, harmonics: int, interval: int, buffer: int):
         self.nb = 2 * harmonics + 1
+        self.interval = interval
+        self.buffer = buffer
         self.x: list[np.ndarray] = []
         self.f: list[np.ndarray] = []
         self.reference: list[float] = []
@@ -187,8 +189,6 @@ class Recorder:
         self.segments: list[Segment] = []
         self._saturated = 0
         self._indicator = np.inf
-        self.interval = 1
-        self.buffer = 2
 
     def add_segment(self, seg: Segment) -> None:
         self.segments.append(seg)
@@ -277,9 +277,8 @@ class ContinuationStrategy:
         """Identify the S-curve at ``frequency_hz`` [Hz] from rest; returns the SCurve."""
         rig = Rig(config, frequency_hz, substeps=substeps)
         rig.seed(seed)
-        recorder = Recorder(config.experiment.harmonics)
-        recorder.interval = config.strategy.interval_periods
-        recorder.buffer = config.strategy.buffer_periods
+        recorder = Recorder(config.experiment.harmonics, config.strategy.interval_periods,
+                            config.strategy.buffer_periods)
         start = time.perf_counter()
         try:
             if config.strategy.tol_convergence == "auto":
@@ -310,7 +309,6 @@ def calibrate_tolerance(rig: Rig, recorder: Recorder) -> float:
     floor = noise_floor(seg.x, s.buffer_periods)
     tol = AUTO_TOLERANCE_FACTOR * max(floor, 1e-15)
     rig.settings[loop.S_TOL] = tol
-    rig.calibrated_tolerance = tol
     return tol
 
 
