@@ -194,6 +194,10 @@ class Hardware(_Model):
     """Sensor and actuator of the rig (``rig:``); every key optional, the default is ideal."""
 
     velocity_noise: float = Field(0.0, ge=0.0, description="std of the velocity measurement noise [m/s]")
+    displacement_drift: float = Field(
+        0.0, ge=0.0, description="stationary std of a slow drift on the displacement channel [m]")
+    drift_time: Optional[float] = Field(
+        None, gt=0.0, description="time constant of the drift (second-order Gauss-Markov) [s]")
     adc_bits: Optional[int] = Field(None, ge=2, le=32, description="ADC resolution of both channels [bits]")
     displacement_range: Optional[float] = Field(None, gt=0.0, description="ADC full scale, displacement [m]")
     velocity_range: Optional[float] = Field(None, gt=0.0, description="ADC full scale, velocity [m/s]")
@@ -205,6 +209,8 @@ class Hardware(_Model):
     def _pairs(self):
         if self.adc_bits is not None and (self.displacement_range is None or self.velocity_range is None):
             raise ValueError("adc_bits needs displacement_range [m] and velocity_range [m/s]")
+        if self.displacement_drift > 0.0 and self.drift_time is None:
+            raise ValueError("displacement_drift needs drift_time [s]")
         if (self.amplifier_gain is None) != (self.voltage_limit is None):
             raise ValueError("give amplifier_gain [N/V] and voltage_limit [V] together")
         return self

@@ -21,3 +21,39 @@ def noise_floor(coefficients, buffer: int) -> float:
     if series.size == 0:
         return float("nan")
     return float(np.median(series[series.size // 2:]))
+
+
+def coefficient_std(noise: float, frequency_hz: float, sample_rate: float, harmonics: int) -> np.ndarray:
+    """Std of each per-period least-squares Fourier coefficient [X0, X1s, X1c, ...] of white
+    displacement noise of std ``noise`` [m]: sqrt(diag(noise^2 (A^T A)^-1)) over one period's
+    samples (about 2/N per coefficient, 1/N for X0)."""
+    n = int(round(sample_rate / frequency_hz))
+    theta = 2.0 * np.pi * frequency_hz * np.arange(n) / sample_rate
+    cols = [np.ones(n)]
+    for k in range(1, harmonics + 1):
+        cols += [np.sin(k * theta), np.cos(k * theta)]
+    a = np.array(cols).T
+    return noise * np.sqrt(np.diag(np.linalg.inv(a.T @ a)))
+
+
+def pass_probability(noise: float, tol: float, frequency_hz: float, sample_rate: float,
+                     harmonics: int, buffer: int) -> float:
+    """Probability that the steady-state test passes at one evaluation once transients have
+    died, under white displacement noise: each coefficient's std over ``buffer`` independent
+    periods (ddof 0) satisfies buffer s^2 / sigma^2 ~ chi^2(buffer - 1); the test needs all of
+    them below ``tol``. Evaluations ``interval`` periods apart are independent, so the wait per
+    point is geometric: interval / P periods on average."""
+    from scipy.stats import chi2
+
+    sd = coefficient_std(noise, frequency_hz, sample_rate, harmonics)
+    return float(np.prod(chi2.cdf(buffer * tol**2 / sd**2, buffer - 1)))
+
+
+def noise_for_wait(periods_per_point: float, tol: float, frequency_hz: float, sample_rate: float,
+                   harmonics: int, interval: int, buffer: int) -> float:
+    """The white displacement noise [m] at which the mean wait is ``periods_per_point``."""
+    from scipy.optimize import brentq
+
+    target = interval / periods_per_point
+    return float(brentq(lambda s: pass_probability(s, tol, frequency_hz, sample_rate, harmonics, buffer) - target,
+                        1e-3 * tol, 1e3 * tol, xtol=1e-6 * tol))

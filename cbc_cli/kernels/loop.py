@@ -4,7 +4,7 @@ One call runs whole periods until a stop rule fires and returns ``(status, perio
 continuation logic (strategies/) lives in Python between calls.
 
 Per sample i (time t_i = i dt, phase theta_i = w t_i):
-  measure  xm = x + noise, vm = v
+  measure  xm = x + noise + drift, vm = v + velocity noise (then ADC)
   LMS      e = xm - w.q ; w += mu q e                                  (eq. 23, mode LMS)
   reference x* = X1s sin + X1c cos + r_nf.q_nf                         (eq. 22 / eq. 17)
   control  f = kp (x* - xm) + kd (x*' - vm)                             (eq. 5)
@@ -49,7 +49,9 @@ S_RANGE_X = 13          # ADC full scale of displacement [m] (inf: none)
 S_RANGE_V = 14          # ADC full scale of velocity [m/s]
 S_GAIN = 15             # amplifier gain [N/V] (0: ideal actuator)
 S_VOLTAGE_LIMIT = 16    # amplifier output limit [V]
-N_SETTINGS = 17
+S_DRIFT = 17            # stationary std of the displacement channel's drift [m] (0: none)
+S_DRIFT_TIME = 18       # its time constant [s]
+N_SETTINGS = 19
 
 # indices into the ``options`` int64 array
 O_HARMONICS = 0
@@ -66,6 +68,28 @@ N_OPTIONS = 7
 def seed_noise(seed):
     """Seed numba's generator (per process) so noisy runs are reproducible."""
     np.random.seed(seed)
+
+
+@njit(cache=True)
+def drift_coefficients(std, time_constant, dt):
+    """Discrete drift (two first-order lags of time constant tau in cascade, driven by white
+    noise: a second-order Gauss-Markov process), per sample dt:
+        u <- a u + b xi,   d <- a d + (1 - a) u,   a = exp(-dt / tau).
+    Returns (a, b) with b set so that the stationary std of d is ``std`` exactly:
+    var d = var u (1 + a^2) / (1 + a)^2 and var u = b^2 / (1 - a^2)."""
+    a = math.exp(-dt / time_constant)
+    var_u = std * std * (1.0 + a) ** 2 / (1.0 + a * a)
+    return a, math.sqrt(var_u * (1.0 - a * a))
+
+
+@njit(cache=True)
+def init_drift(drift, a, b):
+    """Draw the drift state [u, d] from its stationary distribution (the rig has been drifting
+    long before the S-curve starts): cov(u, d) = var u / (1 + a), var(d | u) = var u a^2 / (1 + a)^2."""
+    sd_u = b / math.sqrt(1.0 - a * a)
+    u = sd_u * np.random.standard_normal()
+    drift[0] = u
+    drift[1] = u / (1.0 + a) + sd_u * a / (1.0 + a) * np.random.standard_normal()
 
 
 @njit(cache=True)
@@ -90,7 +114,7 @@ def steady_state_indicator(history, end, buffer):
 
 @njit(cache=True, fastmath=FAST)
 def advance(plant, poly, terms, settings, options, state, counters, reference,
-            reference_nf, weights, delay_line, out_x, out_f, out_time, out_reference, out_saturated):
+            reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated):
     """Run the closed loop period by period until the stop rule fires.
 
     plant: (n, 3) rows [modal mass kg, damping N s/m, stiffness N/m] of the modes seen at the
@@ -98,6 +122,7 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     settings/options: see the S_* and O_* indices.
     state: [q_1..q_n m, q_1'..q_n' m/s] in/out (drive point x = sum q, x' = sum q').
     delay_line: (delay + 1,) force commands not yet applied [N], in/out.
+    drift: [u, d] state of the displacement drift [m] (see drift_coefficients), in/out.
     out_saturated: per period, the samples whose command the amplifier clipped.
     counters: [sample index, completed periods] since the S-curve start, in/out; a call
     starts on a period boundary and ends on one (except on divergence).
@@ -141,6 +166,13 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     range_v = settings[S_RANGE_V]
     gain = settings[S_GAIN]
     vlimit = settings[S_VOLTAGE_LIMIT]
+    use_drift = settings[S_DRIFT] > 0.0
+    a_drift = 0.0
+    b_drift = 0.0
+    if use_drift:
+        a_drift, b_drift = drift_coefficients(settings[S_DRIFT], settings[S_DRIFT_TIME], dt)
+    du = drift[0]
+    dd = drift[1]
     qs = np.empty(n_modes)
     qds = np.empty(n_modes)
     scratch = np.zeros((4, n_modes))
@@ -192,6 +224,10 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 xm += noise * np.random.standard_normal()
             if vnoise > 0.0:
                 vm += vnoise * np.random.standard_normal()
+            if use_drift:
+                du = a_drift * du + b_drift * np.random.standard_normal()
+                dd = a_drift * dd + (1.0 - a_drift) * du
+                xm += dd
             if qx > 0.0:
                 xm = min(max(qx * math.floor(xm / qx + 0.5), -range_x), range_x)
             if qv > 0.0:
@@ -232,6 +268,8 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
             i += 1
             if not (abs(x) <= limit) or v != v:
                 _store(state, qs, qds, x, v)
+                drift[0] = du
+                drift[1] = dd
                 counters[0] = i
                 counters[1] = p
                 reference[0] = x1s
@@ -260,6 +298,8 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 status = STEADY
                 break
     _store(state, qs, qds, x, v)
+    drift[0] = du
+    drift[1] = dd
     counters[0] = i
     counters[1] = p
     reference[0] = x1s

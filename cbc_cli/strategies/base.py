@@ -121,6 +121,9 @@ class Rig:
         self.options[loop.O_BUFFER] = strat.buffer_periods
         self.options[loop.O_DELAY] = hw.delay_samples
         self.delay_line = np.zeros(hw.delay_samples + 1)
+        self.settings[loop.S_DRIFT] = hw.displacement_drift
+        self.settings[loop.S_DRIFT_TIME] = hw.drift_time or 0.0
+        self.drift = np.zeros(2)
         self.wait_budget = max(MAX_INTERVALS_PER_WAIT * strat.interval_periods, strat.buffer_periods)
         self.state = np.zeros(2 * self.plant.shape[0])
         self.counters = np.zeros(2, dtype=np.int64)
@@ -135,7 +138,11 @@ class Rig:
         return float(self.counters[0]) * self.dt
 
     def seed(self, seed: int) -> None:
+        """Seed the noise generator; the drift starts from its stationary distribution."""
         loop.seed_noise(int(seed))
+        if self.config.rig.displacement_drift > 0.0:
+            loop.init_drift(self.drift, *loop.drift_coefficients(
+                self.config.rig.displacement_drift, self.config.rig.drift_time, self.dt))
 
     def _buffers(self, max_periods: int):
         if self._out is None or self._out[2].size < max_periods:
@@ -152,7 +159,7 @@ class Rig:
         self.options[loop.O_MAX_PERIODS] = max_periods
         code, written = loop.advance(
             self.plant, self.poly, self.terms, self.settings, self.options, self.state,
-            self.counters, self.reference, self.reference_nf, self.weights, self.delay_line,
+            self.counters, self.reference, self.reference_nf, self.weights, self.delay_line, self.drift,
             out_x, out_f, out_t, out_r, out_s,
         )
         return Segment(int(code), out_x[:written].copy(), out_f[:written].copy(),
