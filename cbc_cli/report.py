@@ -38,6 +38,13 @@ TABLE4_FREQUENCY = 83.25
 RIG_POINTS = 50  # the paper's S-curve at 83.25 Hz had about 50 points (h = 1e-5 m, Table 3)
 
 
+# the rig's waits at 83.25 Hz (Table 4): stepped 18 s for ~50 points, offline 32 s
+TARGET_PERIODS_PER_POINT = PAPER_TABLE4["stepped"][0] * TABLE4_FREQUENCY / RIG_POINTS
+TARGET_OFFLINE_RATIO = PAPER_TABLE4["offline"][0] / PAPER_TABLE4["stepped"][0]
+DRIFT_TIMES = (0.03, 0.1, 0.3, 1.0)   # [s] the calibration's grid of drift time constants
+CALIBRATION_SEEDS = tuple(range(11, 19))
+
+
 def mmss(seconds):
     seconds = int(round(seconds))
     return f"{seconds // 60:02d}:{seconds % 60:02d}"
@@ -88,32 +95,104 @@ def _model_job(config_path, levels, span):
     return out
 
 
-def table5_on_rig(configs: Path, rig_path: Path, workers: int = 2) -> dict:
-    """Manifold times [s] of each system and strategy with the six-mode beam and rig hardware."""
+def periods_per_point(config, strategy: str, rig=None, measurement_noise=None, seeds=CALIBRATION_SEEDS) -> float:
+    """Mean periods per point of one strategy's S-curve at 83.25 Hz, from amplitude_start in
+    RIG_POINTS steps of h (the rig's ~50 points), over ``seeds``; ``rig`` [dict] and
+    ``measurement_noise`` [m] override the config's."""
+    from . import strategies
+
+    s = config.strategy
+    cfg = config.with_strategy(strategy, amplitude_stop=s.amplitude_start + (RIG_POINTS - 1) * s.amplitude_step)
+    update = {}
+    if rig is not None:
+        update["rig"] = cfg.rig.model_copy(update=rig)
+    if measurement_noise is not None:
+        update["experiment"] = cfg.experiment.model_copy(update={"measurement_noise": measurement_noise})
+    cfg = cfg.model_copy(update=update)
+    runs = [strategies.get(strategy).run(cfg, TABLE4_FREQUENCY, seed=seed) for seed in seeds]
+    return float(np.mean([c.experiment_time_s * TABLE4_FREQUENCY / c.points for c in runs]))
+
+
+def calibrate_drift(config_path: Path, drift_times=DRIFT_TIMES, bisections: int = 12) -> list[dict]:
+    """Calibrate the rig's displacement drift on Table 4's S-curve at 83.25 Hz.
+
+    For each time constant, bisect (on a log scale) the drift std that makes stepped CBC wait
+    the rig's TARGET_PERIODS_PER_POINT (18 s for ~50 points), then measure offline/stepped at it
+    (the rig: 32/18). Two numbers fit two parameters; Table 5 is then a prediction."""
+    from .config import load_config
+
+    cfg = load_config(config_path)
+
+    def waits(strategy, sigma, tau):
+        return periods_per_point(cfg, strategy, rig={"displacement_drift": sigma, "drift_time": tau})
+
+    rows = []
+    for tau in drift_times:
+        lo, hi = math.log(1e-8), math.log(1e-4)
+        for _ in range(bisections):
+            mid = 0.5 * (lo + hi)
+            if waits("stepped", math.exp(mid), tau) < TARGET_PERIODS_PER_POINT:
+                lo = mid
+            else:
+                hi = mid
+        sigma = float(f"{math.exp(0.5 * (lo + hi)):.2g}")
+        stepped = waits("stepped", sigma, tau)
+        offline = waits("offline", sigma, tau)
+        rows.append({"drift_time": tau, "drift": sigma, "stepped": stepped, "offline": offline,
+                     "ratio": offline / stepped})
+    return rows
+
+
+def best_calibration(rows: list[dict]) -> dict:
+    """The time constant whose offline/stepped is nearest the rig's 32/18."""
+    return min(rows, key=lambda r: abs(math.log(r["ratio"] / TARGET_OFFLINE_RATIO)))
+
+
+def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
+    """Experiment time [s] of every system's manifold per strategy with each config changed by
+    ``edit(data) -> data`` (a variant of the rig), and the cubic's S-curves at 83.25 Hz."""
     import yaml
 
     from . import batch
     from .config import load_config, parse_config
 
-    rig = yaml.safe_load(load_config(rig_path).to_yaml())
-    out = {}
+    times, table4 = {}, {}
     for system in SYSTEMS:
-        out[system] = {}
-        for st in STRATEGIES:
-            base = yaml.safe_load(load_config(configs / f"{system}-{st}.yaml").to_yaml())
-            base["system"] = {"modes": rig["system"]["modes"], "nonlinearity": base["system"]["nonlinearity"]}
-            base["experiment"].update(measurement_noise=rig["experiment"]["measurement_noise"], seed=1)
-            base["rig"] = rig["rig"]
-            base.pop("output", None)
-            cfg = parse_config(base)
+        times[system] = {}
+        for st in STRATEGIES + (("uncorrected",) if system == "cubic" else ()):
+            data = edit(yaml.safe_load(load_config(configs / f"{system}-{st}.yaml").to_yaml()))
+            data.pop("output", None)
+            cfg = parse_config(data)
             got = batch.run_batch(cfg, list(range(len(cfg.experiment.frequency_list))), lambda i, s: None,
                                   workers=workers, keep=False)
-            out[system][st] = sum(s.experiment_time_s for s in got.scurves.values())
-    return out
+            times[system][st] = sum(s.experiment_time_s for s in got.scurves.values())
+            if system == "cubic":
+                table4[st] = min(got.scurves.values(), key=lambda c: abs(c.frequency_hz - TABLE4_FREQUENCY))
+    return {"times": times, "table4": table4}
+
+
+def without_drift(data: dict) -> dict:
+    data.pop("rig", None)
+    return data
+
+
+def on_six_mode_rig(rig: dict):
+    """The edit that puts a system's nonlinearity on the six-mode beam with the rig's hardware."""
+    def edit(data):
+        data["system"] = {"modes": rig["system"]["modes"], "nonlinearity": data["system"]["nonlinearity"]}
+        data["experiment"].update(measurement_noise=rig["experiment"]["measurement_noise"], seed=1)
+        data["rig"] = rig["rig"]
+        return data
+    return edit
+
+
+def slowest(times: dict) -> dict:
+    return {sy: max(STRATEGIES, key=lambda st: times[sy][st]) for sy in SYSTEMS}
 
 
 def build(configs: Path, out: Path, workers: int = 2) -> Path:
     from . import plots
+    from .analysis.steady_state import coefficient_std, noise_for_wait
     from .config import load_config
     from .reference.harmonic_balance import turning_points
     from .store import read_results
@@ -139,28 +218,97 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
 
     lines = []
     add = lines.append
+    cfg = load_config(configs / "cubic-stepped.yaml")
+    hw = cfg.rig
     add("# The paper's study on the simulated rig")
     add("")
     add("Abeloos et al. (2021), sections 4.3-4.4, redone by `make paper`: the beam's mode 3 (78.3 Hz, 0.35 %, "
         "modal mass 1 kg) with the five artificial nonlinearities of eqs. 25-29, each identified by offline, "
         "stepped and swept CBC with Table 3's parameters (kd = 400 N s/m, H = 5, fs = 10 kHz), manifolds "
         "fitted by GP regression and sliced into FRCs, against the harmonic-balance model (9 harmonics) and "
-        "open-loop sine sweeps (0.1 Hz/s). Every number below was measured in this run.")
+        "open-loop sine sweeps (0.1 Hz/s). The rig's one departure from the model is a slow drift of the "
+        f"displacement channel ({hw.displacement_drift * 1e6:.2g} um, {hw.drift_time:g} s), calibrated on two "
+        "numbers of Table 4 (next section). Every number below was measured in this run.")
+    add("")
+
+    # ---- the rig's waits
+    decay = 2 * cfg.system.mass / (cfg.system.linear_damping + cfg.controller.kd)
+    ideal_waits = periods_per_point(cfg, "stepped", rig={"displacement_drift": 0.0})
+    white = noise_for_wait(TARGET_PERIODS_PER_POINT, cfg.strategy.tol_convergence, TABLE4_FREQUENCY,
+                           cfg.experiment.sample_rate, cfg.experiment.harmonics, cfg.strategy.interval_periods,
+                           cfg.strategy.buffer_periods)
+    white_waits = {st: periods_per_point(cfg, st, rig={"displacement_drift": 0.0}, measurement_noise=white)
+                   for st in ("uncorrected", "stepped", "offline")}
+    sd5 = coefficient_std(white, TABLE4_FREQUENCY, cfg.experiment.sample_rate, cfg.experiment.harmonics)[-2]
+    omega83 = 2 * math.pi * TABLE4_FREQUENCY
+    rows = calibrate_drift(configs / "cubic-stepped.yaml")
+    best = best_calibration(rows)
+    add("## The rig's waits")
+    add("")
+    add(f"On the model alone the closed loop settles in 2m/(c + kd) = {decay * 1e3:.1f} ms, so every point passes "
+        f"the steady-state test (Fig. 10) at its first chance: stepped CBC waits {ideal_waits:.1f} periods per point "
+        f"at 83.25 Hz, the minimum interval_periods = {cfg.strategy.interval_periods} allows. The rig waited "
+        f"{TARGET_PERIODS_PER_POINT:.0f} (Table 4: 18 s for ~{RIG_POINTS} points), offline "
+        f"{TARGET_OFFLINE_RATIO:.2f} times as long: something on the rig kept the indicator near "
+        f"tol_conv = {cfg.strategy.tol_convergence:g} m. The simulated rig is given that something, "
+        "measured here on the 83.25 Hz S-curve with the rig's 50 points, 8 seeds:")
+    add("")
+    add(f"- *White sensor noise cannot be it.* The indicator's pass probability has a closed form (each of the "
+        f"{2 * cfg.experiment.harmonics + 1} coefficient stds over {cfg.strategy.buffer_periods} periods is chi-square; "
+        "tests/test_waits.py checks it against the simulation); it puts the rig's wait at displacement noise "
+        f"{white * 1e6:.2f} um. Simulated with that noise: uncorrected {white_waits['uncorrected']:.1f}, stepped "
+        f"{white_waits['stepped']:.1f}, but offline {white_waits['offline']:.0f} periods per point "
+        f"({white_waits['offline'] / white_waits['stepped']:.1f}x stepped against the rig's "
+        f"{TARGET_OFFLINE_RATIO:.2f}x): each correction X*_nf := X_nf copies the noise of the harmonics into the "
+        f"reference, kd 5w sigma_X5 = {cfg.controller.kd * 5 * omega83 * sd5:.2f} N at harmonic 5 against "
+        f"tol_inv,a = {cfg.strategy.tol_invasiveness_abs:g} N, and the corrections run to max_corrections.")
+    add("- *A slow drift of the displacement channel can.* `rig.displacement_drift` / `rig.drift_time`: two "
+        "first-order lags in cascade driven by white noise (a second-order Gauss-Markov process). It moves X_0 "
+        "between periods but reaches the harmonics only through its slope (std sigma T / (pi k tau), "
+        "tests/test_waits.py), so it lengthens every wait and leaves the corrections working. Calibration: for "
+        f"each time constant, the std at which stepped waits {TARGET_PERIODS_PER_POINT:.0f} periods per point "
+        "(bisection), and offline/stepped there:")
+    add("")
+    add("| drift_time [s] | displacement_drift [um] | stepped [periods/point] | offline [periods/point] | offline/stepped (rig 1.78) |")
+    add("|---|---|---|---|---|")
+    for r in rows:
+        add(f"| {r['drift_time']:g} | {r['drift'] * 1e6:.2g} | {r['stepped']:.1f} | {r['offline']:.1f} | {r['ratio']:.2f} |")
+    add("")
+    matches = (math.isclose(best["drift"], hw.displacement_drift, rel_tol=1e-9)
+               and math.isclose(best["drift_time"], hw.drift_time, rel_tol=1e-9))
+    spread = [r["ratio"] for r in rows]
+    add(f"The nearest offline/stepped is at {best['drift_time']:g} s, {best['drift'] * 1e6:.2g} um; the configs under "
+        f"configs/paper/ use {hw.drift_time:g} s, {hw.displacement_drift * 1e6:.2g} um"
+        + (" (the same)." if matches else " (**not** this run's best: rerun `python -m cbc_cli.report --calibrate`).")
+        + f" The time constant is weakly identified (offline/stepped {min(spread):.2f}-{max(spread):.2f} across "
+        f"{DRIFT_TIMES[0]:g}-{DRIFT_TIMES[-1]:g} s, about the scatter of 8 seeds), and the tables below do not hinge on it. "
+        "What is fitted: stepped's and offline's S-curve times of Table 4. What is predicted: the uncorrected "
+        "S-curve, swept (its time is the ramp), and all of Table 5. We do not claim the rig's mechanism was a "
+        "drift; any disturbance that holds the indicator near tol_conv between periods without reaching the "
+        "harmonics acts the same on the timings.")
     add("")
 
     # ---- Table 4
     add("## Table 4: time to identify the S-curve at 83.25 Hz and the manifold (cubic stiffness)")
     add("")
-    add("| algorithm | S-curve (ours) | S-curve (paper) | manifold (ours) | manifold (paper) |")
-    add("|---|---|---|---|---|")
+    add("| algorithm | S-curve (ours) | periods/point (ours) | S-curve (paper) | manifold (ours) | manifold (paper) |")
+    add("|---|---|---|---|---|---|")
     cubic = {}
     for strategy in ("swept", "uncorrected", "stepped", "offline"):
         res = read_results(out / f"cubic-{strategy}.h5")
         s = min(res.scurves.values(), key=lambda c: abs(c.frequency_hz - TABLE4_FREQUENCY))
         cubic[strategy] = (s, sum(c.experiment_time_s for c in res.scurves.values()), res)
         paper_s, paper_m = PAPER_TABLE4[strategy]
-        add(f"| {strategy} | {mmss(s.experiment_time_s)} | {mmss(paper_s)} | {mmss(cubic[strategy][1])} | "
+        ppp = "-" if strategy == "swept" else f"{s.experiment_time_s * s.frequency_hz / s.points:.1f}"
+        add(f"| {strategy} | {mmss(s.experiment_time_s)} | {ppp} | {mmss(paper_s)} | {mmss(cubic[strategy][1])} | "
             f"{mmss(paper_m) if paper_m else '-'} |")
+    add("")
+    ramp = (cfg.strategy.amplitude_stop - cfg.strategy.amplitude_start) / cfg.strategy.sweep_rate
+    add(f"Our S-curves run to {cfg.strategy.amplitude_stop * 1e3:g} mm ({cubic['stepped'][0].points} points, the "
+        f"rig's ~{RIG_POINTS}); compare periods per point (the rig: stepped {TARGET_PERIODS_PER_POINT:.0f}, "
+        f"uncorrected {PAPER_TABLE4['uncorrected'][0] * TABLE4_FREQUENCY / RIG_POINTS:.0f}, offline "
+        f"{PAPER_TABLE4['offline'][0] * TABLE4_FREQUENCY / RIG_POINTS:.0f}). Swept's time is the ramp, "
+        f"(X*_stop - X*_start)/eta = {ramp:.1f} s, whatever the rig.")
     add("")
 
     # ---- Table 5
@@ -169,6 +317,7 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
     add("| algorithm | " + " | ".join(f"{j + 1}: {s}" for j, s in enumerate(SYSTEMS)) + " |")
     add("|---|" + "---|" * len(SYSTEMS))
     times = {st: {sy: results[(sy, st)]["experiment_time_s"] for sy in SYSTEMS} for st in STRATEGIES}
+    by_system = {sy: {st: times[st][sy] for st in STRATEGIES} for sy in SYSTEMS}
     for st in ("swept", "stepped", "offline"):
         add(f"| {st} (ours) | " + " | ".join(mmss(times[st][sy]) for sy in SYSTEMS) + " |")
         add(f"| {st} (paper) | " + " | ".join(mmss(PAPER_TABLE5[st][sy]) for sy in SYSTEMS) + " |")
@@ -176,69 +325,58 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         add(f"| {a}/{b} (ours) | " + " | ".join(f"{times[a][sy] / times[b][sy]:.2f}" for sy in SYSTEMS) + " |")
         add(f"| {a}/{b} (paper) | " + " | ".join(f"{PAPER_TABLE5[a][sy] / PAPER_TABLE5[b][sy]:.2f}" for sy in SYSTEMS) + " |")
     add("")
-    slowest = {sy: max(STRATEGIES, key=lambda st: times[st][sy]) for sy in SYSTEMS}
-    offline_slowest_of_waiting = all(times["offline"][sy] > times["stepped"][sy] for sy in SYSTEMS)
-    add(f"Slowest strategy per system here: {', '.join(f'{sy} {st}' for sy, st in slowest.items())}. "
-        f"Offline is slower than stepped for {'all five systems' if offline_slowest_of_waiting else 'not all systems'}, "
-        "as in Table 5 (offline/stepped above).")
-    add("")
-    # why: the closed-loop settling of the model against the rig's waits
-    cfg = load_config(configs / "cubic-stepped.yaml")
-    sysc = cfg.system
-    decay = 2 * sysc.mass / (sysc.linear_damping + cfg.controller.kd)
-    s_step = cubic["stepped"][0]
-    periods_per_point = s_step.experiment_time_s * s_step.frequency_hz / s_step.points
-    rig_periods = PAPER_TABLE4["stepped"][0] * TABLE4_FREQUENCY / RIG_POINTS
-    s_swept = cubic["swept"][0]
-    ramp = (cfg.strategy.amplitude_stop - cfg.strategy.amplitude_start) / cfg.strategy.sweep_rate
-    add("**Why swept is not the fastest here.** Measured on the S-curve at 83.25 Hz: the model's closed-loop "
-        f"decay time is 2m/(c + kd) = {decay * 1e3:.1f} ms, so stepped CBC passes the steady-state test at its "
-        f"first chance: {periods_per_point:.1f} periods per point, the minimum interval_periods = "
-        f"{cfg.strategy.interval_periods} allows (the rig took 18 s for ~{RIG_POINTS} points: {rig_periods:.0f} periods "
-        f"per point). Swept CBC's time does not depend on the dynamics: it is the ramp, "
-        f"(X*_stop - X*_start)/eta = {ramp:.1f} s here for {mmss(s_swept.experiment_time_s)} measured, against "
-        "13 s on the rig for its range. So the simulated rig, settling 3x faster than the real one, ranks "
-        "stepped ahead of swept; offline still costs its corrections (offline/stepped as on the rig). "
-        "With the rig's 30 periods per point the stepped S-curve would take "
-        f"{rig_periods / periods_per_point * s_step.experiment_time_s:.0f} s, behind swept, as in the paper.")
+    slow = slowest(by_system)
+    order_ok = all(times["swept"][sy] < times["stepped"][sy] < times["offline"][sy] for sy in SYSTEMS)
+    add(f"Slowest strategy per system: {', '.join(f'{sy} {st}' for sy, st in slow.items())}. "
+        + ("Offline is the slowest strategy for all five systems, as in Table 5"
+           if all(v == "offline" for v in slow.values()) else "Offline is **not** the slowest for all five systems")
+        + ("; and swept < stepped < offline for all five, the paper's order." if order_ok else
+           "; the order swept < stepped < offline does not hold for every system."))
     add("")
 
-    # the same S-curve on the realistic rig: six modes, sensor noise, ADC, delay, amplifier
-    rig_cfg_path = configs.parent / "beam-six-modes-rig.yaml"
-    if rig_cfg_path.exists():
-        from .compare import run_strategy
-
-        rig_cfg = load_config(rig_cfg_path)
-        rig_times = {st: run_strategy(rig_cfg, st)[0][0].experiment_time_s
-                     for st in ("swept", "uncorrected", "stepped", "offline")}
-        add("**The same S-curve on a realistic rig** (`configs/beam-six-modes-rig.yaml`: the six modes of Table 2, "
-            "vibrometer noise on both channels, 16-bit ADC, one sample of delay, 160 N/V amplifier), measured in this run:")
-        add("")
-        add("| algorithm | six-mode rig (X*_f to 0.5 mm) | single mode (paper configs, to 0.6 mm) | paper |")
-        add("|---|---|---|---|")
-        for st, t in rig_times.items():
-            add(f"| {st} | {mmss(t)} ({t:.1f} s) | {mmss(cubic[st][0].experiment_time_s)} | {mmss(PAPER_TABLE4[st][0])} |")
-        add("")
-        slow = max(rig_times, key=rig_times.get)
-        add(f"On the six-mode rig the slowest is **{slow}**: the corrections converge more slowly with the other modes "
-            "present, as on the paper's rig, while stepped keeps its 10-period minimum per point.")
-        add("")
+    # ---- the model alone
+    nodrift = manifold_times(configs, without_drift, workers)
+    t0 = nodrift["times"]
+    add("### Without the drift: the model alone")
+    add("")
+    add("The same configs with the rig's drift removed (ideal sensors), manifold times:")
+    add("")
+    add("| algorithm | " + " | ".join(f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)) + " |")
+    add("|---|" + "---|" * len(SYSTEMS))
+    for st in ("swept", "stepped", "offline"):
+        add(f"| {st} | " + " | ".join(mmss(t0[sy][st]) for sy in SYSTEMS) + " |")
+    add("| offline/stepped | " + " | ".join(f"{t0[sy]['offline'] / t0[sy]['stepped']:.2f}" for sy in SYSTEMS) + " |")
+    add("")
+    s0 = nodrift["table4"]["stepped"]
+    add(f"Slowest here: {', '.join(f'{sy} {st}' for sy, st in slowest(t0).items())}. With no disturbance stepped CBC "
+        f"waits {s0.experiment_time_s * s0.frequency_hz / s0.points:.1f} periods per point (decay {decay * 1e3:.1f} ms), "
+        "so stepped and offline take about a third of the rig's time while swept's ramp is unchanged: swept becomes "
+        "the slowest. Offline/stepped, set by the corrections, is as on the rig either way.")
+    add("")
 
     # Table 5 again on the realistic rig: each system's nonlinearity on the six-mode beam
+    rig_cfg_path = configs.parent / "beam-six-modes-rig.yaml"
     if rig_cfg_path.exists():
-        rig_t5 = table5_on_rig(configs, rig_cfg_path)
-        add("**Table 5 on the six-mode rig** (each system's nonlinearity on the six-mode beam with the same rig "
-            "hardware, same frequencies and strategies; manifold times):")
+        import yaml
+
+        six = manifold_times(configs, on_six_mode_rig(yaml.safe_load(load_config(rig_cfg_path).to_yaml())), workers)
+        t6 = six["times"]
+        add("### On the six-mode rig")
         add("")
-        add("| algorithm | " + " | ".join(f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)) + " |")
-        add("|---|" + "---|" * len(SYSTEMS))
+        add("Each system's nonlinearity on the six-mode beam of Table 2 with the hardware of "
+            "`configs/beam-six-modes-rig.yaml` (vibrometer noise on both channels, 16-bit ADC, one sample of delay, "
+            "160 N/V amplifier; no drift), same frequencies and strategies; S-curve at 83.25 Hz and manifold times:")
+        add("")
+        add("| algorithm | S-curve 83.25 Hz | " + " | ".join(f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)) + " |")
+        add("|---|---|" + "---|" * len(SYSTEMS))
         for st in ("swept", "stepped", "offline"):
-            add(f"| {st} | " + " | ".join(mmss(rig_t5[sy][st]) for sy in SYSTEMS) + " |")
+            add(f"| {st} | {mmss(six['table4'][st].experiment_time_s)} | " + " | ".join(mmss(t6[sy][st]) for sy in SYSTEMS) + " |")
         add("")
-        slow_rig = {sy: max(STRATEGIES, key=lambda st: rig_t5[sy][st]) for sy in SYSTEMS}
-        n_off = sum(1 for v in slow_rig.values() if v == "offline")
-        add(f"Slowest on the six-mode rig: {', '.join(f'{sy} {st}' for sy, st in slow_rig.items())} "
-            f"(offline for {n_off} of 5 systems; the paper: all 5).")
+        slow6 = slowest(t6)
+        n_off = sum(1 for v in slow6.values() if v == "offline")
+        add(f"Slowest on the six-mode rig: {', '.join(f'{sy} {st}' for sy, st in slow6.items())} (offline for {n_off} "
+            "of 5): the other modes slow the corrections where the harmonics are large (cubic, eq. 28, friction), "
+            "but without a disturbance every stepped point still passes at its first chance.")
         add("")
 
     # ---- accuracy tables
@@ -358,7 +496,18 @@ def main():
     ap.add_argument("--configs", type=Path, default=Path("configs/paper"))
     ap.add_argument("--out", type=Path, default=Path("results/paper"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--calibrate", action="store_true",
+                    help="only calibrate the rig's displacement drift on Table 4 and print it")
     args = ap.parse_args()
+    if args.calibrate:
+        rows = calibrate_drift(args.configs / "cubic-stepped.yaml")
+        for r in rows:
+            print(f"drift_time {r['drift_time']:g} s: displacement_drift {r['drift']:.2g} m -> stepped "
+                  f"{r['stepped']:.1f} periods/point, offline/stepped {r['ratio']:.2f}")
+        best = best_calibration(rows)
+        print(f"best: displacement_drift {best['drift']:.2g} m, drift_time {best['drift_time']:g} s "
+              f"(targets {TARGET_PERIODS_PER_POINT:.1f} periods/point, offline/stepped {TARGET_OFFLINE_RATIO:.2f})")
+        return
     print(f"wrote {build(args.configs, args.out, args.workers)}")
 
 

@@ -115,3 +115,14 @@ def test_drift_needs_its_time_constant():
     with pytest.raises(ConfigError, match="displacement_drift needs drift_time"):
         parse_config(data)
 
+
+def test_drift_calibration_hits_the_rigs_wait():
+    from cbc_cli.report import TARGET_PERIODS_PER_POINT, calibrate_drift
+
+    (row,) = calibrate_drift(CONFIGS / "paper" / "cubic-stepped.yaml", drift_times=(0.1,))
+    # Table 4: 18 s for ~50 points at 83.25 Hz = 30 periods per point. The bisection's end
+    # value is re-measured on the same 8 seeds, rounded to 2 digits: the 2-digit rounding of
+    # a steep wait curve moves it by up to ~10 %
+    assert TARGET_PERIODS_PER_POINT == pytest.approx(29.97, abs=0.01)
+    assert row["stepped"] == pytest.approx(TARGET_PERIODS_PER_POINT, rel=0.1)
+    assert 1.0e-6 < row["drift"] < 1.0e-5

@@ -30,4 +30,7 @@ experiment:
     num: 16
   sample_rate: 10000.0
   harmonics: 5
+rig:  # the rig's waits: a slow displacement drift calibrated on Table 4 (python -m cbc_cli.report --calibrate)
+  displacement_drift: 2.8e-06  # m, stationary std
+  drift_time: 0.1              # s, second-order Gauss-Markov time constant
 output: results/paper/hsh-offline.h5
