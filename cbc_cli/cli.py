@@ -221,6 +221,7 @@ def manifold(
     csv_dir: Optional[Path] = typer.Option(None, "--csv", help="Directory for one CSV per FRC (frequency_hz, response_amplitude, amplitude_std, stable)."),
     reference_overlay: bool = typer.Option(False, "--reference", help="Also compute the harmonic-balance FRCs of the stored model, overlay and score them."),
     strategy: Optional[str] = typer.Option(None, "--strategy", help="Use only the S-curves of this strategy (needed for files from cbc compare)."),
+    sweep_correction: bool = typer.Option(True, "--sweep-correction/--no-sweep-correction", help="Swept S-curves: remove, to first order, the force the growing amplitude itself needs (2 m w dX/dt in quadrature for one mode), using the manifold's own frequency derivatives; --no-sweep-correction fits the points as recorded."),
 ):
     """Fit the GP response manifold to the S-curves and slice FRCs at constant force, with stability and folds."""
     for F in force_levels:
@@ -235,7 +236,8 @@ def manifold(
         check_writable(plot_path)
     from . import manifold as mf
 
-    report = mf.run_manifold(res, force_levels, reference=reference_overlay, strategy=strategy)
+    report = mf.run_manifold(res, force_levels, reference=reference_overlay, strategy=strategy,
+                             sweep_correction=sweep_correction)
     if output:
         import shutil
 

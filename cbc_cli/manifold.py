@@ -9,6 +9,13 @@ Both are smooth, nearly polynomial in (f, X_f). The FRC at F0 is the level set
 hypot(F_p, F_q) = F0, traced by contourpy on a fine grid and refined by Newton along the
 gradient; an orbit is open-loop stable where dF/dX_f > 0 (single-mode orbits lose stability
 at the folds, where dF/dX_f = 0), and the fold locus is the contour dF/dX_f = 0.
+
+Swept S-curves are not steady: an amplitude growing at dX/dt needs, beyond the steady force
+D(w) X, the force D'(iw) dX/dt (D the dynamic stiffness, ' = d/ds); for one mode that is
+2 m w dX/dt in quadrature, which reads the FRC peak low. ``sweep_correction`` removes it to
+first order with the manifold's own frequency derivatives (model-free):
+  F_p0 = F_p - (dF_q/dw) (dX/dt) / X,   F_q0 = F_q + (dF_p/dw) (dX/dt) / X,
+derivatives at fixed X from a first fit to the raw points, then the manifold is refitted.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ GRID_AMPLITUDES = 161
 HYPERPARAMETER_POINTS = 300  # the kernel is optimised on at most this many points, then fixed
 ISLAND_CELLS = 3            # closed contours smaller than this many grid cells are GP wiggles
 MAX_POINTS_PER_SCURVE = 60  # swept S-curves (one point per period) are thinned evenly to this
+SWEEP_RATE_WINDOW = 21      # points (periods) of the local line fit giving a swept point's dX_f/dt
 STD_GRID = 61               # coarser grid for the GP standard deviation stored in /manifold
 NEWTON_STEPS = 6
 
@@ -62,14 +70,29 @@ class ManifoldGrid:
     force_std: np.ndarray           # (nx, nf)
 
 
-def training_data(scurves, max_points_per_scurve: int = MAX_POINTS_PER_SCURVE):
-    """(frequency [Hz], X_f [m], F_p [N], F_q [N]) of the S-curves' points.
+def amplitude_rate(scurve) -> np.ndarray:
+    """dX_f/dt at each point of a swept S-curve [m/s] (zeros for the other strategies, whose
+    points are steady): slope of a least-squares line through SWEEP_RATE_WINDOW neighbouring
+    points (Savitzky-Golay, first derivative; swept points are one period apart)."""
+    n = scurve.points
+    if scurve.strategy != "swept" or n < 3:
+        return np.zeros(n)
+    from scipy.signal import savgol_filter
+
+    window = min(SWEEP_RATE_WINDOW, n if n % 2 else n - 1)
+    spacing = float(np.median(np.diff(scurve.time)))
+    return savgol_filter(scurve.response_amplitude, window, 1, deriv=1, delta=spacing, mode="interp")
+
+
+def training_data(scurves, max_points_per_scurve: int = MAX_POINTS_PER_SCURVE, with_rate: bool = False):
+    """(frequency [Hz], X_f [m], F_p [N], F_q [N]) of the S-curves' points, and dX_f/dt [m/s]
+    (see amplitude_rate) as a fifth array if ``with_rate``.
 
     An S-curve with more points (swept CBC records one per period, ~1000) is thinned to
     ``max_points_per_scurve`` evenly spaced ones, its first and last kept: the GP's cost is
     cubic in the points, and adjacent swept points are a period apart, nearly duplicates.
     """
-    fs, xs, fp, fq = [], [], [], []
+    fs, xs, fp, fq, rate = [], [], [], [], []
     for s in scurves:
         if not s.points:
             continue
@@ -81,9 +104,23 @@ def training_data(scurves, max_points_per_scurve: int = MAX_POINTS_PER_SCURVE):
         xs.append(s.response_amplitude[pick])
         fp.append(p[pick])
         fq.append(q[pick])
+        if with_rate:
+            rate.append(amplitude_rate(s)[pick])
     if not fs:
         raise ManifoldError("no S-curve points to fit a manifold to")
-    return tuple(np.concatenate(a) for a in (fs, xs, fp, fq))
+    return tuple(np.concatenate(a) for a in (fs, xs, fp, fq) + ((rate,) if with_rate else ()))
+
+
+def sweep_corrected(manifold, frequency_hz, response_amplitude, in_phase, quadrature, rate):
+    """F_p, F_q [N] of points recorded while X_f grew at ``rate`` [m/s], less the force the
+    growth itself needs, to first order (module docstring); derivatives of ``manifold``."""
+    f0, f1 = manifold.frequency_range_
+    h = 1e-3 * (f1 - f0)
+    p_up, q_up = manifold.predict(frequency_hz + h, response_amplitude)
+    p_dn, q_dn = manifold.predict(frequency_hz - h, response_amplitude)
+    dw = 2.0 * 2.0 * math.pi * h
+    ratio = rate / response_amplitude
+    return in_phase - (q_up - q_dn) / dw * ratio, quadrature + (p_up - p_dn) / dw * ratio
 
 
 class ResponseManifold:
@@ -142,6 +179,7 @@ class ResponseManifold:
             self.gp_in_phase_ = self._fit_one(z, np.asarray(in_phase, dtype=float))
             self.gp_quadrature_ = self._fit_one(z, np.asarray(quadrature, dtype=float))
         self.n_points_ = f.size
+        self.sweep_corrected_ = False  # fit_scurves sets it after a sweep correction
         return self
 
     def _fit_one(self, z, y):
@@ -394,9 +432,17 @@ def _chain(lines, cell) -> np.ndarray:
     return np.concatenate(out)
 
 
-def fit_scurves(scurves, **kwargs) -> ResponseManifold:
-    """Fit a :class:`ResponseManifold` to S-curves (any iterable of SCurve)."""
-    return ResponseManifold(**kwargs).fit(*training_data(list(scurves)))
+def fit_scurves(scurves, sweep_correction: bool = True, **kwargs) -> ResponseManifold:
+    """Fit a :class:`ResponseManifold` to S-curves (any iterable of SCurve). Points of swept
+    S-curves are first freed of the sweep's own force (``sweep_corrected``) unless
+    ``sweep_correction`` is False; ``sweep_corrected_`` on the result says whether it was done."""
+    f, x, p, q, rate = training_data(list(scurves), with_rate=True)
+    man = ResponseManifold(**kwargs).fit(f, x, p, q)
+    if sweep_correction and np.any(rate != 0.0):
+        p, q = sweep_corrected(man, f, x, p, q, rate)
+        man = ResponseManifold(**kwargs).fit(f, x, p, q)
+        man.sweep_corrected_ = True
+    return man
 
 
 @dataclass
@@ -411,11 +457,13 @@ class ManifoldReport:
     slice_time_s: float
 
 
-def run_manifold(results, force_levels, reference: bool = False, strategy=None) -> ManifoldReport:
+def run_manifold(results, force_levels, reference: bool = False, strategy=None,
+                 sweep_correction: bool = True) -> ManifoldReport:
     """Fit the manifold to a results file's S-curves and slice FRCs at ``force_levels`` [N].
 
     A file holding several strategies (``cbc compare``) needs ``strategy``: S-curves of
     different strategies are different measurements of the manifold and are not mixed.
+    Swept S-curves are corrected for the sweep's own force unless ``sweep_correction`` is False.
     """
     import time
 
@@ -431,7 +479,7 @@ def run_manifold(results, force_levels, reference: bool = False, strategy=None) 
         raise ManifoldError(f"the file holds S-curves of several strategies ({', '.join(kinds)}); "
                             "choose one with --strategy")
     start = time.perf_counter()
-    man = fit_scurves(curves)
+    man = fit_scurves(curves, sweep_correction=sweep_correction)
     fit_time = time.perf_counter() - start
     start = time.perf_counter()
     frcs = [man.frc(level) for level in force_levels]
@@ -460,7 +508,8 @@ def write_manifold(path, report: ManifoldReport) -> None:
     groups = {
         "manifold": {
             "attrs": {"in_phase_kernel": str(man.gp_in_phase_.kernel_),
-                      "quadrature_kernel": str(man.gp_quadrature_.kernel_), "points": man.n_points_},
+                      "quadrature_kernel": str(man.gp_quadrature_.kernel_), "points": man.n_points_,
+                      "sweep_corrected": bool(man.sweep_corrected_)},
             "datasets": {"frequency_hz": g.frequency_hz, "response_amplitude": g.response_amplitude,
                          "force_amplitude": g.force_amplitude, "force_std": g.force_std},
         },

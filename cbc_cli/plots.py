@@ -253,6 +253,10 @@ def paper_frc(system, title, levels, strategies, model, out) -> Path:
                 continue
             f, x, stable, (ff, fx) = got
             plot_frc(ax, f, x, stable, STRATEGY_COLORS[st], label=f"{st} CBC" if k == 0 else None, lw=1.4)
+            raw = (res.get("frcs_raw") or {}).get(level)
+            if raw is not None and not isinstance(raw, str):  # swept without the sweep correction
+                ax.plot(raw[0], raw[1] * 1e3, ":", color=STRATEGY_COLORS[st], lw=1.0,
+                        label=f"{st} CBC as recorded (no sweep correction)" if k == 0 else None)
         ax.annotate(f"{level:g} N", xy=(model["frc"][level][0][np.argmax(model["frc"][level][1])],
                                          model["frc"][level][1].max() * 1e3),
                     xytext=(5, 5), textcoords="offset points", fontsize=8)

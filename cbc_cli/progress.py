@@ -131,4 +131,7 @@ def print_manifold_summary(report, out):
     console.print(table)
     console.print(f"fit {report.fit_time_s:.2f} s, slicing {report.slice_time_s:.2f} s; kernels: "
                   f"F_p {man.gp_in_phase_.kernel_}, F_q {man.gp_quadrature_.kernel_}")
+    if man.sweep_corrected_:
+        console.print("swept points corrected for the sweep's own force (first order; --no-sweep-correction "
+                      "to fit them as recorded)")
 

@@ -61,15 +61,20 @@ def _manifold_job(path, levels, with_grid=False):
     t = time.perf_counter()
     man = fit_scurves(curves)
     fit = time.perf_counter() - t
-    frcs = {}
-    for level in levels:
-        try:
-            c = man.frc(level)
-            frcs[level] = (c.frequency_hz, c.response_amplitude, c.stable, c.folds())
-        except Exception as exc:  # a level outside the measured S-curves: report it, go on
-            frcs[level] = str(exc)
+    def slices(manifold):
+        frcs = {}
+        for level in levels:
+            try:
+                c = manifold.frc(level)
+                frcs[level] = (c.frequency_hz, c.response_amplitude, c.stable, c.folds())
+            except Exception as exc:  # a level outside the measured S-curves: report it, go on
+                frcs[level] = str(exc)
+        return frcs
+
+    # swept S-curves also as recorded, without the sweep correction (the paper's processing)
+    raw = slices(fit_scurves(curves, sweep_correction=False)) if man.sweep_corrected_ else None
     grid = man.grid() if with_grid else None
-    return {"frcs": frcs, "fit_s": fit,
+    return {"frcs": slices(man), "frcs_raw": raw, "fit_s": fit,
             "grid": (grid.frequency_hz, grid.response_amplitude, grid.force_amplitude) if grid else None,
             "status": [s.status for s in res.scurves.values()],
             "experiment_time_s": sum(s.experiment_time_s for s in res.scurves.values()),
@@ -382,10 +387,11 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
     # ---- accuracy tables
     add("## FRC accuracy against the model")
     add("")
-    add("Peak amplitude of each strategy's FRC (manifold slice) against the harmonic-balance FRC, and the folds.")
+    add("Peak amplitude of each strategy's FRC (manifold slice) against the harmonic-balance FRC, and the folds. "
+        "Swept: with the sweep correction (`cbc manifold`'s default), and as recorded (the paper's processing).")
     add("")
-    add("| system | F0 [N] | model peak [mm] at [Hz] | model folds [Hz] | offline | stepped | swept | folds offline / stepped / swept [Hz] |")
-    add("|---|---|---|---|---|---|---|---|")
+    add("| system | F0 [N] | model peak [mm] at [Hz] | model folds [Hz] | offline | stepped | swept | swept as recorded | folds offline / stepped / swept [Hz] |")
+    add("|---|---|---|---|---|---|---|---|---|")
     peak_errors = {}
     for system, (_, _, levels) in SYSTEMS.items():
         model = results[(system, "model")]
@@ -405,26 +411,40 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
                 peak_errors[(system, level, st)] = err
                 cells.append(f"{err:+.2%}")
                 folds.append(", ".join(f"{v:.2f}" for v in ff) or "-")
+            raw = (results[(system, "swept")]["frcs_raw"] or {}).get(level)
+            if raw is None or isinstance(raw, str):
+                cells.append("no FRC")
+            else:
+                peak_errors[(system, level, "swept-raw")] = raw[1].max() / xm.max() - 1
+                cells.append(f"{peak_errors[(system, level, 'swept-raw')]:+.2%}")
             add(f"| {system} | {level:g} | {xm[p] * 1e3:.4f} at {fm[p]:.2f} | "
                 f"{', '.join(f'{v:.2f}' for v in fm[turning_points(fm)]) or '-'} | " + " | ".join(cells) + " | " + " / ".join(folds) + " |")
     add("")
-    main_ok = {st: all(abs(peak_errors.get((sy, SYSTEMS[sy][2][0], st), np.inf)) < (0.05 if st == "swept" else 0.02)
-                       for sy in SYSTEMS) for st in STRATEGIES}
-    add("At each system's main level: offline within 2 %: " + ("yes" if main_ok["offline"] else "**no**")
-        + "; stepped within 2 %: " + ("yes" if main_ok["stepped"] else "**no**")
-        + "; swept within 5 %: " + ("yes" if main_ok["swept"] else "**no**") + ".")
+    limits = {"offline": 0.02, "stepped": 0.02, "swept": 0.05, "swept-raw": 0.05}
+    main_ok = {st: all(abs(peak_errors.get((sy, SYSTEMS[sy][2][0], st), np.inf)) < lim for sy in SYSTEMS)
+               for st, lim in limits.items()}
+    yes = {k: "yes" if v else "**no**" for k, v in main_ok.items()}
+    add(f"At each system's main level: offline within 2 %: {yes['offline']}; stepped within 2 %: {yes['stepped']}; "
+        f"swept within 5 %: {yes['swept']} (as recorded: {yes['swept-raw']}).")
     add("")
     omega = 2 * math.pi * 80.0
     eta = cfg.strategy.sweep_rate
     bias = 2 * cfg.system.mass * omega * eta
-    add("**Why swept CBC reads the peak low.** While the amplitude ramps at eta, the inertia force of the growing "
-        f"oscillation adds a quadrature component 2 m w dX/dt = 2 m w eta = {bias:.3f} N (at 80 Hz, "
-        f"eta = {eta:g} m/s) to the force that holds each X_f, so swept CBC overstates F_q, the damping-like part "
-        "that alone sets the peak (F_p = 0 there), and its FRC peaks early and low. Relative to the forcing: "
+    raw_main = [peak_errors.get((sy, SYSTEMS[sy][2][0], "swept-raw"), np.nan) for sy in SYSTEMS]
+    cor_main = [peak_errors.get((sy, SYSTEMS[sy][2][0], "swept"), np.nan) for sy in SYSTEMS]
+    add("**Why swept CBC as recorded reads the peak low, and the correction.** While the amplitude ramps at eta, the "
+        f"inertia of the growing oscillation needs a quadrature force 2 m w dX/dt = 2 m w eta = {bias:.3f} N (at 80 Hz, "
+        f"eta = {eta:g} m/s) beyond the force that holds each X_f, so the recorded F_q, the damping-like part that "
+        "alone sets the peak (F_p = 0 there), is too high and the FRC peaks early and low. Relative to the forcing: "
         + ", ".join(f"{bias / lv:.1%} of {lv:g} N" for lv in sorted({lv for _, _, lvs in SYSTEMS.values() for lv in lvs}))
-        + ". For the friction system at 0.7 N the net forcing beyond friction is only 0.7 - 4(0.5)/pi = 0.064 N, "
-        "so the same bias removes most of the peak. The bias halves with eta (tests/test_strategies.py); the paper "
-        "saw the same effect as 'a slight discrepancy near the resonance peak'.")
+        + ". For the friction system at 0.7 N the net forcing beyond friction is only 0.7 - 4(0.5)/pi = 0.064 N, so "
+        "the same bias removes most of the peak; the paper saw the effect as 'a slight discrepancy near the resonance "
+        "peak'. In general the growth needs D'(iw) dX/dt (D the dynamic stiffness), which the manifold itself measures "
+        "through its frequency derivatives: `cbc manifold` fits the swept points once, adds (dF_p/dw) (dX/dt)/X to "
+        "their F_q and subtracts (dF_q/dw) (dX/dt)/X from their F_p (dX/dt from each S-curve's record; for one mode "
+        "exactly -2 m w dX/dt and -c dX/dt), and refits; it needs no model and no mass. "
+        f"Main-level peak errors as recorded {min(raw_main):+.1%} to {max(raw_main):+.1%}, corrected "
+        f"{min(cor_main):+.2%} to {max(cor_main):+.2%} (tests/test_sweep_correction.py).")
     add("")
     add("Invasiveness max|F_nf| over each manifold's S-curves [N], median / max:")
     add("")
