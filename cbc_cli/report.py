@@ -286,7 +286,8 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         f"configs/paper/ use {hw.drift_time:g} s, {hw.displacement_drift * 1e6:.2g} um"
         + (" (the same)." if matches else " (**not** this run's best: rerun `python -m cbc_cli.report --calibrate`).")
         + f" The time constant is weakly identified (offline/stepped {min(spread):.2f}-{max(spread):.2f} across "
-        f"{DRIFT_TIMES[0]:g}-{DRIFT_TIMES[-1]:g} s, about the scatter of 8 seeds), and the tables below do not hinge on it. "
+        f"{DRIFT_TIMES[0]:g}-{DRIFT_TIMES[-1]:g} s, about the scatter of 8 seeds); Table 5's order does not hinge on "
+        "it (measured at the grid's ends at the end of Table 5). "
         "What is fitted: stepped's and offline's S-curve times of Table 4. What is predicted: the uncorrected "
         "S-curve, swept (its time is the ramp), and all of Table 5. We do not claim the rig's mechanism was a "
         "drift; any disturbance that holds the indicator near tol_conv between periods without reaching the "
@@ -338,6 +339,19 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         + ("; and swept < stepped < offline for all five, the paper's order." if order_ok else
            "; the order swept < stepped < offline does not hold for every system."))
     add("")
+
+    # the same order at the ends of the calibration grid: the drift time is weakly identified
+    for r in (rows[0], rows[-1]):
+        def at(data, r=r):
+            data["rig"] = {"displacement_drift": r["drift"], "drift_time": r["drift_time"]}
+            return data
+        te = manifold_times(configs, at, workers)["times"]
+        ordered = sum(te[sy]["swept"] < te[sy]["stepped"] < te[sy]["offline"] for sy in SYSTEMS)
+        add(f"With the drift at {r['drift_time']:g} s, {r['drift'] * 1e6:.2g} um instead: swept < stepped < offline for "
+            f"{ordered} of 5 systems (manifold times swept/stepped/offline: "
+            + ", ".join(f"{sy} {mmss(te[sy]['swept'])}/{mmss(te[sy]['stepped'])}/{mmss(te[sy]['offline'])}" for sy in SYSTEMS)
+            + ").")
+        add("")
 
     # ---- the model alone
     nodrift = manifold_times(configs, without_drift, workers)
