@@ -267,12 +267,7 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 x, v = rk4_modal(qs, qds, f, h, substeps, plant, poly, terms, scratch)
             i += 1
             if not (abs(x) <= limit) or v != v:
-                _store(state, qs, qds, x, v)
-                drift[0] = du
-                drift[1] = dd
-                counters[0] = i
-                counters[1] = p
-                reference[0] = x1s
+                _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s)
                 return (NON_FINITE if (x != x or v != v) else RUNAWAY), written
             sn = s1 * cd + c1 * sd
             c1 = c1 * cd - s1 * sd
@@ -297,18 +292,19 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
             if steady_state_indicator(out_x, written, buffer) < tol:
                 status = STEADY
                 break
-    _store(state, qs, qds, x, v)
+    _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s)
+    return status, written
+
+
+@njit(cache=True, inline="always")
+def _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s):
+    """Write the loop's state back for the next call: the plant's (the scalar path keeps x, v;
+    the modal one its q, q'), the drift's, the counters and the ramped reference."""
     drift[0] = du
     drift[1] = dd
     counters[0] = i
     counters[1] = p
     reference[0] = x1s
-    return status, written
-
-
-@njit(cache=True, inline="always")
-def _store(state, qs, qds, x, v):
-    """Write the plant state back: the scalar path keeps x, v; the modal one its q, q'."""
     n = qs.size
     if n == 1:
         state[0] = x
