@@ -179,7 +179,8 @@ class ResponseManifold:
             self.gp_in_phase_ = self._fit_one(z, np.asarray(in_phase, dtype=float))
             self.gp_quadrature_ = self._fit_one(z, np.asarray(quadrature, dtype=float))
         self.n_points_ = f.size
-        self.sweep_corrected_ = False  # fit_scurves sets it after a sweep correction
+        self.sweep_corrected_ = False  # fit_scurves sets these after a sweep correction
+        self.as_recorded_ = None
         return self
 
     def _fit_one(self, z, y):
@@ -435,13 +436,15 @@ def _chain(lines, cell) -> np.ndarray:
 def fit_scurves(scurves, sweep_correction: bool = True, **kwargs) -> ResponseManifold:
     """Fit a :class:`ResponseManifold` to S-curves (any iterable of SCurve). Points of swept
     S-curves are first freed of the sweep's own force (``sweep_corrected``) unless
-    ``sweep_correction`` is False; ``sweep_corrected_`` on the result says whether it was done."""
+    ``sweep_correction`` is False; ``sweep_corrected_`` on the result says whether it was done,
+    and ``as_recorded_`` then holds the first fit, to the points as recorded."""
     f, x, p, q, rate = training_data(list(scurves), with_rate=True)
     man = ResponseManifold(**kwargs).fit(f, x, p, q)
     if sweep_correction and np.any(rate != 0.0):
         p, q = sweep_corrected(man, f, x, p, q, rate)
-        man = ResponseManifold(**kwargs).fit(f, x, p, q)
+        raw, man = man, ResponseManifold(**kwargs).fit(f, x, p, q)
         man.sweep_corrected_ = True
+        man.as_recorded_ = raw
     return man
 
 

@@ -72,7 +72,7 @@ def _manifold_job(path, levels, with_grid=False):
         return frcs
 
     # swept S-curves also as recorded, without the sweep correction (the paper's processing)
-    raw = slices(fit_scurves(curves, sweep_correction=False)) if man.sweep_corrected_ else None
+    raw = slices(man.as_recorded_) if man.sweep_corrected_ else None
     grid = man.grid() if with_grid else None
     return {"frcs": slices(man), "frcs_raw": raw, "fit_s": fit,
             "grid": (grid.frequency_hz, grid.response_amplitude, grid.force_amplitude) if grid else None,

@@ -67,8 +67,9 @@ def hsh_swept():
 def test_corrected_swept_frc_peak_is_within_one_percent(hsh_swept):
     curves, ref = hsh_swept
     peak = ref.response_amplitude.max()
-    raw = fit_scurves(curves, sweep_correction=False).frc(0.6).response_amplitude.max() / peak - 1
     man = fit_scurves(curves)
+    raw = man.as_recorded_.frc(0.6).response_amplitude.max() / peak - 1
+    assert fit_scurves(curves, sweep_correction=False).frc(0.6).response_amplitude.max() / peak - 1 == raw
     fixed = man.frc(0.6).response_amplitude.max() / peak - 1
     print(f"peak error: as recorded {raw:+.2%}, corrected {fixed:+.2%}")
     assert man.sweep_corrected_
