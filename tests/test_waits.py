@@ -126,3 +126,21 @@ def test_drift_calibration_hits_the_rigs_wait():
     assert TARGET_PERIODS_PER_POINT == pytest.approx(29.97, abs=0.01)
     assert row["stepped"] == pytest.approx(TARGET_PERIODS_PER_POINT, rel=0.1)
     assert 1.0e-6 < row["drift"] < 1.0e-5
+
+
+def test_validate_predicts_the_wait_that_noise_causes(tmp_path):
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    sigma = noise_for_wait(30.0, TOL, F, 1e4, 5, 10, 5)
+    for noise, expect in ((sigma, "each point waits about 30 periods"), (5e-6, "its whole wait budget"), (1e-7, None)):
+        data = yaml.safe_load(linear_beam_config(F, tol_convergence=TOL).to_yaml())
+        data["experiment"]["measurement_noise"] = noise
+        path = tmp_path / "noisy.yaml"
+        path.write_text(yaml.safe_dump(data))
+        out = CliRunner().invoke(app, ["validate", str(path)]).output
+        if expect is None:  # 1e-7 m passes at the first chance: no warning
+            assert "steady-state test passes with probability" not in out, out
+        else:
+            assert expect in out, out

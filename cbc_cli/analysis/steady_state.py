@@ -57,3 +57,13 @@ def noise_for_wait(periods_per_point: float, tol: float, frequency_hz: float, sa
     target = interval / periods_per_point
     return float(brentq(lambda s: pass_probability(s, tol, frequency_hz, sample_rate, harmonics, buffer) - target,
                         1e-3 * tol, 1e3 * tol, xtol=1e-6 * tol))
+
+
+def tolerance_for_pass(probability: float, noise: float, frequency_hz: float, sample_rate: float,
+                       harmonics: int, buffer: int) -> float:
+    """The tol_convergence [m] that white displacement noise ``noise`` [m] passes with
+    ``probability`` per evaluation."""
+    from scipy.optimize import brentq
+
+    return float(brentq(lambda t: pass_probability(noise, t, frequency_hz, sample_rate, harmonics, buffer) - probability,
+                        1e-3 * noise, 1e3 * noise, xtol=1e-6 * noise))
