@@ -169,3 +169,36 @@ def test_offline_is_the_slowest_strategy_on_the_six_mode_rig():
              for name in ("offline", "stepped", "swept", "uncorrected")}
     assert times["offline"] == max(times.values())
     assert times["offline"] > 1.3 * times["swept"]
+
+
+@pytest.fixture(scope="module")
+def six_mode_sweeps():
+    from cbc_cli.reference.sweeps import sweeps_up_down
+
+    cfg = six_mode_config()
+    return sweeps_up_down(cfg, 1.0, span=(76.0, 91.0)), frc(Model.from_config(cfg), 1.0, (76.0, 91.0), harmonics=7)
+
+
+def test_six_mode_sweeps_jump_at_the_six_mode_folds(six_mode_sweeps):
+    # the same reading as the single-mode sweeps (tests/test_strategies.py): the up-sweep
+    # drops a little past the upper fold with the fold's amplitude, the down-sweep jumps up
+    # at the lower fold; the other modes move both folds (83.9 and 80.1 Hz here)
+    from .test_strategies import branches
+
+    (up, down), ref = six_mode_sweeps
+    (fu, xu), _, (fl, xl) = branches(ref)
+    a = up.response_amplitude
+    peak = np.maximum.accumulate(a)
+    j = int(np.nonzero(a < 0.5 * peak)[0][0])
+    assert up.frequency_hz[j] == pytest.approx(fu[-1], abs=0.5)
+    assert peak[j] == pytest.approx(xu[-1], rel=0.03)
+    d = down.response_amplitude
+    rise = d[100:] / d[:-100]
+    k = int(np.argmax(rise))
+    assert rise[k] > 1.5
+    assert down.frequency_hz[k] == pytest.approx(fl[0], abs=0.5)
+    # away from the folds a 0.1 Hz/s sweep is quasi-steady: on the model's stable branch
+    for sweep, (fb, xb), f0 in ((up, (fl, xl), 90.0), (down, (fu, xu), 77.0)):
+        order = np.argsort(fb)
+        i = int(np.argmin(np.abs(sweep.frequency_hz - f0)))
+        assert sweep.response_amplitude[i] == pytest.approx(np.interp(f0, fb[order], xb[order]), rel=0.01)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .plant import rk4_modal, rk4_step
+from .plant import rk4_modal, rk4_modal_step, rk4_step
 
 
 @njit(cache=True, inline="always")
@@ -99,15 +99,24 @@ def monodromy_modal(q0, v0, force, omega, steps, eps_x, eps_v, modal, poly, term
 
 
 @njit(cache=True)
-def sine_sweep(x, v, force_amplitude, f_start, f_stop, rate, dt, substeps, mass, damping, stiffness,
-               poly, terms, out_frequency, out_amplitude):
-    """Open-loop sine sweep f(t) = F sin(phi(t)), dphi/dt = 2 pi (f_start + rate t), up or down.
+def sine_sweep(plant, force_amplitude, f_start, f_stop, rate, dt, substeps, poly, terms,
+               out_frequency, out_amplitude):
+    """Open-loop sine sweep f(t) = F sin(phi(t)), dphi/dt = 2 pi (f_start + rate t), up or down,
+    from rest. plant: (n, 3) rows [m, c, k] of the modes at the drive point (n = 1: one mode).
 
     One row per excitation cycle: the mean instantaneous frequency over the cycle [Hz] and
     the response's fundamental amplitude X_f = hypot(X1s, X1c) over it [m], X1s and X1c the
     projections of x on sin(phi) and cos(phi) (trapezoidal in phi). Returns rows written.
     """
-    inv_mass = 1.0 / mass
+    n_modes = plant.shape[0]
+    inv_mass = 1.0 / plant[0, 0]
+    damping = plant[0, 1]
+    stiffness = plant[0, 2]
+    q = np.zeros(n_modes)
+    qd = np.zeros(n_modes)
+    scratch = np.zeros((4, n_modes))
+    x = 0.0
+    v = 0.0
     h = dt / substeps
     direction = 1.0 if f_stop >= f_start else -1.0
     rate = abs(rate) * direction
@@ -132,7 +141,13 @@ def sine_sweep(x, v, force_amplitude, f_start, f_stop, rate, dt, substeps, mass,
         fm = force_amplitude * math.sin(phm)
         ph4 = phi + h * wa + math.pi * rate * h * h
         f4 = force_amplitude * math.sin(ph4)
-        x, v = rk4_step(x, v, f1, fm, f4, h, inv_mass, damping, stiffness, poly, terms)
+        if n_modes == 1:
+            x, v = rk4_step(x, v, f1, fm, f4, h, inv_mass, damping, stiffness, poly, terms)
+        else:
+            rk4_modal_step(q, qd, f1, fm, f4, h, plant, poly, terms, scratch)
+            x = 0.0
+            for j in range(n_modes):
+                x += q[j]
         dphi = ph4 - phi
         phi = ph4
         t += h

@@ -95,42 +95,51 @@ def rk4_modal(q, qd, force, h, substeps, modal, poly, terms, scratch):
     holds the weighted sums of the stage velocities and accelerations and the stage state.
     Returns the new drive-point (x, v).
     """
-    n = q.size
-    dq = scratch[0]
-    dv = scratch[1]
-    qs = scratch[2]
-    vs = scratch[3]
     for _ in range(substeps):
-        for j in range(n):
-            dq[j] = 0.0
-            dv[j] = 0.0
-            qs[j] = q[j]
-            vs[j] = qd[j]
-        for stage in range(4):
-            x = 0.0
-            v = 0.0
-            for j in range(n):
-                x += qs[j]
-                v += vs[j]
-            g = force - nonlinear_force(x, v, poly, terms)
-            w = 1.0 if (stage == 0 or stage == 3) else 2.0
-            nxt = 0.5 * h if stage < 2 else h
-            for j in range(n):
-                a = (g - modal[j, 1] * vs[j] - modal[j, 2] * qs[j]) / modal[j, 0]
-                dq[j] += w * vs[j]
-                dv[j] += w * a
-                if stage < 3:
-                    qs[j] = q[j] + nxt * vs[j]
-                    vs[j] = qd[j] + nxt * a
-        for j in range(n):
-            q[j] += h / 6.0 * dq[j]
-            qd[j] += h / 6.0 * dv[j]
+        rk4_modal_step(q, qd, force, force, force, h, modal, poly, terms, scratch)
+    n = q.size
     x = 0.0
     v = 0.0
     for j in range(n):
         x += q[j]
         v += qd[j]
     return x, v
+
+
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
+def rk4_modal_step(q, qd, f_start, f_mid, f_end, h, modal, poly, terms, scratch):
+    """One classical RK4 step of h [s] of the modal plant (see rk4_modal) with the external
+    force at the step's start, middle and end [N], as in rk4_step; q, qd updated in place."""
+    n = q.size
+    dq = scratch[0]
+    dv = scratch[1]
+    qs = scratch[2]
+    vs = scratch[3]
+    for j in range(n):
+        dq[j] = 0.0
+        dv[j] = 0.0
+        qs[j] = q[j]
+        vs[j] = qd[j]
+    for stage in range(4):
+        x = 0.0
+        v = 0.0
+        for j in range(n):
+            x += qs[j]
+            v += vs[j]
+        force = f_start if stage == 0 else (f_end if stage == 3 else f_mid)
+        g = force - nonlinear_force(x, v, poly, terms)
+        w = 1.0 if (stage == 0 or stage == 3) else 2.0
+        nxt = 0.5 * h if stage < 2 else h
+        for j in range(n):
+            a = (g - modal[j, 1] * vs[j] - modal[j, 2] * qs[j]) / modal[j, 0]
+            dq[j] += w * vs[j]
+            dv[j] += w * a
+            if stage < 3:
+                qs[j] = q[j] + nxt * vs[j]
+                vs[j] = qd[j] + nxt * a
+    for j in range(n):
+        q[j] += h / 6.0 * dq[j]
+        qd[j] += h / 6.0 * dv[j]
 
 
 @njit(cache=True)

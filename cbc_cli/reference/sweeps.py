@@ -34,12 +34,7 @@ def sine_sweep(config, force_amplitude: float, f_start: float, f_stop: float,
     from ..strategies.base import integration_substeps
 
     s = config.system
-    if len(s.modal) > 1:
-        from ..errors import InputError
-
-        raise InputError("cbc sweep: open-loop sweeps are implemented for single-mode systems; "
-                         "this config has system.modes")
-    m, c, k = s.modal[0]
+    plant = np.array(s.modal, dtype=np.float64).reshape(-1, 3)
     poly, terms = pack(s.nonlinearity)
     dt = 1.0 / config.experiment.sample_rate
     direction = 1.0 if f_stop >= f_start else -1.0
@@ -48,9 +43,8 @@ def sine_sweep(config, force_amplitude: float, f_start: float, f_stop: float,
     rows = int(math.ceil(abs(f_stop - begin) / rate_hz_per_s * max(f_start, f_stop, begin))) + 10
     freq = np.zeros(rows)
     amp = np.zeros(rows)
-    written = kernel(0.0, 0.0, float(force_amplitude), begin, f_stop, rate_hz_per_s, dt,
-                     integration_substeps(config), m, c, k,
-                     poly, terms, freq, amp)
+    written = kernel(plant, float(force_amplitude), begin, f_stop, rate_hz_per_s, dt,
+                     integration_substeps(config), poly, terms, freq, amp)
     keep = (freq[:written] - f_start) * direction >= 0
     return Sweep("up" if direction > 0 else "down", float(force_amplitude), float(rate_hz_per_s),
                  freq[:written][keep], amp[:written][keep])
