@@ -102,3 +102,23 @@ def test_cli_records_whether_swept_points_were_corrected(tmp_path):
     # the correction raises the peak (its size is tested on eq. 26 above): F0 / (F0 - 2 m w eta)
     # = +15 % at 0.3 N, 79.4 Hz if the four S-curves held the peak exactly
     assert peaks[False] / peaks[True] - 1 > 0.05
+
+
+def test_correction_holds_for_six_modes():
+    # six-mode beam (Table 2) under swept CBC at Table 3's eta: the manifold's own frequency
+    # derivatives stand for D'(iw) of all six modes; the corrected peak must land on the
+    # six-mode model's (near mode 3 the others add little to D': a correction with mode 3's
+    # mass alone gave -0.07 % here)
+    data = yaml.safe_load(load_config(CONFIGS / "beam-six-modes-stepped.yaml").to_yaml())
+    data["strategy"] = {"type": "swept", "amplitude_start": 1e-5, "amplitude_stop": 5e-4, "sweep_rate": 4e-5}
+    data["experiment"]["frequencies"] = list(np.linspace(76.0, 91.0, 16))
+    data.pop("output", None)
+    cfg = parse_config(data)
+    curves = [batch.run_scurve(cfg, i) for i in range(16)]
+    peak = frc(Model.from_config(cfg), 0.6, (76.0, 91.0), harmonics=7).response_amplitude.max()
+    man = fit_scurves(curves)
+    raw = man.as_recorded_.frc(0.6).response_amplitude.max() / peak - 1
+    fixed = man.frc(0.6).response_amplitude.max() / peak - 1
+    print(f"six modes, 0.6 N: as recorded {raw:+.2%}, corrected {fixed:+.2%}")
+    assert raw < -0.03          # the bias is there (measured -4.1 %)
+    assert abs(fixed) < 0.01    # and gone to the GP's accuracy (measured -0.36 %)
