@@ -1,6 +1,8 @@
 """Kernels against independent references: closed forms, direct sums, exact discretisation."""
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -204,3 +206,26 @@ def test_plant_step_halving_leaves_scurve_unchanged():
     assert a.points == b.points
     rel = np.abs(a.force_amplitude / b.force_amplitude - 1)
     assert np.max(rel) < 1e-4
+
+
+def test_numba_cache_is_keyed_by_every_kernel_source(tmp_path):
+    # numba keys a cached function by its own file; a change to plant.py (inlined into
+    # loop.advance) must still select a fresh cache, so the directory carries a hash of all
+    import shutil
+    import subprocess
+    import sys
+
+    import cbc_cli.kernels as kernels
+    from numba.core import config
+
+    src = Path(kernels.__file__).parent
+    assert config.CACHE_DIR.endswith(f"kernels-{kernels.sources_hash()}")
+    copy = tmp_path / "kernels"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert kernels.sources_hash(copy) == kernels.sources_hash()
+    (copy / "plant.py").write_text((copy / "plant.py").read_text() + "\n# changed\n")
+    assert kernels.sources_hash(copy) != kernels.sources_hash()
+    # $NUMBA_CACHE_DIR, when set, is the base
+    out = subprocess.run([sys.executable, "-c", "import cbc_cli.kernels; from numba.core import config; print(config.CACHE_DIR)"],
+                         capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "nc")})
+    assert out.stdout.strip() == str(tmp_path / "nc" / f"kernels-{kernels.sources_hash()}")
