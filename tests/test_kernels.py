@@ -215,7 +215,7 @@ def test_numba_cache_is_keyed_by_every_kernel_source(tmp_path):
     import subprocess
     import sys
 
-    import cbc_cli.kernels as kernels
+    import cbc_cli.kernels._cache as kernels
     from numba.core import config
 
     src = Path(kernels.__file__).parent
@@ -226,6 +226,6 @@ def test_numba_cache_is_keyed_by_every_kernel_source(tmp_path):
     (copy / "plant.py").write_text((copy / "plant.py").read_text() + "\n# changed\n")
     assert kernels.sources_hash(copy) != kernels.sources_hash()
     # $NUMBA_CACHE_DIR, when set, is the base
-    out = subprocess.run([sys.executable, "-c", "import cbc_cli.kernels; from numba.core import config; print(config.CACHE_DIR)"],
+    out = subprocess.run([sys.executable, "-c", "import cbc_cli.kernels.loop; from numba.core import config; print(config.CACHE_DIR)"],
                          capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "nc")})
     assert out.stdout.strip() == str(tmp_path / "nc" / f"kernels-{kernels.sources_hash()}")

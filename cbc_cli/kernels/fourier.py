@@ -17,6 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
+from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
+
 
 @njit(cache=True, inline="always")
 def fill_basis(q, s1, c1, harmonics):

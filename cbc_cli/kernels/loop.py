@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
+
 from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
 from .plant import rk4_hold, rk4_modal
 from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY

@@ -9,6 +9,8 @@ import math
 import numpy as np
 from numba import njit
 
+from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
+
 from .plant import rk4_modal, rk4_modal_step, rk4_step
 
 

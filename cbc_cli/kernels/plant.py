@@ -14,6 +14,8 @@ Packed nonlinearity (built by ``cbc_cli.nonlinearity.pack``):
 import numpy as np
 from numba import njit
 
+from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
+
 from .codes import TERM_PIECEWISE, TERM_POWER, TERM_QUADRATIC_DAMPING
 
 
