@@ -155,7 +155,7 @@ def best_calibration(rows: list[dict]) -> dict:
 
 def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
     """Experiment time [s] of every system's manifold per strategy with each config changed by
-    ``edit(data) -> data`` (a variant of the rig), and the cubic's S-curves at 83.25 Hz."""
+    ``edit(data) -> data`` (a variant of the rig), and the cubic's S-curves at 83.25 Hz per strategy."""
     import yaml
 
     from . import batch
@@ -164,7 +164,7 @@ def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
     times, table4 = {}, {}
     for system in SYSTEMS:
         times[system] = {}
-        for st in STRATEGIES + (("uncorrected",) if system == "cubic" else ()):
+        for st in STRATEGIES:
             data = edit(yaml.safe_load(load_config(configs / f"{system}-{st}.yaml").to_yaml()))
             data.pop("output", None)
             cfg = parse_config(data)
@@ -174,6 +174,12 @@ def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
             if system == "cubic":
                 table4[st] = min(got.scurves.values(), key=lambda c: abs(c.frequency_hz - TABLE4_FREQUENCY))
     return {"times": times, "table4": table4}
+
+
+def systems_header(*first: str) -> list[str]:
+    """Header and rule of a markdown table with the given first columns, then one per system."""
+    cols = list(first) + [f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)]
+    return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
 
 
 def without_drift(data: dict) -> dict:
@@ -320,8 +326,7 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
     # ---- Table 5
     add("## Table 5: time to identify the manifold, all five systems")
     add("")
-    add("| algorithm | " + " | ".join(f"{j + 1}: {s}" for j, s in enumerate(SYSTEMS)) + " |")
-    add("|---|" + "---|" * len(SYSTEMS))
+    lines += systems_header("algorithm")
     times = {st: {sy: results[(sy, st)]["experiment_time_s"] for sy in SYSTEMS} for st in STRATEGIES}
     by_system = {sy: {st: times[st][sy] for st in STRATEGIES} for sy in SYSTEMS}
     for st in ("swept", "stepped", "offline"):
@@ -360,8 +365,7 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
     add("")
     add("The same configs with the rig's drift removed (ideal sensors), manifold times:")
     add("")
-    add("| algorithm | " + " | ".join(f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)) + " |")
-    add("|---|" + "---|" * len(SYSTEMS))
+    lines += systems_header("algorithm")
     for st in ("swept", "stepped", "offline"):
         add(f"| {st} | " + " | ".join(mmss(t0[sy][st]) for sy in SYSTEMS) + " |")
     add("| offline/stepped | " + " | ".join(f"{t0[sy]['offline'] / t0[sy]['stepped']:.2f}" for sy in SYSTEMS) + " |")
@@ -386,8 +390,7 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             "`configs/beam-six-modes-rig.yaml` (vibrometer noise on both channels, 16-bit ADC, one sample of delay, "
             "160 N/V amplifier; no drift), same frequencies and strategies; S-curve at 83.25 Hz and manifold times:")
         add("")
-        add("| algorithm | S-curve 83.25 Hz | " + " | ".join(f"{j + 1}: {sy}" for j, sy in enumerate(SYSTEMS)) + " |")
-        add("|---|---|" + "---|" * len(SYSTEMS))
+        lines += systems_header("algorithm", "S-curve 83.25 Hz")
         for st in ("swept", "stepped", "offline"):
             add(f"| {st} | {mmss(six['table4'][st].experiment_time_s)} | " + " | ".join(mmss(t6[sy][st]) for sy in SYSTEMS) + " |")
         add("")

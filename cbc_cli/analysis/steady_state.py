@@ -36,6 +36,20 @@ def coefficient_std(noise: float, frequency_hz: float, sample_rate: float, harmo
     return noise * np.sqrt(np.diag(np.linalg.inv(a.T @ a)))
 
 
+def _pass_at_ratio(ratio, unit_std, buffer: int) -> float:
+    """Pass probability at tol / noise = ``ratio``, ``unit_std`` the coefficient stds of unit noise."""
+    from scipy.stats import chi2
+
+    return float(np.prod(chi2.cdf(buffer * ratio**2 / unit_std**2, buffer - 1)))
+
+
+def _ratio_for_pass(probability: float, unit_std, buffer: int) -> float:
+    """The tol / noise at which the test passes with ``probability`` (it depends on nothing else)."""
+    from scipy.optimize import brentq
+
+    return float(brentq(lambda r: _pass_at_ratio(r, unit_std, buffer) - probability, 1e-3, 1e3, xtol=1e-9))
+
+
 def pass_probability(noise: float, tol: float, frequency_hz: float, sample_rate: float,
                      harmonics: int, buffer: int) -> float:
     """Probability that the steady-state test passes at one evaluation once transients have
@@ -43,27 +57,18 @@ def pass_probability(noise: float, tol: float, frequency_hz: float, sample_rate:
     periods (ddof 0) satisfies buffer s^2 / sigma^2 ~ chi^2(buffer - 1); the test needs all of
     them below ``tol``. Evaluations ``interval`` periods apart are independent, so the wait per
     point is geometric: interval / P periods on average."""
-    from scipy.stats import chi2
-
-    sd = coefficient_std(noise, frequency_hz, sample_rate, harmonics)
-    return float(np.prod(chi2.cdf(buffer * tol**2 / sd**2, buffer - 1)))
+    return _pass_at_ratio(tol / noise, coefficient_std(1.0, frequency_hz, sample_rate, harmonics), buffer)
 
 
 def noise_for_wait(periods_per_point: float, tol: float, frequency_hz: float, sample_rate: float,
                    harmonics: int, interval: int, buffer: int) -> float:
     """The white displacement noise [m] at which the mean wait is ``periods_per_point``."""
-    from scipy.optimize import brentq
-
-    target = interval / periods_per_point
-    return float(brentq(lambda s: pass_probability(s, tol, frequency_hz, sample_rate, harmonics, buffer) - target,
-                        1e-3 * tol, 1e3 * tol, xtol=1e-6 * tol))
+    unit = coefficient_std(1.0, frequency_hz, sample_rate, harmonics)
+    return tol / _ratio_for_pass(interval / periods_per_point, unit, buffer)
 
 
 def tolerance_for_pass(probability: float, noise: float, frequency_hz: float, sample_rate: float,
                        harmonics: int, buffer: int) -> float:
     """The tol_convergence [m] that white displacement noise ``noise`` [m] passes with
     ``probability`` per evaluation."""
-    from scipy.optimize import brentq
-
-    return float(brentq(lambda t: pass_probability(noise, t, frequency_hz, sample_rate, harmonics, buffer) - probability,
-                        1e-3 * noise, 1e3 * noise, xtol=1e-6 * noise))
+    return noise * _ratio_for_pass(probability, coefficient_std(1.0, frequency_hz, sample_rate, harmonics), buffer)
