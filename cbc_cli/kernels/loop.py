@@ -116,7 +116,8 @@ def steady_state_indicator(history, end, buffer):
 
 @njit(cache=True, fastmath=FAST)
 def advance(plant, poly, terms, settings, options, state, counters, reference,
-            reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated):
+            reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated,
+            out_lowest):
     """Run the closed loop period by period until the stop rule fires.
 
     plant: (n, 3) rows [modal mass kg, damping N s/m, stiffness N/m] of the modes seen at the
@@ -132,7 +133,8 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     reference_nf: fixed non-fundamental reference coefficients (MODE_FIXED).
     weights: LMS weights (MODE_LMS), in/out.
     out_*: one row per period of this call: x and f coefficients, end time [s],
-    mean reference amplitude X*_f over the period [m].
+    mean reference amplitude X*_f over the period [m]; out_lowest[0]: the lowest steady-state
+    indicator of this call's checks [m] (inf when none was made).
     Stop rule: ramp > 0 -> until X*1s >= stop amplitude; else every ``interval`` periods the
     steady-state indicator against tol. Always at most ``max_periods`` periods.
     Returns (status, periods written).
@@ -206,6 +208,7 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     ramp_step = ramp * dt
     status = NOT_CONVERGED
     written = 0
+    out_lowest[0] = math.inf
 
     while written < max_periods:
         i_end = int(math.ceil((p + 1) * samples_per_period))
@@ -236,21 +239,23 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 vm = min(max(qv * math.floor(vm / qv + 0.5), -range_v), range_v)
             xr = x1s * s1 + x1c * c1
             vr = omega * (x1s * c1 - x1c * s1) + ramp * s1
+            me = 0.0
             if use_nf:
-                # x*_nf = r.q without the fundamental (eq. 22); its derivative analytically
-                rq = 0.0
-                for b in range(nb):
-                    rq += rnf[b] * q[b]
-                xr += rq - rnf[1] * s1 - rnf[2] * c1
+                # x*_nf = r.q without the fundamental (eq. 22), and its derivative analytically
+                rq = rnf[0]
                 dv = 0.0
-                for k in range(2, harmonics + 1):
-                    dv += k * (rnf[2 * k - 1] * q[2 * k] - rnf[2 * k] * q[2 * k - 1])
+                for k in range(1, harmonics + 1):
+                    a = rnf[2 * k - 1]
+                    b = rnf[2 * k]
+                    sk = q[2 * k - 1]
+                    ck = q[2 * k]
+                    rq += a * sk + b * ck
+                    if k > 1:
+                        dv += k * (a * ck - b * sk)
+                xr += rq - rnf[1] * s1 - rnf[2] * c1
                 vr += omega * dv
                 if mode == MODE_LMS:
-                    # e = x - w.q with the same w.q; then w += mu q e (eq. 23)
-                    me = mu * (xm - rq)
-                    for b in range(nb):
-                        weights[b] += me * q[b]
+                    me = mu * (xm - rq)  # e = x - w.q with the same w.q (eq. 23)
             f = kp * (xr - xm) + kd * (vr - vm)
             if delay > 0:  # the command computed now acts `delay` samples later
                 slot = i % (delay + 1)
@@ -259,9 +264,16 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
             if gain > 0.0 and abs(f) > gain * vlimit:
                 f = gain * vlimit if f > 0.0 else -gain * vlimit
                 saturated += 1
-            for b in range(nb):
-                bx[b] += q[b] * xm
-                bf[b] += q[b] * f
+            if me != 0.0:  # LMS: w += mu q e (eq. 23), with the period's Fourier sums
+                for b in range(nb):
+                    qb = q[b]
+                    bx[b] += qb * xm
+                    bf[b] += qb * f
+                    weights[b] += me * qb
+            else:
+                for b in range(nb):
+                    bx[b] += q[b] * xm
+                    bf[b] += q[b] * f
             ref_sum += x1s
             if n_modes == 1:
                 x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms)
@@ -291,7 +303,10 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 status = DONE
                 break
         elif written % interval == 0 and written >= buffer:
-            if steady_state_indicator(out_x, written, buffer) < tol:
+            indicator = steady_state_indicator(out_x, written, buffer)
+            if indicator < out_lowest[0]:
+                out_lowest[0] = indicator
+            if indicator < tol:
                 status = STEADY
                 break
     _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s)

@@ -10,7 +10,7 @@ from typing import Callable, ClassVar, Optional
 import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
-from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, indicator_series, noise_floor
+from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..config import Config
 from ..kernels import loop, status
 from ..nonlinearity import pack, total_derivatives
@@ -51,7 +51,7 @@ def integration_substeps(config: Config) -> int:
 
 @dataclass
 class Segment:
-    """Periods produced by one kernel call."""
+    """Periods produced by one kernel call: views into the rig's history (no copies)."""
 
     status: int
     x: np.ndarray          # (p, 2H+1) response coefficients per period
@@ -59,6 +59,7 @@ class Segment:
     time: np.ndarray       # (p,) [s]
     reference: np.ndarray  # (p,) X*_f [m]
     saturated: np.ndarray  # (p,) samples clipped by the amplifier in each period
+    lowest_indicator: float = math.inf  # lowest Fig. 10 indicator of the call's checks [m]
 
     @property
     def diverged(self) -> bool:
@@ -77,6 +78,31 @@ class Segment:
         last = self.x[-buffer:]
         scatter = float(np.max(last.std(axis=0)))
         return scatter > NOT_PERIODIC_FRACTION * float(np.max(fundamental_amplitude(last)))
+
+
+class _History:
+    """Growing per-period arrays of one S-curve, written in place by the kernel (Fig. 12's data)."""
+
+    def __init__(self, nb: int, capacity: int = 4096):
+        self.n = 0
+        self.x = np.empty((capacity, nb))
+        self.f = np.empty((capacity, nb))
+        self.time = np.empty(capacity)
+        self.reference = np.empty(capacity)
+        self.saturated = np.empty(capacity, dtype=np.int64)
+
+    def room(self, periods: int):
+        """Views of the next ``periods`` rows (the arrays grow by doubling; old views stay valid)."""
+        need = self.n + periods
+        if need > self.time.size:
+            cap = max(need, 2 * self.time.size)
+            for name in ("x", "f", "time", "reference", "saturated"):
+                old = getattr(self, name)
+                new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
+                new[:self.n] = old[:self.n]
+                setattr(self, name, new)
+        sl = slice(self.n, need)
+        return self.x[sl], self.f[sl], self.time[sl], self.reference[sl], self.saturated[sl]
 
 
 class Rig:
@@ -130,7 +156,8 @@ class Rig:
         self.reference = np.zeros(2)
         self.reference_nf = np.zeros(nb)
         self.weights = np.zeros(nb)
-        self._out = None
+        self.history = _History(nb)
+        self._lowest = np.zeros(1)
 
     @property
     def time(self) -> float:
@@ -144,26 +171,21 @@ class Rig:
             loop.init_drift(self.drift, *loop.drift_coefficients(
                 self.config.rig.displacement_drift, self.config.rig.drift_time, self.dt))
 
-    def _buffers(self, max_periods: int):
-        if self._out is None or self._out[2].size < max_periods:
-            nb = 2 * self.harmonics + 1
-            self._out = (np.zeros((max_periods, nb)), np.zeros((max_periods, nb)),
-                         np.zeros(max_periods), np.zeros(max_periods), np.zeros(max_periods, dtype=np.int64))
-        return self._out
-
     def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
-        """Advance the loop (see :func:`cbc_cli.kernels.loop.advance`) and return its periods."""
-        out_x, out_f, out_t, out_r, out_s = self._buffers(max_periods)
+        """Advance the loop (see :func:`cbc_cli.kernels.loop.advance`) and return its periods,
+        appended to the S-curve's per-period history."""
+        out_x, out_f, out_t, out_r, out_s = self.history.room(max_periods)
         self.settings[loop.S_RAMP] = ramp
         self.options[loop.O_MODE] = mode
         self.options[loop.O_MAX_PERIODS] = max_periods
         code, written = loop.advance(
             self.plant, self.poly, self.terms, self.settings, self.options, self.state,
             self.counters, self.reference, self.reference_nf, self.weights, self.delay_line, self.drift,
-            out_x, out_f, out_t, out_r, out_s,
+            out_x, out_f, out_t, out_r, out_s, self._lowest,
         )
-        return Segment(int(code), out_x[:written].copy(), out_f[:written].copy(),
-                       out_t[:written].copy(), out_r[:written].copy(), out_s[:written].copy())
+        self.history.n += written
+        return Segment(int(code), out_x[:written], out_f[:written], out_t[:written], out_r[:written],
+                       out_s[:written], float(self._lowest[0]))
 
     def wait_steady(self, mode: int) -> Segment:
         """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""
@@ -179,13 +201,13 @@ class Interrupted(Exception):
 
 
 class Recorder:
-    """Collects identified points and the per-period history of one S-curve."""
+    """Collects the identified points of one S-curve (its per-period history is the rig's)."""
 
     def __init__(self, harmonics: int, interval: int, buffer: int):
         self.nb = 2 * harmonics + 1
         self.interval = interval
         self.buffer = buffer
-        self.x: list[np.ndarray] = []
+        self.x: list[np.ndarray] = []          # (k, 2H+1) blocks: one row per stepped point, a ramp's rows
         self.f: list[np.ndarray] = []
         self.reference: list[float] = []
         self.time: list[float] = []
@@ -193,57 +215,67 @@ class Recorder:
         self.converged: list[int] = []
         self.saturated: list[int] = []
         self.indicator: list[float] = []
-        self.segments: list[Segment] = []
         self._saturated = 0
-        self._indicator = np.inf
+        self._indicator = math.inf
 
     def add_segment(self, seg: Segment) -> None:
-        self.segments.append(seg)
+        """A wait (or ramp) on the way to the next point: its clipped samples and lowest check."""
         if seg.saturated.any():
             self._saturated += int(seg.saturated.sum())
-        n = len(seg.time)
-        if seg.status == status.STEADY and n >= self.buffer:
-            # the wait stopped at its lowest check: the last one
-            value = float(loop.steady_state_indicator(seg.x, n, self.buffer))
-        else:
-            checks = indicator_series(seg.x, self.interval, self.buffer)
-            value = float(checks.min()) if checks.size else np.inf
-        self._indicator = min(self._indicator, value)
+        if seg.lowest_indicator < self._indicator:
+            self._indicator = seg.lowest_indicator
 
     def add_point(self, x, f, reference, t, corrections=0, converged=True) -> None:
-        self.x.append(np.asarray(x, dtype=float))
-        self.f.append(np.asarray(f, dtype=float))
+        self.x.append(np.asarray(x, dtype=float).reshape(1, -1))
+        self.f.append(np.asarray(f, dtype=float).reshape(1, -1))
         self.reference.append(float(reference))
         self.time.append(float(t))
         self.corrections.append(int(corrections))
         self.converged.append(1 if converged else 0)
+        self._first_of_point()
+
+    def add_periods(self, seg: Segment) -> None:
+        """Every period of a ramp as a point (swept CBC), with its own clipped samples; points
+        during a ramp had no wait, so no indicator (the first carries the waits before it)."""
+        n = len(seg.time)
+        self.x.append(seg.x)
+        self.f.append(seg.f)
+        self.reference.extend(seg.reference.tolist())
+        self.time.extend(seg.time.tolist())
+        self.corrections.extend([0] * n)
+        self.converged.extend([1] * n)
+        self._first_of_point()
+        self.saturated[-1] += int(seg.saturated[0])
+        self.saturated.extend(seg.saturated[1:].tolist())
+        self.indicator.extend([math.nan] * (n - 1))
+
+    def _first_of_point(self) -> None:
+        """The waits since the previous point go to this one: clipped samples, lowest indicator."""
         self.saturated.append(self._saturated)
-        self.indicator.append(self._indicator if np.isfinite(self._indicator) else np.nan)
+        self.indicator.append(self._indicator if self._indicator < math.inf else math.nan)
         self._saturated = 0
-        self._indicator = np.inf
+        self._indicator = math.inf
 
     def add_steady_point(self, seg: Segment, buffer: int, t: float, corrections=0) -> None:
         """The point of a steady segment: mean of its last ``buffer`` periods."""
         x, f, reference = seg.point(buffer)
         self.add_point(x, f, reference, t, corrections, seg.status == status.STEADY)
 
-    def history(self) -> History:
-        segs = [s for s in self.segments if len(s.time)]
-        if not segs:
-            return History.empty()
-        x = np.concatenate([s.x for s in segs])
-        f = np.concatenate([s.f for s in segs])
+    @staticmethod
+    def history(rig: Rig) -> History:
+        h = rig.history
+        n = h.n
         return History(
-            time=np.concatenate([s.time for s in segs]),
-            reference_amplitude=np.concatenate([s.reference for s in segs]),
-            response_amplitude=fundamental_amplitude(x),
-            invasiveness=invasiveness(f),
+            time=h.time[:n].copy(),
+            reference_amplitude=h.reference[:n].copy(),
+            response_amplitude=fundamental_amplitude(h.x[:n]),
+            invasiveness=invasiveness(h.f[:n]),
         )
 
-    def scurve(self, frequency_hz, strategy, status_text, experiment_time, wall, with_corrections,
+    def scurve(self, rig, frequency_hz, strategy, status_text, experiment_time, wall, with_corrections,
                message="") -> SCurve:
-        x = np.array(self.x).reshape(-1, self.nb)
-        f = np.array(self.f).reshape(-1, self.nb)
+        x = np.concatenate(self.x) if self.x else np.zeros((0, self.nb))
+        f = np.concatenate(self.f) if self.f else np.zeros((0, self.nb))
         return SCurve(
             frequency_hz=float(frequency_hz),
             strategy=strategy,
@@ -261,7 +293,7 @@ class Recorder:
             converged=np.array(self.converged, dtype=np.int8),
             saturated=np.array(self.saturated, dtype=np.int64),
             steady_state_indicator=np.array(self.indicator, dtype=float),
-            history=self.history(),
+            history=self.history(rig),
             message=message,
         )
 
@@ -292,12 +324,23 @@ class ContinuationStrategy:
                 calibrate_tolerance(rig, recorder)
             status_text, message = self.identify(rig, recorder, on_point)
         except KeyboardInterrupt:
-            scurve = recorder.scurve(frequency_hz, self.name, "interrupted", rig.time,
+            scurve = recorder.scurve(rig, frequency_hz, self.name, "interrupted", rig.time,
                                      time.perf_counter() - start, self.records_corrections,
                                      "interrupted by the user")
             raise Interrupted(scurve) from None
-        return recorder.scurve(frequency_hz, self.name, status_text, rig.time,
+        return recorder.scurve(rig, frequency_hz, self.name, status_text, rig.time,
                                time.perf_counter() - start, self.records_corrections, message)
+
+
+def warm(config: Config) -> None:
+    """Call every kernel an S-curve of ``config`` calls, once, on a throwaway rig: numba loads
+    each from its on-disk cache (or compiles it) at its first call."""
+    rig = Rig(config, config.experiment.frequency_list[0])
+    rig.seed(0)
+    rig.reference[0] = config.strategy.amplitude_start
+    rig.run(loop.MODE_LMS, 1)
+    nb = 2 * config.experiment.harmonics + 1
+    loop.steady_state_indicator(np.zeros((2, nb)), 2, 2)
 
 
 CALIBRATION_PERIODS = 50
@@ -312,7 +355,6 @@ def calibrate_tolerance(rig: Rig, recorder: Recorder) -> float:
     rig.settings[loop.S_TOL] = 0.0  # run the full calibration
     seg = rig.run(loop.MODE_LMS if rig.config.strategy.type in ("stepped", "swept") else loop.MODE_UNCORRECTED,
                   CALIBRATION_PERIODS)
-    recorder.segments.append(seg)
     floor = noise_floor(seg.x, s.buffer_periods)
     tol = AUTO_TOLERANCE_FACTOR * max(floor, 1e-15)
     rig.settings[loop.S_TOL] = tol

@@ -32,9 +32,8 @@ class Swept(ContinuationStrategy):
         done = 0
         while True:
             seg = rig.run(loop.MODE_LMS, chunk, ramp=s.sweep_rate)
-            recorder.add_segment(seg)
-            for j in range(len(seg.time)):
-                recorder.add_point(seg.x[j], seg.f[j], seg.reference[j], seg.time[j], 0, True)
+            if len(seg.time):
+                recorder.add_periods(seg)
             done += len(seg.time)
             if on_point is not None:
                 on_point(min(done, total), total)
