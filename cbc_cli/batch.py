@@ -1,108 +1,46 @@
 """Run the S-curves of a config: serially, on local processes, or on a Dask cluster.
 
 Each S-curve is independent; its random stream is derived from the config's seed and its
-index, so the results do not depend on the number of workers or on the scheduler. Each
-finished S-curve is committed to the results file as it finishes (store.ResultsWriter).
+index (tasks.py), so the results do not depend on the number of workers or on the scheduler.
+With a :class:`~cbc_cli.store.ResultsWriter` each S-curve is committed as it finishes; local
+worker processes write their S-curve's journal file themselves and send back only its
+:class:`~cbc_cli.results.Summary`, so the parent neither unpickles nor writes the arrays.
+
+Workers are forked from the parent where the platform allows it (Linux), after the parent has
+loaded the kernels: they start in milliseconds with the kernels loaded, so no S-curve pays
+for the loading. Elsewhere they are spawned and load the kernels before their first S-curve.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
-import queue as queue_module
+import queue
+import signal
+import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Optional
 
-import numpy as np
-
+from . import tasks
 from .config import Config
-from .results import SCurve
+from .results import SCurve, summarise
 
-
-def scurve_seed(seed: int, index: int) -> int:
-    """The seed of S-curve ``index``: independent streams from one config seed."""
-    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
-
-
-def run_scurve(config: Config, index: int, on_point=None) -> SCurve:
-    """Identify S-curve ``index`` of the config (its frequency, its strategy, its seed)."""
-    from . import strategies
-
-    frequency = config.experiment.frequency_list[index]
-    strategy = strategies.get(config.strategy.type)
-    return strategy.run(config, frequency, seed=scurve_seed(config.experiment.seed, index), on_point=on_point)
-
-
-def failed_scurve(config: Config, index: int, exc: BaseException) -> SCurve:
-    """An empty S-curve recording an unexpected error (status 'diverged', the layout's failure)."""
-    from .results import History
-
-    nb = 2 * config.experiment.harmonics + 1
-    z = np.zeros(0)
-    return SCurve(frequency_hz=config.experiment.frequency_list[index], strategy=config.strategy.type,
-                  status="diverged", experiment_time_s=0.0, wall_time_s=0.0, response_amplitude=z,
-                  force_amplitude=z, reference_amplitude=z, invasiveness=z, time=z,
-                  response_harmonics=np.zeros((0, nb)), force_harmonics=np.zeros((0, nb)),
-                  converged=np.zeros(0, dtype=np.int8), history=History.empty(),
-                  message=f"failed: {type(exc).__name__}: {exc}")
-
-
-def guarded_scurve(config: Config, index: int, on_point=None) -> SCurve:
-    """run_scurve, with an unexpected error turned into that S-curve's failure (others go on)."""
-    from .strategies import Interrupted
-
-    try:
-        return run_scurve(config, index, on_point)
-    except (Interrupted, KeyboardInterrupt):
-        raise
-    except Exception as exc:  # a bug or an impossible state: record it, keep the batch going
-        return failed_scurve(config, index, exc)
-
-
-def expected_points(config: Config, index: int) -> int:
-    from . import strategies
-
-    return strategies.get(config.strategy.type).expected_points(config, config.experiment.frequency_list[index])
+# a worker sends its progress at most this often [s]: the display refreshes at 10 Hz, and a
+# stepped S-curve finishes a point every ~0.2 ms
+PROGRESS_INTERVAL_S = 0.05
 
 
 @dataclass
 class BatchEvents:
-    """Callbacks the CLI uses for its progress display (all optional)."""
+    """Callbacks the CLI uses for its progress display (all optional). ``begin`` is called once
+    the workers exist (a display thread must not be running when they are forked)."""
 
+    begin: Callable[[], None] = lambda: None
     started: Callable[[int], None] = lambda index: None
     point: Callable[[int, int, int], None] = lambda index, done, total: None
-    finished: Callable[[int, SCurve], None] = lambda index, scurve: None
-
-
-@dataclass
-class Summary:
-    """What the summary table needs of a finished S-curve (the arrays stay in the file)."""
-
-    frequency_hz: float
-    strategy: str
-    status: str
-    points: int
-    experiment_time_s: float
-    wall_time_s: float
-    max_invasiveness: float
-    unconverged: int
-    message: str
-    noise_floor: float = float("nan")   # median lowest indicator of the points that never converged [m]
-    saturated: int = 0                  # amplifier-clipped samples over the S-curve
-
-
-def summarise(s: SCurve) -> Summary:
-    unconverged = int((s.converged == 0).sum()) if s.converged is not None and s.strategy != "swept" else 0
-    floor = float("nan")
-    if unconverged and s.steady_state_indicator is not None:
-        floor = float(np.nanmedian(s.steady_state_indicator[s.converged == 0]))
-    saturated = int(s.saturated.sum()) if s.saturated is not None and s.saturated.size else 0
-    return Summary(s.frequency_hz, s.strategy, s.status, s.points, s.experiment_time_s, s.wall_time_s,
-                   float(s.invasiveness.max()) if s.points else float("nan"), unconverged, s.message,
-                   floor, saturated)
+    finished: Callable[[int, object], None] = lambda index, scurve: None
 
 
 @dataclass
@@ -112,7 +50,6 @@ class BatchOutcome:
     scurves: dict = field(default_factory=dict)
     interrupted: bool = False
     wall_time_s: float = 0.0
-    keep: bool = True
 
 
 def default_workers() -> int:
@@ -122,101 +59,161 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _worker(config: Config, index: int, progress_queue) -> SCurve:
-    def on_point(done, total):
-        if progress_queue is not None:
-            try:
-                progress_queue.put_nowait((index, done, total))
-            except Exception:  # progress is best effort
-                pass
+def run_batch(config: Config, indices: list[int], writer=None, workers: int = 1,
+              events: Optional[BatchEvents] = None, scheduler: Optional[str] = None,
+              keep: Optional[bool] = None) -> BatchOutcome:
+    """Run the S-curves ``indices``; Ctrl-C interrupts the running ones and drops the rest.
 
-    import signal
-
-    from .strategies import Interrupted
-
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # the parent forwards Ctrl-C
-    try:
-        return guarded_scurve(config, index, on_point)
-    except Interrupted as exc:
-        return exc.scurve
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def run_batch(config: Config, indices: list[int], commit: Callable[[int, SCurve], None],
-              workers: int = 1, events: Optional[BatchEvents] = None,
-              scheduler: Optional[str] = None, keep: bool = True) -> BatchOutcome:
-    """Run the S-curves ``indices``, committing each as it finishes; Ctrl-C marks the rest.
-
-    With ``keep`` the outcome holds the SCurve objects; without, only Summary rows (a long
-    campaign then holds no arrays in memory: they are in the results file).
+    ``writer`` (a ResultsWriter) commits each S-curve as it finishes. ``keep`` (default: no
+    writer) puts the SCurve objects in the outcome; otherwise it holds Summary rows and a long
+    campaign holds no arrays in memory.
     """
     events = events or BatchEvents()
+    keep = writer is None if keep is None else keep
     start = time.perf_counter()
-    outcome = BatchOutcome(keep=keep)
+    outcome = BatchOutcome()
+    sink = _Sink(writer, keep, events, outcome)
     if scheduler:
         from .distributed import run_on_dask
 
-        run_on_dask(config, indices, commit, scheduler, events, outcome)
+        events.begin()
+        outcome.interrupted = run_on_dask(config, indices, scheduler, events, sink.take)
     elif workers <= 1 or len(indices) <= 1:
-        _run_serial(config, indices, commit, events, outcome)
+        _run_serial(config, indices, events, sink)
     else:
-        _run_processes(config, indices, commit, workers, events, outcome)
+        _run_processes(config, indices, workers, events, sink)
     outcome.wall_time_s = time.perf_counter() - start
     return outcome
 
 
-def _finish(index, scurve, commit, events, outcome):
-    commit(index, scurve)
-    events.finished(index, scurve)
-    outcome.scurves[index] = scurve if outcome.keep else summarise(scurve)
+class _Sink:
+    """Where a finished S-curve goes: the writer, the outcome, the display."""
+
+    def __init__(self, writer, keep, events, outcome):
+        self.writer = writer
+        self.keep = keep
+        self.events = events
+        self.outcome = outcome
+
+    def take(self, index: int, scurve: SCurve) -> None:
+        """An S-curve the parent holds (serial, Dask)."""
+        if self.writer is not None:
+            self.writer.commit(index, scurve)
+        self._record(index, scurve if self.keep else summarise(scurve))
+
+    def written(self, index: int, row) -> None:
+        """A worker's result: the SCurve, or its Summary when the worker wrote the journal file."""
+        if self.writer is not None and self.writer.journal is not None and not isinstance(row, SCurve):
+            self.writer.link(index)
+        elif self.writer is not None:
+            self.writer.commit(index, row)
+        self._record(index, row if (self.keep or not isinstance(row, SCurve)) else summarise(row))
+
+    def _record(self, index, row):
+        self.outcome.scurves[index] = row
+        self.events.finished(index, row)
 
 
-def _run_serial(config, indices, commit, events, outcome):
-    from .strategies import Interrupted
-
+def _run_serial(config, indices, events, sink):
+    tasks.warm_kernels(config)
+    events.begin()
     for index in indices:
         events.started(index)
-        try:
-            scurve = guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
-        except Interrupted as exc:
-            _finish(index, exc.scurve, commit, events, outcome)
-            outcome.interrupted = True
+        scurve = tasks.guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
+        sink.take(index, scurve)
+        if scurve.status == "interrupted":
+            sink.outcome.interrupted = True
             return
-        _finish(index, scurve, commit, events, outcome)
 
 
-def _worker_init():
-    """Workers ignore SIGINT from the terminal until told: the parent decides (see below)."""
-    import signal
+# -- worker processes ----------------------------------------------------------------------
 
+_progress = None  # the worker's queue to the parent (set by _worker_init)
+
+
+def _worker_init(progress_queue, config):
+    """Workers ignore SIGINT from the terminal until told (the parent decides), die with the
+    parent, and have the kernels loaded before their first S-curve."""
+    global _progress
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    _progress = progress_queue
+    tasks.warm_kernels(config)
 
 
-def _run_processes(config, indices, commit, workers, events, outcome):
+def _die_with_parent():
+    """A worker must not outlive a parent killed with SIGKILL (it would wait on its task queue
+    forever): on Linux the kernel sends it SIGKILL when the parent dies."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - exotic libc
+            pass
+
+
+def _worker(config: Config, index: int, journal, keep: bool):
+    """One S-curve in a worker: written to the journal here when there is one (the parent gets
+    the Summary), else sent back whole (``keep``) or as its Summary."""
+    last = [0.0]
+
+    def on_point(done, total):
+        now = time.perf_counter()
+        if _progress is not None and (now - last[0] >= PROGRESS_INTERVAL_S or done >= total):
+            last[0] = now
+            _progress.put((index, done, total))
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # the parent forwards Ctrl-C
+    try:
+        scurve = tasks.guarded_scurve(config, index, on_point)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if journal is not None:
+        journal.write(index, scurve)
+        return summarise(scurve)
+    return scurve if keep else summarise(scurve)
+
+
+def _context():
+    """fork where it is safe and available (Linux), else spawn."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("fork" if sys.platform.startswith("linux") and "fork" in methods
+                                       else "spawn")
+
+
+def _run_processes(config, indices, workers, events, sink):
     """A process pool; Ctrl-C in the parent interrupts the running S-curves, which come back
     partial with status 'interrupted', and drops the queued ones."""
-    import signal
-
-    ctx = multiprocessing.get_context("spawn")
-    manager = ctx.Manager()
-    progress = manager.Queue()
+    ctx = _context()
+    if ctx.get_start_method() == "fork":
+        tasks.warm_kernels(config)  # loaded once here, inherited by every worker
+    progress = ctx.SimpleQueue()
+    journal = sink.writer.journal if sink.writer is not None else None
+    finished = queue.SimpleQueue()  # futures as they complete (O(1) per S-curve, however many)
     pending = {}
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx, initializer=_worker_init)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx,
+                               initializer=_worker_init, initargs=(progress, config))
     try:
         for index in indices:
-            pending[pool.submit(_worker, config, index, progress)] = index
+            fut = pool.submit(_worker, config, index, journal, sink.keep)
+            pending[fut] = index
+            fut.add_done_callback(finished.put)
+        events.begin()
         running = set()
         try:
             while pending:
-                done, _ = wait(list(pending), timeout=0.1, return_when=FIRST_COMPLETED)
+                try:
+                    fut = finished.get(timeout=0.1)
+                except queue.Empty:
+                    fut = None
                 _drain(progress, events, running)
-                for fut in done:
+                if fut is not None:
                     index = pending.pop(fut)
                     running.discard(index)
-                    _finish(index, fut.result(), commit, events, outcome)
+                    sink.written(index, fut.result())
         except KeyboardInterrupt:
-            outcome.interrupted = True
+            sink.outcome.interrupted = True
             for fut in pending:
                 fut.cancel()
             for pid in list(getattr(pool, "_processes", {}) or {}):
@@ -228,20 +225,17 @@ def _run_processes(config, indices, commit, workers, events, outcome):
                 if fut.cancelled():
                     continue
                 try:
-                    _finish(index, fut.result(timeout=30), commit, events, outcome)
-                except Exception:
+                    sink.written(index, fut.result(timeout=30))
+                except BaseException:  # a worker hit between two S-curves: nothing to keep
                     pass
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-        manager.shutdown()
+        progress.close()
 
 
 def _drain(progress, events, running):
-    while True:
-        try:
-            index, done, total = progress.get_nowait()
-        except (queue_module.Empty, EOFError, OSError):
-            return
+    while not progress.empty():
+        index, done, total = progress.get()
         if index not in running:
             running.add(index)
             events.started(index)

@@ -126,31 +126,36 @@ def run(
     if out.exists() and not (resume or force):
         _fail(f"{out}: exists; use --force to overwrite it or --resume to continue it")
     from . import batch
-    from .store import ResultsWriter, read_results
+    from .store import ResultsWriter, read_attrs, read_summaries
 
-    existing = {}
     resuming = resume and out.exists()
-    if resuming:
-        prior = read_results(out, require_scurves=False)
-        if prior.config_yaml.strip() != cfg.to_yaml().strip():
-            raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
-        # complete and diverged S-curves are final (a rerun would diverge again); the rest run
-        existing = {i: s for i, s in prior.scurves.items() if s.status in ("complete", "diverged")
-                    and not s.message.startswith("failed:")}
+    if resuming and read_attrs(out).get("config", "").strip() != cfg.to_yaml().strip():
+        raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
     freqs = cfg.experiment.frequency_list
-    todo = [i for i in range(len(freqs)) if i not in existing]
     for warning in _warnings(cfg):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
-    writer = ResultsWriter(out, cfg.to_yaml(), keep_existing=resuming)
+    writer = ResultsWriter(out, cfg.to_yaml(), resume=resuming)
+    for note in writer.notes:
+        typer.echo(f"note: {out}: {note}", err=True)
+    existing = {}
+    if resuming:
+        # complete and diverged S-curves are final (a rerun would diverge again); the rest run
+        existing = {i: s for i, s in read_summaries(out)[1].items() if s.status in ("complete", "diverged")
+                    and not s.message.startswith("failed:")}
+    todo = [i for i in range(len(freqs)) if i not in existing]
     n_workers = workers or batch.default_workers()
-    from .progress import run_with_progress
+    from .progress import print_summary, run_with_progress
 
-    outcome = run_with_progress(cfg, todo, writer.commit, n_workers, scheduler, quiet)
-    all_curves = {**{i: batch.summarise(s) for i, s in existing.items()}, **outcome.scurves}
-    from .progress import print_summary
-
+    outcome = run_with_progress(cfg, todo, writer, n_workers, scheduler, quiet)
+    try:
+        writer.finish()
+    except KeyboardInterrupt:  # a second Ctrl-C during the merge: the linked file stays valid
+        typer.echo(f"interrupted while merging: {out} links its S-curves in {writer.journal.directory.name}/; "
+                   "run again with --resume to merge", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    all_curves = {**existing, **outcome.scurves}
     print_summary(cfg, all_curves, out, outcome.wall_time_s, resumed=sorted(existing))
     if outcome.interrupted:
         typer.echo("interrupted: finished S-curves are kept; run again with --resume to complete", err=True)
@@ -160,6 +165,38 @@ def run(
         typer.echo(f"{len(failed)} S-curve(s) did not complete: " + ", ".join(
             f"{i} ({all_curves[i].status}: {all_curves[i].message})" for i in sorted(failed)), err=True)
         raise typer.Exit(EXIT_FAILED_SCURVES)
+
+
+# ----------------------------------------------------------------------------- check
+
+
+@app.command()
+def check(
+    results: List[Path] = typer.Argument(..., help="Results files (HDF5) to check against the layout of DESIGN.md."),
+):
+    """Check results files against the layout: every departure one line (exit 1), else 'ok' (exit 0).
+
+    A missing file, one that is not HDF5, or an HDF5 file that is not a cbc_cli results file
+    gets one line and exit 2."""
+    from .check import check_file
+    from .errors import InputError
+
+    code = 0
+    for path in results:
+        try:
+            problems, summary = check_file(path)
+        except InputError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            code = max(code, EXIT_BAD_INPUT)
+            continue
+        for line in problems:
+            typer.echo(line)
+        if problems:
+            code = max(code, 1)
+        else:
+            typer.echo(f"ok: {path}" + (f" ({summary})" if summary else ""))
+    if code:
+        raise typer.Exit(code)
 
 
 # ----------------------------------------------------------------------------- reference

@@ -85,11 +85,11 @@ def score(model, strategy, curves, wall) -> StrategyScore:
 
 
 def run_strategy(config, strategy: str, **changes):
-    from . import batch
+    from .tasks import run_scurve
 
     cfg = config.with_strategy(strategy, **changes)
     start = time.perf_counter()
-    curves = [batch.run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
+    curves = [run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
     return curves, time.perf_counter() - start
 
 

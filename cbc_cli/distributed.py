@@ -5,11 +5,13 @@ scheduler`` / ``dask worker`` started by hand, or a dask-jobqueue SLURMCluster o
 (start it in a Python session, print ``cluster.scheduler_address``, pass that address). The
 workers need cbc_cli installed in the same version; the config travels with each task, and
 each S-curve's seed is derived from the config's seed and its index, so results equal the
-serial run's array for array.
+serial run's array for array. The workers need not share a filesystem with the client: each
+S-curve comes back whole and the client commits it.
 """
 
 from __future__ import annotations
 
+from . import tasks
 from .errors import InputError
 
 
@@ -17,21 +19,10 @@ class SchedulerError(InputError):
     """The scheduler address cannot be reached."""
 
 
-def _task(config, index):
-    from .batch import guarded_scurve
-    from .strategies import Interrupted
-
-    try:
-        return guarded_scurve(config, index)
-    except Interrupted as exc:
-        return exc.scurve
-
-
-def run_on_dask(config, indices, commit, address, events, outcome, timeout: float = 10.0):
-    """Submit one task per S-curve; commit each as it completes."""
+def run_on_dask(config, indices, address, events, take, timeout: float = 10.0) -> bool:
+    """Submit one task per S-curve; ``take(index, scurve)`` each as it completes. Returns True
+    when interrupted (Ctrl-C cancels the tasks not yet done)."""
     from dask.distributed import Client, as_completed
-
-    from .batch import _finish
 
     try:
         client = Client(address, timeout=timeout)
@@ -41,16 +32,16 @@ def run_on_dask(config, indices, commit, address, events, outcome, timeout: floa
         futures = []
         index_of = {}
         for index in indices:
-            fut = client.submit(_task, config, index, pure=False, key=f"cbc-scurve-{index}")
+            fut = client.submit(tasks.guarded_scurve, config, index, pure=False, key=f"cbc-scurve-{index}")
             futures.append(fut)
             index_of[fut.key] = index
             events.started(index)
         try:
             for fut in as_completed(futures):
-                index = index_of[fut.key]
-                _finish(index, fut.result(), commit, events, outcome)
+                take(index_of[fut.key], fut.result())
         except KeyboardInterrupt:
-            outcome.interrupted = True
             client.cancel(futures)
+            return True
     finally:
         client.close()
+    return False

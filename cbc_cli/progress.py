@@ -15,10 +15,15 @@ def mmss(seconds: float) -> str:
     return f"{seconds // 60:02d}:{seconds % 60:02d}"
 
 
-def run_with_progress(cfg, indices, commit, workers, scheduler, quiet) -> batch.BatchOutcome:
-    """Run the batch with a progress bar of points and a line of S-curves done/running/failed."""
+def run_with_progress(cfg, indices, writer, workers, scheduler, quiet) -> batch.BatchOutcome:
+    """Run the batch with a progress bar of points and a line of S-curves done/running/failed.
+
+    The display starts once the workers exist (batch.BatchEvents.begin) and stops before the
+    summary is printed."""
+    from .tasks import expected_points
+
     console = Console(stderr=True)
-    totals = {i: batch.expected_points(cfg, i) for i in indices}
+    totals = {i: expected_points(cfg, i) for i in indices}
     done_points = {i: 0 for i in indices}
     state = {"done": 0, "failed": 0, "running": set()}
     show = not quiet and console.is_terminal
@@ -32,32 +37,33 @@ def run_with_progress(cfg, indices, commit, workers, scheduler, quiet) -> batch.
         return (f"S-curves {state['done']}/{len(indices)} done, {len(state['running'])} running, "
                 f"{state['failed']} failed")
 
-    with progress:
-        task = progress.add_task(cfg.name, total=sum(totals.values()) or 1, curves=curves_text())
+    task = progress.add_task(cfg.name, total=sum(totals.values()) or 1, curves=curves_text())
 
-        def started(i):
-            state["running"].add(i)
-            progress.update(task, curves=curves_text())
+    def started(i):
+        state["running"].add(i)
+        progress.update(task, curves=curves_text())
 
-        def point(i, done, total):
-            if total != totals[i]:
-                progress.update(task, total=progress.tasks[0].total + total - totals[i])
-                totals[i] = total
-            progress.advance(task, done - done_points[i])
-            done_points[i] = done
+    def point(i, done, total):
+        if total != totals[i]:
+            progress.update(task, total=progress.tasks[0].total + total - totals[i])
+            totals[i] = total
+        progress.advance(task, done - done_points[i])
+        done_points[i] = done
 
-        def finished(i, scurve):
-            state["running"].discard(i)
-            state["done"] += 1
-            if scurve.status != "complete":
-                state["failed"] += 1
-            progress.advance(task, max(0, totals[i] - done_points[i]))
-            done_points[i] = totals[i]
-            progress.update(task, curves=curves_text())
+    def finished(i, scurve):
+        state["running"].discard(i)
+        state["done"] += 1
+        if scurve.status != "complete":
+            state["failed"] += 1
+        progress.advance(task, max(0, totals[i] - done_points[i]))
+        done_points[i] = totals[i]
+        progress.update(task, curves=curves_text())
 
-        events = batch.BatchEvents(started=started, point=point, finished=finished)
-        return batch.run_batch(cfg, indices, commit, workers=workers, events=events, scheduler=scheduler,
-                               keep=False)
+    events = batch.BatchEvents(begin=progress.start, started=started, point=point, finished=finished)
+    try:
+        return batch.run_batch(cfg, indices, writer, workers=workers, events=events, scheduler=scheduler)
+    finally:
+        progress.stop()
 
 
 def _console() -> Console:
@@ -68,16 +74,22 @@ def _console() -> Console:
     return console
 
 
+# a campaign with more S-curves than this shows its first and last few, and every one with a
+# note, in the table (a terminal of 400 identical rows hides the one that matters)
+SUMMARY_ROWS = 40
+SUMMARY_ENDS = 3
+
+
 def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
-    """The table at the end of a run: one row per S-curve, then the totals."""
+    """The table at the end of a run: one row per S-curve (or, for a long campaign, the first and
+    last few and every S-curve with a note), then the totals."""
     console = _console()
     table = Table(title=f"{cfg.name}: {cfg.strategy.type} CBC -> {out}")
     for col in ("#", "f [Hz]", "status", "points", "exp. time", "wall [s]", "max|F_nf| [N]", "note"):
         table.add_column(col, justify="right" if col not in ("status", "note") else "left")
-    exp_total = 0.0
+    rows = []
     for i in sorted(scurves):
         s = scurves[i]
-        exp_total += s.experiment_time_s
         inv = f"{s.max_invasiveness:.3g}" if s.points else "-"
         note = "resumed" if i in resumed else (s.message or "")
         if s.unconverged:
@@ -85,8 +97,23 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
             note = (note + "; " if note else "") + f"{s.unconverged} point(s) without steady state{floor}"
         if s.saturated:
             note = (note + "; " if note else "") + f"amplifier saturated on {s.saturated} sample(s)"
-        table.add_row(str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
-                      f"{s.wall_time_s:.3f}", inv, note)
+        rows.append((i, [str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
+                         f"{s.wall_time_s:.3f}", inv, note], s.status != "complete" or (note and note != "resumed")))
+    shown = rows
+    if len(rows) > SUMMARY_ROWS:
+        ends = {r[0] for r in rows[:SUMMARY_ENDS] + rows[-SUMMARY_ENDS:]}
+        shown = [r for r in rows if r[0] in ends or r[2]][:SUMMARY_ROWS]
+    previous = None
+    for i, cells, _ in shown:
+        if previous is not None and i != previous + 1:
+            table.add_row("...", "", "", "", "", "", "", "")
+        table.add_row(*cells)
+        previous = i
+    exp_total = sum(s.experiment_time_s for s in scurves.values())
+    if len(shown) < len(rows):
+        quiet = sum(1 for r in rows if not r[2])
+        table.caption = (f"{len(rows) - len(shown)} of {len(rows)} S-curves not shown ({quiet} complete with no "
+                         f"note in all); cbc plot {out} draws them")
     console.print(table)
     floors = [s.noise_floor for s in scurves.values() if s.unconverged and s.noise_floor == s.noise_floor]
     tol = cfg.strategy.tol_convergence
@@ -96,8 +123,11 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
             f"warning: tol_convergence {tol:g} m is below the noise floor {floor:.3g} m of the steady-state "
             f"indicator: {sum(s.unconverged for s in scurves.values())} point(s) waited the whole budget. Set "
             f"strategy.tol_convergence to 'auto' or about {3 * floor:.2g} m.", highlight=False)
+    from .results import real_time_factor
+
     sim = sum(s.wall_time_s for s in scurves.values())
-    ratio = f", {exp_total / sim:.0f}x real time per core" if sim > 0 else ""
+    factor = real_time_factor(scurves.values())
+    ratio = f", {factor:.0f}x real time per core" if factor == factor else ""
     console.print(f"experiment time {mmss(exp_total)} ({exp_total:.1f} s of rig time); wall {wall_time_s:.2f} s "
                   f"in all, {sim:.2f} s simulating{ratio}")
 

@@ -168,8 +168,8 @@ def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
             data = edit(yaml.safe_load(load_config(configs / f"{system}-{st}.yaml").to_yaml()))
             data.pop("output", None)
             cfg = parse_config(data)
-            got = batch.run_batch(cfg, list(range(len(cfg.experiment.frequency_list))), lambda i, s: None,
-                                  workers=workers, keep=False)
+            got = batch.run_batch(cfg, list(range(len(cfg.experiment.frequency_list))), workers=workers,
+                                  keep=False)
             times[system][st] = sum(s.experiment_time_s for s in got.scurves.values())
             if system == "cubic":
                 table4[st] = min(got.scurves.values(), key=lambda c: abs(c.frequency_hz - TABLE4_FREQUENCY))

@@ -57,3 +57,41 @@ class SCurve:
     @classmethod
     def dataset_names(cls) -> list[str]:
         return [f.name for f in fields(cls) if f.name not in cls.ATTRS and f.name != "history"]
+
+
+@dataclass
+class Summary:
+    """What the summary table needs of a finished S-curve (the arrays stay in the file)."""
+
+    frequency_hz: float
+    strategy: str
+    status: str
+    points: int
+    experiment_time_s: float
+    wall_time_s: float
+    max_invasiveness: float
+    unconverged: int
+    message: str
+    noise_floor: float = float("nan")   # median lowest indicator of the points that never converged [m]
+    saturated: int = 0                  # amplifier-clipped samples over the S-curve
+
+
+def summarise(s: SCurve) -> Summary:
+    """The :class:`Summary` row of an S-curve."""
+    unconverged = int((s.converged == 0).sum()) if s.converged is not None and s.strategy != "swept" else 0
+    floor = float("nan")
+    if unconverged and s.steady_state_indicator is not None:
+        floor = float(np.nanmedian(s.steady_state_indicator[s.converged == 0]))
+    saturated = int(s.saturated.sum()) if s.saturated is not None and s.saturated.size else 0
+    return Summary(s.frequency_hz, s.strategy, s.status, s.points, s.experiment_time_s, s.wall_time_s,
+                   float(s.invasiveness.max()) if s.points else float("nan"), unconverged, s.message,
+                   floor, saturated)
+
+
+def real_time_factor(rows) -> float:
+    """Experiment time per second of simulation, from the S-curves' own ``experiment_time_s`` and
+    ``wall_time_s`` (per core: each S-curve runs on one): what ``cbc run``'s summary line and
+    ``make bench`` report. NaN when nothing was simulated."""
+    rows = list(rows)
+    wall = sum(r.wall_time_s for r in rows)
+    return sum(r.experiment_time_s for r in rows) / wall if wall > 0 else float("nan")

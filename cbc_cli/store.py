@@ -1,8 +1,10 @@
 """The HDF5 results layout of DESIGN.md, read and written.
 
 Every write goes to ``<file>.tmp`` and is renamed over the target (``os.replace`` is atomic
-on POSIX), so a run killed at any moment leaves either the previous complete file or the new
-one, never a half-written one; finished S-curves are committed one by one as they finish.
+on POSIX), so a process killed at any moment leaves either the previous complete file or the
+new one, never a half-written one. A run commits its S-curves one by one through a journal of
+per-S-curve files linked from the results file, and merges them into one file at its end
+(:class:`ResultsWriter`).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import os
+import secrets
 import shutil
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -20,7 +23,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError
-from .results import History, SCurve
+from .results import History, SCurve, Summary, summarise
 
 HISTORY_FIELDS = tuple(f.name for f in fields(History))  # /scurves/<i>/history/ datasets
 
@@ -33,6 +36,16 @@ def _text(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
+def _dataset(group: h5py.Group, name: str, value) -> None:
+    """A contiguous dataset holding ``value``, through h5py's low-level API: the high-level
+    create_dataset costs ~0.1 ms of argument handling per call, a third of an S-curve's commit."""
+    arr = np.ascontiguousarray(value)
+    dset = h5py.h5d.create(group.id, name.encode(), h5py.h5t.py_create(arr.dtype, logical=True),
+                           h5py.h5s.create_simple(arr.shape))
+    if arr.size:
+        dset.write(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+
+
 def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
     """Fill /scurves/<i>/ from an :class:`SCurve` (fields one to one)."""
     for name in SCurve.ATTRS:
@@ -40,11 +53,11 @@ def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
     for name in SCurve.dataset_names():
         value = getattr(scurve, name)
         if value is not None:
-            group.create_dataset(name, data=np.asarray(value))
+            _dataset(group, name, np.asarray(value))
     if scurve.history is not None:
         hist = group.create_group("history")
         for name in HISTORY_FIELDS:
-            hist.create_dataset(name, data=np.asarray(getattr(scurve.history, name), dtype=float))
+            _dataset(hist, name, np.asarray(getattr(scurve.history, name), dtype=float))
 
 
 def read_scurve(group: h5py.Group) -> SCurve:
@@ -117,25 +130,208 @@ def write_results(path, results: Results) -> None:
             write_scurve(grp.create_group(str(index)), results.scurves[index])
 
 
-class ResultsWriter:
-    """Commits S-curves to a results file one at a time, each commit a complete file.
+JOURNAL_SUFFIX = ".journal"
+JOURNAL_ATTR = "journal_token"   # root attribute of a results file still being written
 
-    Nothing is held in memory: a commit copies the file, adds (or replaces) one group in the
-    copy and renames it over the original, so memory stays flat however long the campaign.
+
+def journal_directory(path) -> Path:
+    """Where a run keeps the files of its finished S-curves until it merges them."""
+    path = Path(path)
+    return path.with_name(path.name + JOURNAL_SUFFIX)
+
+
+@dataclass(frozen=True)
+class Journal:
+    """The per-S-curve files of one run, ``<results>.journal/<token>-<i>.h5`` (group /scurve).
+
+    Picklable and stateless: a worker process writes its S-curve here itself. A file is written
+    as a temporary and renamed into place, so it is complete or absent.
     """
 
-    def __init__(self, path, config_yaml: str, attrs: Optional[dict] = None, keep_existing: bool = False):
-        self.path = Path(path)
-        if not (keep_existing and self.path.exists()):
-            created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-            write_results(self.path, Results(config_yaml, {}, {"created": created, **(attrs or {})}))
+    directory: Path
+    token: str
 
+    def file(self, index: int) -> Path:
+        return self.directory / f"{self.token}-{index}.h5"
+
+    def link_name(self, name: str) -> str:
+        """A journal file's name relative to the results file's folder (what the links hold;
+        HDF5 resolves it against that folder wherever the reader runs)."""
+        return f"{self.directory.name}/{name}"
+
+    def write(self, index: int, scurve: SCurve) -> None:
+        target = self.file(index)
+        tmp = target.with_name(target.name + ".tmp")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with h5py.File(tmp, "w") as f:
+            write_scurve(f.create_group("scurve"), scurve)
+        os.replace(tmp, target)
+
+
+class ResultsWriter:
+    """Commits a run's S-curves one by one at the cost of the S-curve, and ends with one
+    self-contained file in DESIGN.md's layout.
+
+    While the run lasts, the results file holds the root attributes and, under /scurves, one
+    HDF5 external link per finished S-curve into its :class:`Journal` file. A commit writes the
+    S-curve's journal file (temporary, renamed) and then rewrites the results file — attributes
+    and links, about a hundred bytes per S-curve — as a temporary renamed over it. A kill at any
+    moment therefore leaves a results file that any HDF5 reader opens with every committed
+    S-curve (the links resolve against the file's own folder). :meth:`finish` merges: it copies
+    every S-curve into a new file (HDF5 object copy, group by group, flat memory), renames it
+    over the linked one and only then removes the journal. A kill during the merge leaves the
+    linked file with its journal, and a temporary that the next writer removes.
+
+    ``resume=True`` continues an existing file: its links are kept where their journal files
+    open (a missing or unreadable one is dropped, so that S-curve runs again, and said in
+    ``notes``), finished journal files of the same run that were never linked are linked, and a
+    self-contained file is hard-linked into the journal and its groups linked from there.
+    Leftovers of other runs and stale temporaries are removed (also said in ``notes``).
+    """
+
+    def __init__(self, path, config_yaml: str, attrs: Optional[dict] = None, resume: bool = False):
+        self.path = Path(path)
+        self.notes: list[str] = []
+        self._links: dict[str, tuple[str, str]] = {}   # top-level path -> (file, object)
+        self._remove_stale_temporary()
+        if resume and self.path.exists():
+            self._adopt()
+        else:
+            created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            self.attrs = {"cbc_version": __version__, "config": config_yaml, "created": created, **(attrs or {})}
+            self.journal = Journal(journal_directory(self.path), secrets.token_hex(4))
+            self._write_main()
+        self._clean_journal()
+
+    # -- committing -------------------------------------------------------------------
     def commit(self, index: int, scurve: SCurve) -> None:
-        with atomic_file(self.path, copy_existing=True) as f:
-            grp = f.require_group("scurves")
-            if str(index) in grp:
-                del grp[str(index)]
-            write_scurve(grp.create_group(str(index)), scurve)
+        """Write an S-curve to the journal and link it from the results file."""
+        self.journal.write(index, scurve)
+        self.link(index)
+
+    def link(self, index: int) -> None:
+        """Link S-curve ``index``, already written to the journal (by a worker), from the results
+        file: a copy of the (small) file with one link more, renamed over it."""
+        name = f"scurves/{index}"
+        self._links[name] = (self.journal.link_name(self.journal.file(index).name), "/scurve")
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        shutil.copyfile(self.path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            if name in f:
+                del f[name]
+            f[name] = h5py.ExternalLink(*self._links[name])
+        os.replace(tmp, self.path)
+
+    def committed(self) -> list[int]:
+        return sorted(int(k.split("/")[1]) for k in self._links if k.startswith("scurves/"))
+
+    def _write_main(self) -> None:
+        """The results file from scratch: attributes and every link."""
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with h5py.File(tmp, "w") as f:
+            for key, value in self.attrs.items():
+                f.attrs[key] = value
+            f.attrs[JOURNAL_ATTR] = self.journal.token
+            f.create_group("scurves")
+            for name in sorted(self._links, key=_natural):
+                f[name] = h5py.ExternalLink(*self._links[name])
+        os.replace(tmp, self.path)
+
+    def finish(self) -> None:
+        """Merge into one self-contained file, then remove the journal."""
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        try:
+            with h5py.File(self.path, "r") as src, h5py.File(tmp, "w") as dst:
+                for key, value in src.attrs.items():
+                    if key != JOURNAL_ATTR:
+                        dst.attrs[key] = value
+                for name in src:
+                    if name != "scurves":
+                        src.copy(src[name], dst, name=name)
+                grp = dst.create_group("scurves")
+                for name in sorted(src["scurves"], key=_natural):
+                    src.copy(src["scurves"][name], grp, name=name)
+            os.replace(tmp, self.path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+        shutil.rmtree(self.journal.directory, ignore_errors=True)
+
+    # -- resuming and cleaning -----------------------------------------------------------
+    def _remove_stale_temporary(self) -> None:
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        if tmp.exists():
+            tmp.unlink()
+            self.notes.append(f"removed {tmp.name}, a temporary left by an interrupted write")
+
+    def _adopt(self) -> None:
+        directory = journal_directory(self.path)
+        hard = []
+        with open_results(self.path) as f:
+            self.attrs = {k: v for k, v in f.attrs.items() if k != JOURNAL_ATTR}
+            token = _text(f.attrs[JOURNAL_ATTR]) if JOURNAL_ATTR in f.attrs else secrets.token_hex(4)
+            self.journal = Journal(directory, token)
+            for top in f:
+                names = ([f"scurves/{n}" for n in f["scurves"]] if top == "scurves" and isinstance(
+                    f.get(top, getlink=True), h5py.HardLink) else [top])
+                for name in names:
+                    link = f.get(name, getlink=True)
+                    if isinstance(link, h5py.ExternalLink):
+                        if _opens(self.path.parent / link.filename, link.path):
+                            self._links[name] = (link.filename, link.path)
+                        else:
+                            self.notes.append(f"/{name}: its journal file {link.filename} is missing or unreadable; "
+                                              "it runs again")
+                    else:
+                        hard.append(name)
+        if hard:  # a self-contained file: keep its data where it is, linked from the journal
+            base = directory / f"{self.journal.token}-base.h5"
+            directory.mkdir(parents=True, exist_ok=True)
+            if base.exists():
+                base.unlink()
+            try:
+                os.link(self.path, base)
+            except OSError:  # no hard links on this filesystem: one copy
+                shutil.copyfile(self.path, base)
+            for name in hard:
+                self._links[name] = (self.journal.link_name(base.name), "/" + name)
+        for path in sorted(directory.glob(f"{self.journal.token}-*.h5")):
+            index = path.stem.split("-", 1)[1]
+            name = f"scurves/{index}"
+            if index.isdigit() and name not in self._links and _opens(path, "/scurve"):
+                self._links[name] = (self.journal.link_name(path.name), "/scurve")
+                self.notes.append(f"S-curve {index}: finished before the interruption but not yet linked; kept")
+        self._write_main()
+
+    def _clean_journal(self) -> None:
+        """Remove what no link of this run points to: temporaries, other runs' files."""
+        directory = self.journal.directory
+        if not directory.is_dir():
+            return
+        used = {Path(target).name for target, _ in self._links.values()}
+        stale = [p for p in directory.iterdir() if p.name not in used]
+        for p in stale:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink()
+        if stale and any(not p.name.startswith(self.journal.token + "-") or p.name.endswith(".tmp") for p in stale):
+            self.notes.append(f"removed {len(stale)} stale file(s) from {directory.name}/ (an earlier interrupted run)")
+
+
+def _natural(name: str):
+    """Sort key: /scurves/<i> by number, everything else by name."""
+    last = name.rsplit("/", 1)[-1]
+    return (0, int(last), name) if last.isdigit() else (1, 0, name)
+
+
+def _opens(path: Path, obj: str) -> bool:
+    """True when ``path`` is an HDF5 file holding ``obj`` (a journal file's check)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return obj in f
+    except OSError:
+        return False
 
 
 def open_results(path) -> h5py.File:
@@ -151,6 +347,24 @@ def open_results(path) -> h5py.File:
         raise ResultsError(f"{path}: not a readable HDF5 file (corrupt or another format)") from None
 
 
+def scurve_groups(f: h5py.File, path) -> Iterator[tuple[int, h5py.Group]]:
+    """(index, group) of each /scurves/<i>, in index order; a link into a journal file that is
+    gone (a partial run's file moved without its journal) is one clear line."""
+    grp = f["scurves"]
+    for name in sorted(grp, key=_natural):
+        if not name.isdigit():
+            raise ResultsError(f"{path}: /scurves/{name}: group names must be 0, 1, 2, ...")
+        link = grp.get(name, getlink=True)
+        try:
+            group = grp[name]
+        except KeyError:
+            target = link.filename if isinstance(link, h5py.ExternalLink) else "?"
+            raise ResultsError(f"{path}: /scurves/{name} links to {target}, which is missing: a run in progress "
+                               f"or killed keeps its S-curves in {journal_directory(path).name}/ beside the file "
+                               "until it ends (cbc run --resume completes it)") from None
+        yield int(name), group
+
+
 def read_results(path, require_scurves: bool = True) -> Results:
     """Read a results file (the S-curves and root attrs)."""
     with open_results(path) as f:
@@ -159,17 +373,45 @@ def read_results(path, require_scurves: bool = True) -> Results:
                 raise ResultsError(f"{path}: not a cbc_cli results file (no /scurves group or config attribute)")
         scurves = {}
         if "scurves" in f:
-            for name, group in f["scurves"].items():
-                if not name.isdigit():
-                    raise ResultsError(f"{path}: /scurves/{name}: group names must be 0, 1, 2, ...")
+            for index, group in scurve_groups(f, path):
                 try:
-                    scurves[int(name)] = read_scurve(group)
+                    scurves[index] = read_scurve(group)
                 except (KeyError, TypeError, ValueError) as exc:
-                    raise ResultsError(f"{path}: /scurves/{name}: incomplete S-curve ({exc})") from None
+                    raise ResultsError(f"{path}: /scurves/{index}: incomplete S-curve ({exc})") from None
         if require_scurves and not scurves:
             raise ResultsError(f"{path}: the results file holds no S-curves")
-        attrs = {k: (_text(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}
+        attrs = {k: (_text(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()
+                 if k != JOURNAL_ATTR}
         return Results(_text(f.attrs.get("config", "")), scurves, attrs)
+
+
+def read_attrs(path) -> dict:
+    """The root attributes of a results file (text as str)."""
+    with open_results(path) as f:
+        return {k: (_text(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}
+
+
+def read_summaries(path) -> tuple[str, dict[int, Summary]]:
+    """The stored config (YAML) and one :class:`Summary` per S-curve, reading only the attributes
+    and the four small datasets a summary needs (what ``cbc run --resume`` keeps in memory)."""
+    from types import SimpleNamespace
+
+    out = {}
+    with open_results(path) as f:
+        config = _text(f.attrs.get("config", ""))
+        if "scurves" not in f:
+            return config, out
+        for index, g in scurve_groups(f, path):
+            a = g.attrs
+            view = SimpleNamespace(
+                frequency_hz=float(a.get("frequency_hz", np.nan)), strategy=_text(a.get("strategy", "")),
+                status=_text(a.get("status", "")), message=_text(a.get("message", "")),
+                experiment_time_s=float(a.get("experiment_time_s", 0.0)), wall_time_s=float(a.get("wall_time_s", 0.0)),
+                points=int(g["response_amplitude"].shape[0]) if "response_amplitude" in g else 0,
+                **{name: (g[name][()] if name in g else None)
+                   for name in ("invasiveness", "converged", "steady_state_indicator", "saturated")})
+            out[index] = summarise(view)
+    return config, out
 
 
 def check_writable(path) -> None:

@@ -6,7 +6,9 @@ from cbc_cli.config import load_config, parse_config
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
-CHECK_RESULTS = ROOT.parent / "shared" / "tools" / "check_results.py"
+# the layout checker of the repository's neighbour (beside CI's checkout only; tests that use
+# it skip where it is absent): the project's own is `cbc check`
+SHARED_CHECKER = ROOT.parent / "shared" / "tools" / "check_results.py"
 
 BEAM_SYSTEM = {
     "mass": 1.0,
@@ -36,3 +38,27 @@ def linear_beam_config(frequency, **strategy_changes):
 
 def shipped(name):
     return load_config(CONFIGS / f"{name}.yaml")
+
+
+def assert_layout(*paths):
+    """`cbc check` passes on each results file (DESIGN.md's layout, checked by the project)."""
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    res = CliRunner().invoke(app, ["check", *map(str, paths)])
+    assert res.exit_code == 0, res.output
+    assert all(line.startswith("ok: ") for line in res.output.strip().splitlines()), res.output
+
+
+def shared_checker_output(path):
+    """(returncode, stdout) of the shared layout checker on a file; skips the test without it."""
+    import subprocess
+    import sys
+
+    import pytest
+
+    if not SHARED_CHECKER.exists():
+        pytest.skip(f"the shared layout checker is not beside this clone ({SHARED_CHECKER})")
+    out = subprocess.run([sys.executable, str(SHARED_CHECKER), str(path)], capture_output=True, text=True)
+    return out.returncode, out.stdout + out.stderr

@@ -16,7 +16,7 @@ from cbc_cli.config import parse_config
 from cbc_cli.results import SCurve
 from cbc_cli.store import read_results
 
-from .helpers import CHECK_RESULTS
+from .helpers import assert_layout
 
 CBC = os.path.join(os.path.dirname(sys.executable), "cbc")
 
@@ -62,14 +62,27 @@ def assert_same_scurves(a: dict, b: dict):
 @pytest.fixture(scope="module")
 def serial():
     cfg = slow_config()
-    out = batch.run_batch(cfg, list(range(6)), lambda i, s: None, workers=1)
+    out = batch.run_batch(cfg, list(range(6)), workers=1)
     assert all(s.status == "complete" for s in out.scurves.values())
     return out.scurves
 
 
 def test_local_processes_equal_serial(serial):
-    out = batch.run_batch(slow_config(), list(range(6)), lambda i, s: None, workers=2)
+    out = batch.run_batch(slow_config(), list(range(6)), workers=2)
     assert_same_scurves(out.scurves, serial)
+
+
+def test_workers_write_their_own_journal_files_and_the_merge_equals_serial(tmp_path, serial):
+    from cbc_cli.store import ResultsWriter
+
+    path = tmp_path / "r.h5"
+    writer = ResultsWriter(path, slow_config().to_yaml())
+    out = batch.run_batch(slow_config(), list(range(6)), writer, workers=2)
+    assert all(type(row).__name__ == "Summary" for row in out.scurves.values())  # no arrays came back
+    assert writer.committed() == list(range(6))
+    writer.finish()
+    assert_same_scurves(read_results(path).scurves, serial)
+    assert [p.name for p in tmp_path.iterdir()] == ["r.h5"]
 
 
 def test_dask_local_cluster_equals_serial(serial):
@@ -77,8 +90,7 @@ def test_dask_local_cluster_equals_serial(serial):
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                       host="127.0.0.1") as cluster:
-        out = batch.run_batch(slow_config(), list(range(6)), lambda i, s: None,
-                              scheduler=cluster.scheduler_address)
+        out = batch.run_batch(slow_config(), list(range(6)), scheduler=cluster.scheduler_address)
     assert_same_scurves(out.scurves, serial)
 
 
@@ -102,26 +114,83 @@ def wait_for(path, committed, proc, timeout=120):
         time.sleep(0.02)
 
 
-@pytest.mark.parametrize("committed", [0, 1, 3])
-def test_sigkill_leaves_readable_file_and_resume_completes(tmp_path, serial, committed):
+def children(pid):
+    try:
+        return [int(c) for c in open(f"/proc/{pid}/task/{pid}/children").read().split()]
+    except OSError:
+        return []
+
+
+def alive(pid):
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("committed,workers", [(0, 1), (1, 1), (3, 1), (1, 2)])
+def test_sigkill_leaves_readable_file_and_resume_completes(tmp_path, serial, committed, workers):
     cfg_path = write_config(tmp_path)
     out = tmp_path / "r.h5"
-    proc = subprocess.Popen([CBC, "run", str(cfg_path), "-o", str(out), "--workers", "1", "--quiet"],
+    proc = subprocess.Popen([CBC, "run", str(cfg_path), "-o", str(out), "--workers", str(workers), "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_for(out, committed, proc)
     if committed:
         time.sleep(0.15)  # kill in the middle of the next S-curve, not on a boundary
+    pool = children(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    # the workers do not outlive the parent (they would wait on their task queue forever)
+    deadline = time.time() + 5
+    while any(alive(c) for c in pool) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(c) for c in pool), pool
+    assert_layout(out)
     partial = read_results(out, require_scurves=False).scurves
     assert len(partial) >= committed
     assert len(partial) < 6
-    res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", "1", "--quiet"],
+    res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", str(workers), "--quiet"],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert_same_scurves(read_results(out).scurves, serial)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.h5", "slow.yaml"]  # merged, journal gone
+
+
+SLOW_MERGE = """
+import sys, time, h5py
+copy = h5py.Group.copy
+def slow_copy(self, *args, **kwargs):  # the merge copies group by group: make it last
+    open({marker!r}, "w").close()
+    time.sleep(0.3)
+    return copy(self, *args, **kwargs)
+h5py.Group.copy = slow_copy
+sys.argv = ["cbc", "run", {config!r}, "-o", {out!r}, "--workers", "1", "--quiet"]
+from cbc_cli.cli import app
+app()
+"""
+
+
+def test_sigkill_during_the_final_merge_keeps_every_scurve_and_resume_merges(tmp_path, serial):
+    cfg_path = write_config(tmp_path)
+    out = tmp_path / "r.h5"
+    marker = tmp_path / "merging"
+    code = SLOW_MERGE.format(marker=str(marker), config=str(cfg_path), out=str(out))
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not marker.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.45)  # inside the second group's copy
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert out.with_name("r.h5.tmp").exists()  # the half-written merge
+    assert_layout(out)  # still the linked file: every S-curve, through its journal
+    assert_same_scurves(read_results(out).scurves, serial)
+    res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", "1", "--quiet"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "removed r.h5.tmp" in res.stderr
+    assert_same_scurves(read_results(out).scurves, serial)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["merging", "r.h5", "slow.yaml"]
 
 
 def test_ctrl_c_marks_running_interrupted_and_exits_130(tmp_path, serial):
@@ -161,14 +230,16 @@ def test_resume_refuses_another_configs_file(tmp_path):
 
 
 def test_failed_scurve_does_not_stop_the_others(tmp_path, monkeypatch):
-    real = batch.run_scurve
+    from cbc_cli import tasks
+
+    real = tasks.run_scurve
 
     def flaky(config, index, on_point=None):
         if index == 1:
             raise RuntimeError("simulated worker fault")
         return real(config, index, on_point)
 
-    monkeypatch.setattr(batch, "run_scurve", flaky)
+    monkeypatch.setattr(tasks, "run_scurve", flaky)
     cfg_path = write_config(tmp_path)
     res = CliRunner().invoke(app, ["run", str(cfg_path), "-o", str(tmp_path / "r.h5"), "--workers", "1"])
     assert res.exit_code == 1

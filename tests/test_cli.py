@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from cbc_cli.cli import app
 from cbc_cli.store import read_results
 
-from .helpers import CHECK_RESULTS, CONFIGS
+from .helpers import assert_layout, CONFIGS
 
 runner = CliRunner()
 
@@ -45,8 +45,7 @@ def test_run_writes_checked_results(tmp_path):
     res = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1"])
     assert res.exit_code == 0, res.output
     assert "complete" in res.output and "points" in res.output
-    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    assert_layout(out)
     s = read_results(out).scurves[0]
     assert s.points == 10 and s.strategy == "stepped"
 

@@ -9,20 +9,20 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cbc_cli import batch
+from cbc_cli import tasks
 from cbc_cli.cli import app
 from cbc_cli.csvio import read_scurves_csv, write_scurves_csv
 from cbc_cli.manifold import ManifoldError, fit_scurves, training_data
 from cbc_cli.reference.harmonic_balance import Model, frc, scurve_force
 from cbc_cli.store import ResultsWriter
 
-from .helpers import CHECK_RESULTS, beam_config
+from .helpers import assert_layout, beam_config
 
 FREQS = tuple(np.linspace(76.0, 91.0, 16))
 
 
 def run_all(cfg):
-    return [batch.run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
+    return [tasks.run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
 
 
 @pytest.fixture(scope="module")
@@ -143,8 +143,7 @@ def test_cli_import_then_manifold(tmp_path, campaign):
     res = runner.invoke(app, ["manifold", str(h5), "--force", "1.0", "--csv", str(tmp_path / "frc"),
                               "--plot", str(tmp_path / "m.png")])
     assert res.exit_code == 0, res.output
-    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(h5)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    assert_layout(h5)
     with h5py.File(h5) as f:
         assert f["frc/0"].attrs["force_amplitude"] == 1.0
         n = f["frc/0/frequency_hz"].shape[0]

@@ -15,7 +15,7 @@ from cbc_cli.kernels.openloop import integrate_forced
 from cbc_cli.nonlinearity import CoulombFriction, PiecewiseLinear, PolynomialStiffness, QuadraticDamping, pack
 from cbc_cli.reference.harmonic_balance import HarmonicBalance, Model, frc, scurve, scurve_force
 
-from .helpers import CHECK_RESULTS, CONFIGS
+from .helpers import assert_layout, CONFIGS
 
 M = 1.0
 K = M * (2 * math.pi * 78.3) ** 2
@@ -176,8 +176,7 @@ def test_cbc_reference_writes_results_layout(tmp_path):
     res = CliRunner().invoke(app, ["reference", str(CONFIGS / "beam-cubic-stepped.yaml"), "-o", str(out),
                                    "--harmonics", "7", "--points", "30", "--force", "1.0"])
     assert res.exit_code == 0, res.output
-    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    assert_layout(out)
     with h5py.File(out) as f:
         g = f["scurves/0"]
         assert g.attrs["strategy"] == "harmonic_balance"

@@ -1,7 +1,4 @@
-"""The HDF5 layout of DESIGN.md: round trip, exact names and shapes, the external checker."""
-
-import subprocess
-import sys
+"""The HDF5 layout of DESIGN.md: round trip, exact names and shapes, the checkers; the journal."""
 
 import h5py
 import numpy as np
@@ -12,7 +9,7 @@ from cbc_cli.results import SCurve
 from cbc_cli.store import ResultsWriter, read_results
 from cbc_cli.strategies import get
 
-from .helpers import CHECK_RESULTS, beam_config
+from .helpers import assert_layout, beam_config, shared_checker_output
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +20,7 @@ def written(tmp_path_factory):
     curves = {i: get("offline").run(cfg, f) for i, f in enumerate(cfg.experiment.frequency_list)}
     for i, s in curves.items():
         writer.commit(i, s)
+    writer.finish()
     return cfg, path, curves
 
 
@@ -68,20 +66,118 @@ def test_layout_names_shapes_and_units(written):
         assert np.all(np.diff(g["time"][()]) > 0)
 
 
-def test_external_checker_accepts_the_file(written):
+def test_cbc_check_accepts_the_file(written):
     _, path, _ = written
-    out = subprocess.run([sys.executable, str(CHECK_RESULTS), str(path)], capture_output=True, text=True)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert out.stdout.startswith("ok:")
+    assert_layout(path)
 
 
-def test_commits_are_atomic_files(tmp_path, written):
-    # each commit leaves a complete file and no temporary beside it
+def test_shared_checker_accepts_the_file(written):
+    _, path, _ = written
+    code, out = shared_checker_output(path)
+    assert code == 0 and out.startswith("ok:"), out
+
+
+def links(path):
+    with h5py.File(path, "r") as f:
+        return {n: type(f["scurves"].get(n, getlink=True)).__name__ for n in f["scurves"]}
+
+
+def test_commits_cost_the_scurve_not_the_file(tmp_path, written):
+    # while the run lasts the results file holds links: one S-curve more adds a link (well under
+    # a kilobyte), whatever the S-curves weigh; each S-curve's data is a journal file of its own
+    cfg, _, curves = written
+    path = tmp_path / "a.h5"
+    writer = ResultsWriter(path, cfg.to_yaml())
+    sizes = [path.stat().st_size]
+    for i in range(12):
+        writer.commit(i, curves[i % 2])
+        sizes.append(path.stat().st_size)
+        assert sorted(read_results(path).scurves) == list(range(i + 1))  # readable at every step
+    data = writer.journal.file(0).stat().st_size
+    growth = (sizes[-1] - sizes[0]) / 12
+    print(f"results file {sizes[0]} -> {sizes[-1]} bytes over 12 commits; one S-curve's journal file {data} bytes")
+    assert growth < 0.05 * data and growth < 1024
+    assert set(links(path).values()) == {"ExternalLink"}
+    writer.finish()
+    # merged: one self-contained file, no journal, no temporary
+    assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
+    assert set(links(path).values()) == {"HardLink"}
+    back = read_results(path).scurves
+    for i in range(12):
+        assert np.array_equal(back[i].force_harmonics, curves[i % 2].force_harmonics)
+    assert_layout(path)
+
+
+def test_a_partial_file_is_read_through_its_links_from_anywhere(tmp_path, written, monkeypatch):
+    cfg, _, curves = written
+    path = tmp_path / "run" / "a.h5"
+    path.parent.mkdir()
+    writer = ResultsWriter(path, cfg.to_yaml())
+    writer.commit(0, curves[0])
+    monkeypatch.chdir("/")  # HDF5 resolves the links against the file's own folder
+    assert np.array_equal(read_results(path).scurves[0].response_harmonics, curves[0].response_harmonics)
+    assert_layout(path)
+
+
+def test_resume_uses_its_own_journal_and_removes_what_is_stale(tmp_path, written):
     cfg, _, curves = written
     path = tmp_path / "a.h5"
     writer = ResultsWriter(path, cfg.to_yaml())
     writer.commit(0, curves[0])
-    assert sorted(read_results(path).scurves) == [0]
     writer.commit(1, curves[1])
-    assert sorted(read_results(path).scurves) == [0, 1]
-    assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]
+    writer.journal.write(3, curves[1])                       # finished, killed before its link
+    journal = writer.journal.directory
+    (journal / "0badc0de-2.h5").write_bytes(b"another run's")  # leftovers of an earlier run
+    (journal / f"{writer.journal.token}-4.h5.tmp").write_bytes(b"half")
+    (path.with_name("a.h5.tmp")).write_bytes(b"half-written")
+    again = ResultsWriter(path, cfg.to_yaml(), resume=True)
+    notes = " | ".join(again.notes)
+    assert again.committed() == [0, 1, 3]
+    assert "S-curve 3" in notes and "kept" in notes
+    assert "a.h5.tmp" in notes and "stale file(s)" in notes
+    assert sorted(p.name for p in journal.iterdir()) == sorted(
+        f"{writer.journal.token}-{i}.h5" for i in (0, 1, 3))
+    assert not path.with_name("a.h5.tmp").exists()
+    again.finish()
+    assert sorted(read_results(path).scurves) == [0, 1, 3] and not journal.exists()
+
+
+def test_a_missing_journal_file_is_one_line_and_runs_again_on_resume(tmp_path, written):
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+    from cbc_cli.store import ResultsError
+
+    cfg, _, curves = written
+    path = tmp_path / "a.h5"
+    writer = ResultsWriter(path, cfg.to_yaml())
+    writer.commit(0, curves[0])
+    writer.commit(1, curves[1])
+    writer.journal.file(1).unlink()
+    with pytest.raises(ResultsError, match=r"/scurves/1 links to a.h5.journal/.*which is missing"):
+        read_results(path)
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert res.exit_code == 1 and res.output.count("\n") == 1 and "/scurves/1" in res.output, res.output
+    again = ResultsWriter(path, cfg.to_yaml(), resume=True)
+    assert again.committed() == [0] and any("runs again" in n for n in again.notes)
+
+
+def test_resuming_a_merged_file_keeps_its_data_without_copying_it(tmp_path, written):
+    # a self-contained file (e.g. interrupted S-curves merged at Ctrl-C) is hard-linked into the
+    # journal and its S-curves linked from there; the merge at the end rebuilds one file
+    cfg, path, curves = written
+    target = tmp_path / "m.h5"
+    import shutil
+
+    shutil.copyfile(path, target)
+    inode = target.stat().st_ino
+    writer = ResultsWriter(target, cfg.to_yaml(), resume=True)
+    assert writer.committed() == [0, 1]
+    base = next(writer.journal.directory.glob("*-base.h5"))
+    assert base.stat().st_ino == inode  # the same file, hard-linked: no copy
+    writer.commit(2, curves[0])
+    writer.finish()
+    back = read_results(target).scurves
+    assert sorted(back) == [0, 1, 2]
+    assert np.array_equal(back[1].force_harmonics, curves[1].force_harmonics)
+    assert set(links(target).values()) == {"HardLink"} and not writer.journal.directory.exists()

@@ -14,7 +14,7 @@ from cbc_cli.reference.harmonic_balance import Model, frc
 from cbc_cli.reference.sweeps import sweeps_up_down
 from cbc_cli.strategies import get
 
-from .helpers import CHECK_RESULTS, CONFIGS, beam_config
+from .helpers import assert_layout, CONFIGS, beam_config
 
 F = 83.25
 
@@ -162,8 +162,7 @@ def test_cbc_compare_writes_table_and_groups(tmp_path):
                                    "--strategies", "stepped,swept,uncorrected"])
     assert res.exit_code == 0, res.output
     assert "| stepped |" in res.output and "Swept CBC matches stepped CBC's median force error" in res.output
-    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    assert_layout(out)
     with h5py.File(out) as f:
         assert set(f["compare"]) == {"stepped", "swept", "uncorrected"}
         assert "| swept |" in f["compare"].attrs["table_markdown"]
@@ -183,5 +182,4 @@ def test_cbc_sweep_writes_sweep_groups(tmp_path):
             assert g["frequency_hz"].shape == g["response_amplitude"].shape
         assert np.all(np.diff(f["sweeps/up/frequency_hz"][()]) > 0)
         assert np.all(np.diff(f["sweeps/down/frequency_hz"][()]) < 0)
-    check = subprocess.run([sys.executable, str(CHECK_RESULTS), str(out)], capture_output=True, text=True)
-    assert check.returncode == 0, check.stdout
+    assert_layout(out)

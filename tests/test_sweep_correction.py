@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cbc_cli import batch
+from cbc_cli import tasks
 from cbc_cli.config import load_config, parse_config
 from cbc_cli.manifold import amplitude_rate, fit_scurves, sweep_corrected
 from cbc_cli.reference.harmonic_balance import Model, frc
@@ -42,12 +42,12 @@ def test_correction_removes_the_ramp_force_of_one_mode_exactly():
 
 def test_swept_points_grow_at_the_sweep_rate():
     cfg = beam_config("swept", amplitude_stop=5e-4)
-    s = batch.run_scurve(cfg, 0)
+    s = tasks.run_scurve(cfg, 0)
     rate = amplitude_rate(s)
     # after the start-up (the LMS and the ramp's first periods) X_f follows X*_f = eta t
     late = rate[s.points // 4:]
     assert np.median(late) == pytest.approx(4e-5, rel=0.01)
-    stepped = batch.run_scurve(beam_config("stepped"), 0)
+    stepped = tasks.run_scurve(beam_config("stepped"), 0)
     assert not amplitude_rate(stepped).any()  # steady points: nothing to correct
 
 
@@ -58,7 +58,7 @@ def hsh_swept():
     data = yaml.safe_load(load_config(CONFIGS / "paper" / "hsh-swept.yaml").to_yaml())
     data.pop("output")
     cfg = parse_config(data)
-    curves = [batch.run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
+    curves = [tasks.run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
     fr = cfg.experiment.frequency_list
     ref = frc(Model.from_config(cfg), 0.6, (min(fr), max(fr)), harmonics=9)
     return curves, ref
@@ -92,7 +92,7 @@ def test_cli_records_whether_swept_points_were_corrected(tmp_path):
         h5 = tmp_path / f"swept{len(flag)}.h5"
         w = ResultsWriter(h5, cfg.to_yaml())
         for i in range(4):
-            w.commit(i, batch.run_scurve(cfg, i))
+            w.commit(i, tasks.run_scurve(cfg, i))
         res = CliRunner().invoke(app, ["manifold", str(h5), "--force", "0.3", *flag])
         assert res.exit_code == 0, res.output
         assert ("swept points corrected" in res.output) == (not flag)
@@ -114,7 +114,7 @@ def test_correction_holds_for_six_modes():
     data["experiment"]["frequencies"] = list(np.linspace(76.0, 91.0, 16))
     data.pop("output", None)
     cfg = parse_config(data)
-    curves = [batch.run_scurve(cfg, i) for i in range(16)]
+    curves = [tasks.run_scurve(cfg, i) for i in range(16)]
     peak = frc(Model.from_config(cfg), 0.6, (76.0, 91.0), harmonics=7).response_amplitude.max()
     man = fit_scurves(curves)
     raw = man.as_recorded_.frc(0.6).response_amplitude.max() / peak - 1

@@ -1,0 +1,372 @@
+"""``cbc check``: a results file against DESIGN.md's layout, every departure one line.
+
+The layout is the contract with tools outside the repository, so this checker is as strict as
+the design: required attributes and datasets, their shapes (``(n,)``, ``(n, 2H+1)``, one ``n``
+per group), types, the relations between them (X_f = hypot(X1s, X1c), max|F_nf| from the force
+harmonics, non-decreasing times, a sweep's direction), the stored config, and no names the
+layout and its documented extensions do not define. A file still being written (its S-curves
+linked from a journal) is checked through the links.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .store import JOURNAL_ATTR, ResultsError, journal_directory, open_results
+
+STATUSES = ("complete", "diverged", "interrupted")
+SCURVE_1D = ("response_amplitude", "force_amplitude", "reference_amplitude", "invasiveness", "time")
+SCURVE_2D = ("response_harmonics", "force_harmonics")
+SCURVE_EXTRA_1D = ("corrections", "converged", "saturated", "steady_state_indicator")
+HISTORY = ("time", "reference_amplitude", "response_amplitude", "invasiveness")
+FRC_1D = ("frequency_hz", "response_amplitude", "stable")
+FRC_MEASURED_1D = ("phase_lag_deg", "time")   # /frc/<j> written by a pll or arclength run
+BACKBONE_1D = ("frequency_hz", "response_amplitude", "force_amplitude", "phase_lag_deg", "time")
+RUN_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s")
+TOP_LEVEL = ("scurves", "sweeps", "frc", "backbone", "manifold", "folds", "compare")
+COMPARE_ATTRS = ("experiment_time_s",)
+NOT_SIMULATED = ("harmonic_balance", "imported")  # S-curves with no simulated rig behind them
+RELATIVE_TOLERANCE = 1e-9  # the derived datasets are computed from the harmonics in float64
+
+
+def _text(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+class _Checker:
+    def __init__(self, path: Path):
+        self.path = path
+        self.problems: list[str] = []
+        self.harmonics = None   # H of the stored config, when it is a simulation config
+        self.strategies = set()
+
+    def problem(self, where: str, text: str) -> None:
+        self.problems.append(f"{where}: {text}")
+
+    # -- helpers --------------------------------------------------------------------------
+    def attr_number(self, g, where, name, positive=False, required=True):
+        if name not in g.attrs:
+            if required:
+                self.problem(where, f"attribute '{name}' missing")
+            return None
+        v = g.attrs[name]
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            self.problem(where, f"attribute '{name}' is not a number ({v!r})")
+            return None
+        if not math.isfinite(x) or (positive and x <= 0) or x < 0:
+            self.problem(where, f"attribute '{name}' = {x:g} must be finite and {'> 0' if positive else '>= 0'}")
+        return x
+
+    def attr_text(self, g, where, name, allowed=None, required=True):
+        if name not in g.attrs:
+            if required:
+                self.problem(where, f"attribute '{name}' missing")
+            return None
+        v = g.attrs[name]
+        if not isinstance(v, (str, bytes)):
+            self.problem(where, f"attribute '{name}' is not text ({type(v).__name__})")
+            return None
+        t = _text(v)
+        if allowed is not None and t not in allowed:
+            self.problem(where, f"attribute '{name}' is '{t}', not one of {', '.join(allowed)}")
+        return t
+
+    def vector(self, g, where, name, n=None, kind="float", required=True):
+        """A 1-D dataset; returns its values (None when absent or malformed)."""
+        if name not in g:
+            if required:
+                self.problem(where, f"dataset '{name}' missing")
+            return None
+        d = g[name]
+        if not isinstance(d, h5py.Dataset):
+            self.problem(f"{where}/{name}", "is a group, want a dataset")
+            return None
+        if d.ndim != 1:
+            self.problem(f"{where}/{name}", f"shape {d.shape}, want (n,)")
+            return None
+        if n is not None and d.shape[0] != n:
+            self.problem(f"{where}/{name}", f"{d.shape[0]} rows, the group's other datasets have {n}")
+        ok = {"float": np.issubdtype(d.dtype, np.floating),
+              "bool": d.dtype == np.bool_ or np.issubdtype(d.dtype, np.integer),
+              "int": np.issubdtype(d.dtype, np.integer) or np.issubdtype(d.dtype, np.floating)}[kind]
+        if not ok:
+            self.problem(f"{where}/{name}", f"dtype {d.dtype}, want {kind}")
+            return None
+        return d[()]
+
+    def matrix(self, g, where, name, n, width=None, required=True):
+        if name not in g:
+            if required:
+                self.problem(where, f"dataset '{name}' missing")
+            return None
+        d = g[name]
+        if not isinstance(d, h5py.Dataset) or d.ndim != 2 or d.shape[1] % 2 != 1 or (n is not None and d.shape[0] != n):
+            self.problem(f"{where}/{name}", f"shape {getattr(d, 'shape', '?')}, want (n, 2H+1) with n = {n}")
+            return None
+        if width is not None and d.shape[1] != width:
+            self.problem(f"{where}/{name}", f"{d.shape[1]} columns, want 2H+1 = {width} "
+                                            f"(H = {(width - 1) // 2} of the stored config)")
+        if not np.issubdtype(d.dtype, np.floating):
+            self.problem(f"{where}/{name}", f"dtype {d.dtype}, want float")
+            return None
+        return d[()]
+
+    def unknown(self, g, where, known):
+        for name in g:
+            if name not in known:
+                self.problem(where, f"'{name}' is not part of the layout")
+
+    def first_length(self, g, names):
+        for name in names:
+            if name in g and isinstance(g[name], h5py.Dataset) and g[name].ndim == 1:
+                return g[name].shape[0]
+        return None
+
+    def non_decreasing(self, values, where):
+        if values is not None and values.size > 1 and np.any(np.diff(values) < 0):
+            self.problem(where, "not non-decreasing")
+
+    def hypot_of(self, amplitude, harmonics, where, name):
+        if amplitude is None or harmonics is None or harmonics.shape[0] != amplitude.shape[0] or harmonics.shape[1] < 3:
+            return
+        want = np.hypot(harmonics[:, 1], harmonics[:, 2])
+        if not np.allclose(amplitude, want, rtol=RELATIVE_TOLERANCE, atol=0.0, equal_nan=True):
+            self.problem(where, f"{name} is not hypot(_1s, _1c) of its harmonics")
+
+    # -- groups -----------------------------------------------------------------------------
+    def root(self, f):
+        for name in ("cbc_version", "config", "created"):
+            self.attr_text(f, "/", name)
+        if "config" in f.attrs and isinstance(f.attrs["config"], (str, bytes)):
+            from .config import ConfigError, parse_config, safe_load
+
+            try:
+                data = safe_load(_text(f.attrs["config"]))
+            except Exception as exc:  # noqa: BLE001 - any YAML failure is the problem reported
+                self.problem("/", f"attribute 'config' is not YAML ({exc.__class__.__name__})")
+                return
+            if isinstance(data, dict) and "imported_from" in data:
+                return
+            try:
+                cfg = parse_config(data)
+            except ConfigError as exc:
+                self.problem("/", f"attribute 'config' is not a valid config ({exc})")
+                return
+            self.harmonics = cfg.experiment.harmonics
+
+    def scurve(self, g, where):
+        self.attr_number(g, where, "frequency_hz", positive=True)
+        self.attr_number(g, where, "experiment_time_s")
+        self.attr_number(g, where, "wall_time_s")
+        self.attr_text(g, where, "status", STATUSES)
+        strategy = self.attr_text(g, where, "strategy") or ""
+        self.attr_text(g, where, "message", required=False)
+        self.strategies.add(strategy)
+        simulated = strategy not in NOT_SIMULATED
+        n = self.first_length(g, SCURVE_1D)
+        values = {}
+        for name in SCURVE_1D:
+            values[name] = self.vector(g, where, name, n,
+                                       required=not (name == "reference_amplitude" and strategy == "harmonic_balance"))
+        width = 2 * self.harmonics + 1 if (self.harmonics and simulated) else None
+        x = self.matrix(g, where, "response_harmonics", n, width)
+        fh = self.matrix(g, where, "force_harmonics", n, width)
+        if x is not None and fh is not None and x.shape[1] != fh.shape[1]:
+            self.problem(where, f"response_harmonics has {x.shape[1]} columns, force_harmonics {fh.shape[1]}")
+        self.hypot_of(values["response_amplitude"], x, where, "response_amplitude")
+        self.hypot_of(values["force_amplitude"], fh, where, "force_amplitude")
+        if simulated and fh is not None and values["invasiveness"] is not None and fh.shape[0] == n and n:
+            from .analysis.harmonics import invasiveness
+
+            if not np.allclose(values["invasiveness"], invasiveness(fh), rtol=RELATIVE_TOLERANCE, atol=0.0):
+                self.problem(where, "invasiveness is not max|F_nf| of force_harmonics (harmonics 0 and 2..H)")
+        for name in ("response_amplitude", "force_amplitude"):
+            v = values[name]
+            if v is not None and not np.all(np.isfinite(v)):
+                self.problem(f"{where}/{name}", "holds non-finite values")
+        self.non_decreasing(values["time"], f"{where}/time")
+        if strategy == "offline" and "corrections" not in g:
+            self.problem(where, "dataset 'corrections' missing (offline S-curves record their corrections)")
+        if strategy != "offline" and "corrections" in g:
+            self.problem(where, f"dataset 'corrections' belongs to offline S-curves, not {strategy}")
+        for name in SCURVE_EXTRA_1D:
+            self.vector(g, where, name, n, kind="float" if name in ("corrections", "steady_state_indicator") else "int",
+                        required=False)
+        if "history" in g:
+            h = g["history"]
+            hw = f"{where}/history"
+            if not isinstance(h, h5py.Group):
+                self.problem(hw, "is a dataset, want a group")
+            else:
+                m = self.first_length(h, HISTORY)
+                for name in HISTORY:
+                    v = self.vector(h, hw, name, m)
+                    if name == "time":
+                        self.non_decreasing(v, f"{hw}/time")
+                self.unknown(h, hw, HISTORY)
+        self.unknown(g, where, SCURVE_1D + SCURVE_2D + SCURVE_EXTRA_1D + ("history",))
+        return n or 0
+
+    def sweeps(self, g):
+        for name in g:
+            where = f"/sweeps/{name}"
+            if name not in ("up", "down"):
+                self.problem("/sweeps", f"'{name}' is not part of the layout (up, down)")
+                continue
+            s = g[name]
+            self.attr_number(s, where, "force_amplitude", positive=True)
+            self.attr_number(s, where, "rate_hz_per_s", positive=True)
+            m = self.first_length(s, ("frequency_hz", "response_amplitude"))
+            f = self.vector(s, where, "frequency_hz", m)
+            self.vector(s, where, "response_amplitude", m)
+            if f is not None and f.size > 1:
+                d = np.diff(f)
+                if (name == "up" and np.any(d < 0)) or (name == "down" and np.any(d > 0)):
+                    self.problem(f"{where}/frequency_hz", f"does not sweep {name}")
+            self.unknown(s, where, ("frequency_hz", "response_amplitude"))
+
+    def run_attrs(self, g, where):
+        self.attr_text(g, where, "strategy")
+        self.attr_text(g, where, "status", STATUSES)
+        self.attr_number(g, where, "experiment_time_s")
+        self.attr_number(g, where, "wall_time_s")
+
+    def frc(self, g):
+        for name in g:
+            where = f"/frc/{name}"
+            if not name.isdigit():
+                self.problem(where, "group names are 0, 1, 2, ...")
+            c = g[name]
+            self.attr_number(c, where, "force_amplitude", positive=True)
+            measured = "strategy" in c.attrs
+            m = self.first_length(c, FRC_1D)
+            for d in FRC_1D:
+                self.vector(c, where, d, m, kind="bool" if d == "stable" else "float")
+            self.vector(c, where, "amplitude_std", m, required=False)
+            known = FRC_1D + ("amplitude_std", "response_harmonics", "force_harmonics")
+            # harmonics: optional for a model's or a manifold's FRC, required for a measured one
+            x = self.matrix(c, where, "response_harmonics", m, required=measured)
+            self.matrix(c, where, "force_harmonics", m, required=measured)
+            self.hypot_of(c["response_amplitude"][()] if "response_amplitude" in c else None, x, where,
+                          "response_amplitude")
+            if measured:
+                self.run_attrs(c, where)
+                for d in FRC_MEASURED_1D:
+                    v = self.vector(c, where, d, m)
+                    if d == "time":
+                        self.non_decreasing(v, f"{where}/time")
+                known += FRC_MEASURED_1D + ("force_amplitude_measured",)
+                self.vector(c, where, "force_amplitude_measured", m, required=False)
+            self.unknown(c, where, known)
+
+    def backbone(self, g):
+        where = "/backbone"
+        self.run_attrs(g, where)
+        m = self.first_length(g, BACKBONE_1D)
+        for d in BACKBONE_1D:
+            v = self.vector(g, where, d, m)
+            if d == "time":
+                self.non_decreasing(v, f"{where}/time")
+        x = self.matrix(g, where, "response_harmonics", m)
+        self.matrix(g, where, "force_harmonics", m, required=False)
+        self.hypot_of(g["response_amplitude"][()] if "response_amplitude" in g else None, x, where,
+                      "response_amplitude")
+        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics"))
+
+    def manifold(self, g):
+        where = "/manifold"
+        for name in ("in_phase_kernel", "quadrature_kernel"):
+            self.attr_text(g, where, name)
+        self.attr_number(g, where, "points", positive=True)
+        f = self.vector(g, where, "frequency_hz")
+        x = self.vector(g, where, "response_amplitude")
+        for name in ("force_amplitude", "force_std"):
+            if name not in g:
+                self.problem(where, f"dataset '{name}' missing")
+            elif f is not None and x is not None and g[name].shape != (x.size, f.size):
+                self.problem(f"{where}/{name}", f"shape {g[name].shape}, want (response_amplitude, frequency_hz) "
+                                                f"= {(x.size, f.size)}")
+        self.unknown(g, where, ("frequency_hz", "response_amplitude", "force_amplitude", "force_std"))
+
+    def folds(self, g):
+        m = self.first_length(g, ("frequency_hz", "response_amplitude", "force_amplitude"))
+        for name in ("frequency_hz", "response_amplitude", "force_amplitude"):
+            self.vector(g, "/folds", name, m)
+        self.unknown(g, "/folds", ("frequency_hz", "response_amplitude", "force_amplitude"))
+
+    def compare(self, g, scurves):
+        self.attr_text(g, "/compare", "table_markdown")
+        for name in g:
+            where = f"/compare/{name}"
+            c = g[name]
+            if "scurves" in c.attrs:
+                idx = np.atleast_1d(c.attrs["scurves"])
+                missing = [int(i) for i in idx if int(i) not in scurves]
+                if missing:
+                    self.problem(where, f"attribute 'scurves' names S-curves not in the file: {missing}")
+            elif name not in ("pll", "arclength", "backbone"):
+                self.problem(where, "attribute 'scurves' missing")
+            for a in COMPARE_ATTRS:
+                self.attr_number(c, where, a)
+
+
+def check_file(path) -> tuple[list[str], str]:
+    """(problems, summary) of one results file. A missing, unreadable or foreign file raises
+    ResultsError (one line): there is no layout to check."""
+    path = Path(path)
+    chk = _Checker(path)
+    counts = []
+    with open_results(path) as f:
+        ours = any(a in f.attrs for a in ("cbc_version", "config")) or any(t in f for t in ("scurves", "frc", "backbone"))
+        if not ours:
+            raise ResultsError(f"{path}: not a cbc_cli results file (no cbc_version or config attribute, "
+                               "no /scurves, /frc or /backbone)")
+        chk.root(f)
+        for name in f:
+            if name not in TOP_LEVEL:
+                chk.problem("/", f"'{name}' is not part of the layout")
+        scurves = {}
+        if "scurves" in f:
+            grp = f["scurves"]
+            for name in grp:
+                where = f"/scurves/{name}"
+                if not name.isdigit():
+                    chk.problem(where, "group names are 0, 1, 2, ...")
+                try:
+                    g = grp[name]
+                except KeyError:
+                    link = grp.get(name, getlink=True)
+                    target = getattr(link, "filename", "?")
+                    chk.problem(where, f"links to {target}, which is missing (a partial run keeps its S-curves in "
+                                       f"{journal_directory(path).name}/ beside the file)")
+                    continue
+                scurves[int(name) if name.isdigit() else name] = chk.scurve(g, where)
+            counts.append(f"{len(scurves)} S-curve(s), {sum(scurves.values())} points")
+        elif "frc" not in f and "backbone" not in f:
+            chk.problem("/", "no /scurves, and no /frc or /backbone measured directly")
+        if "sweeps" in f:
+            chk.sweeps(f["sweeps"])
+            counts.append("sweeps " + "+".join(sorted(f["sweeps"])))
+        if "frc" in f:
+            chk.frc(f["frc"])
+            counts.append(f"{len(f['frc'])} FRC(s)")
+        if "backbone" in f:
+            chk.backbone(f["backbone"])
+            counts.append(f"backbone of {f['backbone']['frequency_hz'].shape[0] if 'frequency_hz' in f['backbone'] else 0} points")
+        if "manifold" in f:
+            chk.manifold(f["manifold"])
+            counts.append("manifold")
+        if "folds" in f:
+            chk.folds(f["folds"])
+        if "compare" in f:
+            chk.compare(f["compare"], scurves)
+            counts.append(f"comparison of {len(f['compare'])} strategies")
+        if JOURNAL_ATTR in f.attrs:
+            counts.append(f"being written or interrupted: S-curves linked from {journal_directory(path).name}/")
+    return [f"{path}: {p}" for p in chk.problems], ", ".join(counts)
