@@ -128,6 +128,118 @@ def write_config(path: Path, cfg):
     return path
 
 
+def tree_rss_kib(pid: int) -> int:
+    """Resident memory of a process and all its descendants [KiB] (Linux /proc)."""
+    children = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    parent = int(f.read().rsplit(")", 1)[1].split()[1])
+                children.setdefault(parent, []).append(int(entry))
+            except (OSError, ValueError, IndexError):
+                pass
+    total, stack = 0, [pid]
+    while stack:
+        q = stack.pop()
+        try:
+            with open(f"/proc/{q}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1])
+                        break
+        except OSError:
+            pass
+        stack += children.get(q, [])
+    return total
+
+
+def outside(args):
+    """Run a command as a user would and measure it from outside: wall [s], peak RSS of the
+    whole process tree [MiB] (sampled every 20 ms)."""
+    t = time.perf_counter()
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    peak = 0
+    while proc.poll() is None:
+        peak = max(peak, tree_rss_kib(proc.pid))
+        time.sleep(0.02)
+    wall = time.perf_counter() - t
+    if proc.returncode:
+        raise RuntimeError(f"{args} exited {proc.returncode}")
+    return wall, peak / 1024
+
+
+def campaign(tmp: Path, n: int, workers: int):
+    """A swept campaign of n frequencies (the beam cubic, 76-91 Hz), whole `cbc run` process with
+    ``workers`` (the default: one per core): wall, peak memory, and from the file the S-curves'
+    own simulation time and experiment time."""
+    from cbc_cli.store import read_summaries
+
+    cfg = write_config(tmp / f"campaign{n}.yaml", beam("swept", frequencies=tuple(np.linspace(76, 91, n))))
+    out = tmp / f"campaign{n}.h5"
+    wall, peak = outside([CBC, "run", str(cfg), "-o", str(out), "--force", "--quiet"])
+    rows = read_summaries(out)[1].values()
+    sim = sum(r.wall_time_s for r in rows)
+    exp = sum(r.experiment_time_s for r in rows)
+    return {"n": n, "wall": wall, "peak": peak, "sim": sim, "exp": exp, "size": out.stat().st_size / 1e6,
+            "other": (wall * workers - sim) / n, "per_core": exp / (wall * workers)}
+
+
+def summary_factor(tmp: Path, workers):
+    """The real-time factor per core that `cbc run`'s summary line prints, for the 16-frequency
+    stepped beam study (make run's job): from the S-curves' own experiment and wall times, by the
+    function the summary line uses."""
+    from cbc_cli.results import real_time_factor
+    from cbc_cli.store import read_summaries
+
+    out = tmp / f"study-{workers}.h5"
+    args = [CBC, "run", str(ROOT / "configs" / "beam-cubic-manifold.yaml"), "-o", str(out), "--force", "--quiet"]
+    if workers:
+        args += ["--workers", str(workers)]
+    subprocess.run(args, check=True, capture_output=True)
+    return real_time_factor(read_summaries(out)[1].values())
+
+
+def commit_costs(tmp: Path, n: int = 200):
+    """Time per commit at the start and at the end of n commits of one swept S-curve: the
+    journal (ResultsWriter) against the previous mechanism (copy the whole file, add the group,
+    rename), measured side by side."""
+    import shutil
+
+    import h5py
+
+    from cbc_cli.store import ResultsWriter, write_scurve
+    from cbc_cli.tasks import run_scurve
+
+    cfg = beam("swept")
+    s = run_scurve(cfg, 0)
+    old = tmp / "old.h5"
+    with h5py.File(old, "w") as f:
+        f.create_group("scurves")
+    t_old = []
+    for i in range(n):
+        t = time.perf_counter()
+        tmpfile = old.with_name("old.h5.tmp")
+        shutil.copyfile(old, tmpfile)
+        with h5py.File(tmpfile, "r+") as f:
+            write_scurve(f["scurves"].create_group(str(i)), s)
+        os.replace(tmpfile, old)
+        t_old.append(time.perf_counter() - t)
+    writer = ResultsWriter(tmp / "new.h5", cfg.to_yaml())
+    t_new = []
+    for i in range(n):
+        t = time.perf_counter()
+        writer.commit(i, s)
+        t_new.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    writer.finish()
+    merge = time.perf_counter() - t
+    k = 10
+    return {"n": n, "old_first": np.mean(t_old[:k]), "old_last": np.mean(t_old[-k:]),
+            "new_first": np.mean(t_new[:k]), "new_last": np.mean(t_new[-k:]), "merge": merge,
+            "size": (tmp / "new.h5").stat().st_size / 1e6}
+
+
 def main():
     lines = []
     add = lines.append
@@ -214,6 +326,44 @@ def main():
         fit_line = [ln for ln in out.splitlines() if ln.startswith("fit ")]
         add(f"- `cbc manifold` on 16 S-curves x 60 points, FRC at 1 N: {t_man:.2f} s whole process "
             f"({fit_line[0].split(';')[0] if fit_line else ''}; target < 10 s for fit and slicing).")
+        add("")
+
+        add("## Campaigns as users see them (whole process, default workers)")
+        add("")
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        runs = [campaign(tmp, n, workers) for n in (100, 400)]
+        add(f"Swept CBC on the beam cubic, 76-91 Hz, Table 3 parameters; `cbc run CONFIG --quiet` with the default "
+            f"{workers} workers, timed and its process tree's memory sampled from outside. Non-simulation time = "
+            "(wall x workers - the S-curves' own wall_time_s) / S-curves: start-up, commits, merge, summary, idle "
+            "cores. Targets: at 400 at most 1.2x the 100's, peak memory at most 1.5x, >= 500x real time per core.")
+        add("")
+        add("| S-curves | rig time [s] | wall [s] | simulating [s] | non-simulation per S-curve [ms] | "
+            "peak memory [MiB] | file [MB] | real time per core, whole process |")
+        add("|---|---|---|---|---|---|---|---|")
+        for r in runs:
+            add(f"| {r['n']} | {r['exp']:.0f} | {r['wall']:.2f} | {r['sim']:.2f} | {r['other'] * 1e3:.1f} | "
+                f"{r['peak']:.0f} | {r['size']:.0f} | {r['per_core']:.0f}x |")
+        add("")
+        a, b = runs
+        add(f"400 against 100: non-simulation time per S-curve **{b['other'] / a['other']:.2f}x** (target <= 1.2), "
+            f"peak memory **{b['peak'] / a['peak']:.2f}x** (target <= 1.5); the 400-frequency campaign runs at "
+            f"**{b['per_core']:.0f}x** real time per core (target >= 500).")
+        add("")
+        cc = commit_costs(tmp)
+        add(f"Commit cost, {cc['n']} swept S-curves committed one after the other in this process: the previous "
+            f"mechanism (copy the whole file, add the group, rename) {cc['old_first'] * 1e3:.1f} ms per commit at "
+            f"the start and {cc['old_last'] * 1e3:.1f} ms at the end; the journal {cc['new_first'] * 1e3:.1f} ms "
+            f"and {cc['new_last'] * 1e3:.1f} ms, then one merge of {cc['merge']:.2f} s for the {cc['size']:.0f} MB "
+            "file.")
+        add("")
+
+        add("## The summary line's figure (16-frequency stepped beam study, `make run`'s job)")
+        add("")
+        f_default = summary_factor(tmp, 0)
+        f_one = summary_factor(tmp, 1)
+        add(f"Real-time factor per core that `cbc run` prints (experiment time over the S-curves' own wall_time_s, "
+            f"the same function): default workers ({workers}) **{f_default:.0f}x**, `--workers 1` **{f_one:.0f}x**: "
+            f"{f_default / f_one:.0%} of the one-worker figure (targets >= 1000x and >= 80 %).")
         add("")
 
         add("## Parallel batch (2 workers against 1)")

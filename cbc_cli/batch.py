@@ -114,16 +114,50 @@ class _Sink:
         self.events.finished(index, row)
 
 
+class _CtrlC:
+    """Ctrl-C in the parent process, made safe: raised (KeyboardInterrupt) only while an S-curve
+    runs here, where the strategy turns it into a partial S-curve; anywhere else — a commit, the
+    wait for the workers — it is remembered and acted on at the next safe point, so that no
+    commit is cut short and no interrupt is lost in a library's callback."""
+
+    def __enter__(self):
+        self.requested = False
+        self.armed = False
+        try:
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        except ValueError:  # not the main thread: leave Ctrl-C as it is
+            self._previous = None
+        return self
+
+    def _handler(self, signum, frame):
+        self.requested = True
+        if self.armed:
+            self.armed = False
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
+
+
 def _run_serial(config, indices, events, sink):
-    tasks.warm_kernels(config)
-    events.begin()
-    for index in indices:
-        events.started(index)
-        scurve = tasks.guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
-        sink.take(index, scurve)
-        if scurve.status == "interrupted":
-            sink.outcome.interrupted = True
-            return
+    with _CtrlC() as ctrl:
+        tasks.warm_kernels(config)
+        events.begin()
+        for index in indices:
+            if ctrl.requested:
+                break
+            events.started(index)
+            ctrl.armed = True
+            try:
+                scurve = tasks.guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
+            finally:
+                ctrl.armed = False
+            sink.take(index, scurve)
+            if scurve.status == "interrupted":
+                break
+        sink.outcome.interrupted = ctrl.requested
 
 
 # -- worker processes ----------------------------------------------------------------------
@@ -164,7 +198,7 @@ def _worker(config: Config, index: int, journal, keep: bool):
             last[0] = now
             _progress.put((index, done, total))
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # the parent forwards Ctrl-C
+    signal.signal(signal.SIGINT, _interrupt_once)  # the parent forwards Ctrl-C (and so may the terminal)
     try:
         scurve = tasks.guarded_scurve(config, index, on_point)
     finally:
@@ -173,6 +207,13 @@ def _worker(config: Config, index: int, journal, keep: bool):
         journal.write(index, scurve)
         return summarise(scurve)
     return scurve if keep else summarise(scurve)
+
+
+def _interrupt_once(signum, frame):
+    """A worker's S-curve stops at the first SIGINT; a second one (the terminal's and the
+    parent's both arrive) must not cut the partial S-curve's own recording short."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def _context():
@@ -201,8 +242,8 @@ def _run_processes(config, indices, workers, events, sink):
             fut.add_done_callback(finished.put)
         events.begin()
         running = set()
-        try:
-            while pending:
+        with _CtrlC() as ctrl:  # never armed: the parent runs no S-curve
+            while pending and not ctrl.requested:
                 try:
                     fut = finished.get(timeout=0.1)
                 except queue.Empty:
@@ -212,22 +253,22 @@ def _run_processes(config, indices, workers, events, sink):
                     index = pending.pop(fut)
                     running.discard(index)
                     sink.written(index, fut.result())
-        except KeyboardInterrupt:
-            sink.outcome.interrupted = True
-            for fut in pending:
-                fut.cancel()
-            for pid in list(getattr(pool, "_processes", {}) or {}):
-                try:
-                    os.kill(pid, signal.SIGINT)
-                except OSError:
-                    pass
-            for fut, index in list(pending.items()):
-                if fut.cancelled():
-                    continue
-                try:
-                    sink.written(index, fut.result(timeout=30))
-                except BaseException:  # a worker hit between two S-curves: nothing to keep
-                    pass
+            if ctrl.requested:
+                sink.outcome.interrupted = True
+                for fut in pending:
+                    fut.cancel()
+                for pid in list(getattr(pool, "_processes", {}) or {}):
+                    try:
+                        os.kill(pid, signal.SIGINT)
+                    except OSError:
+                        pass
+                for fut, index in list(pending.items()):
+                    if fut.cancelled():
+                        continue
+                    try:
+                        sink.written(index, fut.result(timeout=30))
+                    except BaseException:  # a worker hit between two S-curves: nothing to keep
+                        pass
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
         progress.close()

@@ -27,21 +27,27 @@ def run_scurve(config: Config, index: int, on_point=None) -> SCurve:
     return strategy.run(config, frequency, seed=scurve_seed(config.experiment.seed, index), on_point=on_point)
 
 
-def failed_scurve(config: Config, index: int, exc: BaseException) -> SCurve:
-    """An empty S-curve recording an unexpected error (status 'diverged', the layout's failure)."""
+def empty_scurve(config: Config, index: int, status: str, message: str) -> SCurve:
+    """An S-curve without points: an unexpected error (status 'diverged', the layout's failure)
+    or a Ctrl-C before its first point ('interrupted')."""
     nb = 2 * config.experiment.harmonics + 1
     z = np.zeros(0)
     return SCurve(frequency_hz=config.experiment.frequency_list[index], strategy=config.strategy.type,
-                  status="diverged", experiment_time_s=0.0, wall_time_s=0.0, response_amplitude=z,
+                  status=status, experiment_time_s=0.0, wall_time_s=0.0, response_amplitude=z,
                   force_amplitude=z, reference_amplitude=z, invasiveness=z, time=z,
                   response_harmonics=np.zeros((0, nb)), force_harmonics=np.zeros((0, nb)),
-                  converged=np.zeros(0, dtype=np.int8), history=History.empty(),
-                  message=f"failed: {type(exc).__name__}: {exc}")
+                  converged=np.zeros(0, dtype=np.int8), history=History.empty(), message=message)
+
+
+def failed_scurve(config: Config, index: int, exc: BaseException) -> SCurve:
+    """An empty S-curve recording an unexpected error."""
+    return empty_scurve(config, index, "diverged", f"failed: {type(exc).__name__}: {exc}")
 
 
 def guarded_scurve(config: Config, index: int, on_point=None) -> SCurve:
     """run_scurve, with an unexpected error turned into that S-curve's failure (others go on);
-    Ctrl-C comes back as the partial S-curve, status 'interrupted'."""
+    Ctrl-C comes back as the partial S-curve, status 'interrupted' (empty if it came before the
+    strategy started)."""
     from .strategies import Interrupted
 
     try:
@@ -49,7 +55,7 @@ def guarded_scurve(config: Config, index: int, on_point=None) -> SCurve:
     except Interrupted as exc:
         return exc.scurve
     except KeyboardInterrupt:
-        raise
+        return empty_scurve(config, index, "interrupted", "interrupted by the user")
     except Exception as exc:  # a bug or an impossible state: record it, keep the batch going
         return failed_scurve(config, index, exc)
 

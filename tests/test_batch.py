@@ -199,7 +199,7 @@ def test_ctrl_c_marks_running_interrupted_and_exits_130(tmp_path, serial):
     proc = subprocess.Popen([CBC, "run", str(cfg_path), "-o", str(out), "--workers", "1", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_for(out, 2, proc)
-    time.sleep(0.15)
+    time.sleep(0.5 * serial[2].wall_time_s)  # half-way through the third S-curve
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -212,6 +212,27 @@ def test_ctrl_c_marks_running_interrupted_and_exits_130(tmp_path, serial):
     assert 0 < interrupted.points < serial[max(scurves)].points  # the partial curve is kept
     res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", "1", "--quiet"],
                          capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert_same_scurves(read_results(out).scurves, serial)
+
+
+def test_ctrl_c_with_two_workers_keeps_the_partial_scurves_and_resumes(tmp_path, serial):
+    cfg_path = write_config(tmp_path)
+    out = tmp_path / "r.h5"
+    proc = subprocess.Popen([CBC, "run", str(cfg_path), "-o", str(out), "--workers", "2", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(out, 2, proc)
+    time.sleep(0.5 * serial[2].wall_time_s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    scurves = read_results(out).scurves
+    interrupted = [s for s in scurves.values() if s.status == "interrupted"]
+    assert interrupted and all(s.message == "interrupted by the user" for s in interrupted)
+    assert len(scurves) < 6 or interrupted
+    res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--quiet"], capture_output=True,
+                         text=True)
     assert res.returncode == 0, res.stderr
     assert_same_scurves(read_results(out).scurves, serial)
 

@@ -333,14 +333,13 @@ class ContinuationStrategy:
 
 
 def warm(config: Config) -> None:
-    """Call every kernel an S-curve of ``config`` calls, once, on a throwaway rig: numba loads
-    each from its on-disk cache (or compiles it) at its first call."""
-    rig = Rig(config, config.experiment.frequency_list[0])
-    rig.seed(0)
-    rig.reference[0] = config.strategy.amplitude_start
-    rig.run(loop.MODE_LMS, 1)
-    nb = 2 * config.experiment.harmonics + 1
-    loop.steady_state_indicator(np.zeros((2, nb)), 2, 2)
+    """Run a two-point S-curve of ``config``'s strategy at its first frequency and throw it
+    away: numba loads each kernel from its on-disk cache (or compiles it) at its first call, and a
+    forked worker takes its copy-on-write page faults here rather than in its first S-curve."""
+    s = config.strategy
+    short = config.with_strategy(s.type, amplitude_stop=1.5 * s.amplitude_start, amplitude_step=0.5 * s.amplitude_start,
+                                 sweep_rate=0.5 * s.amplitude_start * config.experiment.frequency_list[0])
+    REGISTRY[s.type]().run(short, config.experiment.frequency_list[0])
 
 
 CALIBRATION_PERIODS = 50
