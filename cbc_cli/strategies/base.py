@@ -200,6 +200,31 @@ class Interrupted(Exception):
         self.scurve = scurve
 
 
+class _Column:
+    """One per-point field: scalars appended one by one (stepped points) and whole arrays (a
+    ramp's periods), joined once at the end."""
+
+    def __init__(self):
+        self.parts: list = []
+        self.pending: list = []
+
+    def append(self, value) -> None:
+        self.pending.append(value)
+
+    def extend(self, values: np.ndarray) -> None:
+        self._flush()
+        self.parts.append(values)
+
+    def _flush(self) -> None:
+        if self.pending:
+            self.parts.append(np.array(self.pending))
+            self.pending = []
+
+    def array(self, dtype) -> np.ndarray:
+        self._flush()
+        return np.concatenate(self.parts).astype(dtype, copy=False) if self.parts else np.zeros(0, dtype=dtype)
+
+
 class Recorder:
     """Collects the identified points of one S-curve (its per-period history is the rig's)."""
 
@@ -209,12 +234,8 @@ class Recorder:
         self.buffer = buffer
         self.x: list[np.ndarray] = []          # (k, 2H+1) blocks: one row per stepped point, a ramp's rows
         self.f: list[np.ndarray] = []
-        self.reference: list[float] = []
-        self.time: list[float] = []
-        self.corrections: list[int] = []
-        self.converged: list[int] = []
-        self.saturated: list[int] = []
-        self.indicator: list[float] = []
+        self.columns = {name: _Column() for name in
+                        ("reference", "time", "corrections", "converged", "saturated", "indicator")}
         self._saturated = 0
         self._indicator = math.inf
 
@@ -226,33 +247,35 @@ class Recorder:
             self._indicator = seg.lowest_indicator
 
     def add_point(self, x, f, reference, t, corrections=0, converged=True) -> None:
+        c = self.columns
         self.x.append(np.asarray(x, dtype=float).reshape(1, -1))
         self.f.append(np.asarray(f, dtype=float).reshape(1, -1))
-        self.reference.append(float(reference))
-        self.time.append(float(t))
-        self.corrections.append(int(corrections))
-        self.converged.append(1 if converged else 0)
-        self._first_of_point()
+        c["reference"].append(float(reference))
+        c["time"].append(float(t))
+        c["corrections"].append(int(corrections))
+        c["converged"].append(1 if converged else 0)
+        c["saturated"].append(self._saturated)
+        c["indicator"].append(self._indicator if self._indicator < math.inf else math.nan)
+        self._saturated = 0
+        self._indicator = math.inf
 
     def add_periods(self, seg: Segment) -> None:
         """Every period of a ramp as a point (swept CBC), with its own clipped samples; points
         during a ramp had no wait, so no indicator (the first carries the waits before it)."""
         n = len(seg.time)
+        c = self.columns
         self.x.append(seg.x)
         self.f.append(seg.f)
-        self.reference.extend(seg.reference.tolist())
-        self.time.extend(seg.time.tolist())
-        self.corrections.extend([0] * n)
-        self.converged.extend([1] * n)
-        self._first_of_point()
-        self.saturated[-1] += int(seg.saturated[0])
-        self.saturated.extend(seg.saturated[1:].tolist())
-        self.indicator.extend([math.nan] * (n - 1))
-
-    def _first_of_point(self) -> None:
-        """The waits since the previous point go to this one: clipped samples, lowest indicator."""
-        self.saturated.append(self._saturated)
-        self.indicator.append(self._indicator if self._indicator < math.inf else math.nan)
+        c["reference"].extend(seg.reference)
+        c["time"].extend(seg.time)
+        c["corrections"].extend(np.zeros(n))
+        c["converged"].extend(np.ones(n, dtype=np.int8))
+        saturated = seg.saturated.astype(np.int64)
+        saturated[0] += self._saturated
+        c["saturated"].extend(saturated)
+        indicator = np.full(n, math.nan)
+        indicator[0] = self._indicator if self._indicator < math.inf else math.nan
+        c["indicator"].extend(indicator)
         self._saturated = 0
         self._indicator = math.inf
 
@@ -276,6 +299,7 @@ class Recorder:
                message="") -> SCurve:
         x = np.concatenate(self.x) if self.x else np.zeros((0, self.nb))
         f = np.concatenate(self.f) if self.f else np.zeros((0, self.nb))
+        c = self.columns
         return SCurve(
             frequency_hz=float(frequency_hz),
             strategy=strategy,
@@ -284,15 +308,15 @@ class Recorder:
             wall_time_s=float(wall),
             response_amplitude=fundamental_amplitude(x),
             force_amplitude=fundamental_amplitude(f),
-            reference_amplitude=np.array(self.reference, dtype=float),
+            reference_amplitude=c["reference"].array(float),
             invasiveness=invasiveness(f),
-            time=np.array(self.time, dtype=float),
+            time=c["time"].array(float),
             response_harmonics=x,
             force_harmonics=f,
-            corrections=np.array(self.corrections, dtype=float) if with_corrections else None,
-            converged=np.array(self.converged, dtype=np.int8),
-            saturated=np.array(self.saturated, dtype=np.int64),
-            steady_state_indicator=np.array(self.indicator, dtype=float),
+            corrections=c["corrections"].array(float) if with_corrections else None,
+            converged=c["converged"].array(np.int8),
+            saturated=c["saturated"].array(np.int64),
+            steady_state_indicator=c["indicator"].array(float),
             history=self.history(rig),
             message=message,
         )
