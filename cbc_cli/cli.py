@@ -68,17 +68,12 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
         typer.echo(f"# warning: {warning}")
 
 
-def _warnings(cfg) -> list[str]:
-    """Settings that are valid but likely to disappoint (printed by validate and run)."""
-    out = []
-    fmin = min(cfg.experiment.frequency_list)
-    tau_periods = 2.0 / cfg.lms_step / cfg.experiment.sample_rate * fmin
-    if cfg.strategy.type in ("stepped", "swept") and tau_periods < 3.0:
-        out.append(
-            f"strategy.lms_step {cfg.lms_step:g}: the LMS time constant 2/mu is {tau_periods:.2g} periods at "
-            f"{fmin:g} Hz; below ~3 periods it fights the control loop (10/fs suits ~80 Hz; "
-            f"try mu = {2.0 / (17 * cfg.experiment.sample_rate / fmin):.2g})"
-        )
+def _warnings(cfg, lms: bool = False) -> list[str]:
+    """Settings that are valid but likely to disappoint (printed by validate and run; ``lms``:
+    also the LMS step against its stable bound, which needs the compiled kernels)."""
+    from .design.tune import configured_warnings
+
+    out = configured_warnings(cfg, lms=lms)
     s, exp = cfg.strategy, cfg.experiment
     if exp.measurement_noise > 0 and s.type != "swept" and s.tol_convergence != "auto":
         from .analysis.steady_state import pass_probability, tolerance_for_pass
@@ -132,7 +127,7 @@ def run(
     if resuming and read_attrs(out).get("config", "").strip() != cfg.to_yaml().strip():
         raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
     freqs = cfg.experiment.frequency_list
-    for warning in _warnings(cfg):
+    for warning in _warnings(cfg, lms=True):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
@@ -197,6 +192,62 @@ def check(
             typer.echo(f"ok: {path}" + (f" ({summary})" if summary else ""))
     if code:
         raise typer.Exit(code)
+
+
+# ----------------------------------------------------------------------------- tune
+
+
+@app.command()
+@clean_errors
+def tune(
+    config: Path = typer.Argument(..., help="YAML config file: its system, frequencies, amplitude range, sample rate, harmonics, delay and strategy settings are designed for."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON document on stdout (DESIGN.md, Second round) instead of the tables; progress goes to stderr."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write the config with the recommended kd [N s/m], kp [N/m], lms_step [-], interval_periods and buffer_periods (YAML)."),
+    plot_path: Optional[Path] = typer.Option(None, "--plot", help="PNG of the (kd, mu) plane: stable region, unfolding and stable bounds with margins, predicted time and accuracy contours, the recommendation, Table 3's point."),
+    verify: bool = typer.Option(False, "--verify", help="Also simulate the config as configured (stepped and offline CBC, every frequency) and print predicted against measured."),
+    target_median: float = typer.Option(0.001, "--target-median", help="Accuracy target: median force error against the model [-] (default offline CBC's, 0.1 %)."),
+    target_max: float = typer.Option(0.005, "--target-max", help="Accuracy target: largest force error against the model [-] (default 0.5 %)."),
+    target_invasiveness: Optional[float] = typer.Option(None, "--target-invasiveness", help="Accuracy target: largest max|F_nf| [N]; default the config's tol_invasiveness_abs."),
+):
+    """Design the CBC controller and the adaptive filter before the test: unfolding and stability bounds of kd,
+    the largest stable LMS step, its time constants, predicted waits and accuracy, and a recommendation."""
+    cfg = _load(config)
+    for name, value in (("--target-median", target_median), ("--target-max", target_max),
+                        ("--target-invasiveness", target_invasiveness)):
+        if value is not None and not value > 0:
+            _fail(f"{name}: {value:g} must be positive")
+    from .store import check_writable
+
+    for path in (output, plot_path):
+        if path is not None:
+            check_writable(path)
+    from .design.tune import Target, tune as run_tune, with_settings
+
+    target = Target(target_median, target_max,
+                    target_invasiveness if target_invasiveness is not None else cfg.strategy.tol_invasiveness_abs)
+
+    def progress(message):
+        typer.echo(f"tune: {message}", err=True)
+
+    report = run_tune(cfg, target, verify=verify, progress=progress)
+    if json_out:
+        import json
+
+        typer.echo(json.dumps(report.as_json(), indent=1))
+    else:
+        from .progress import print_tune
+
+        print_tune(report)
+    if output is not None and report.recommended is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        tuned = with_settings(cfg, report.recommended.settings)
+        output.write_text(f"# {config} tuned by cbc tune: kd, kp, lms_step, interval_periods, buffer_periods\n"
+                          + tuned.to_yaml())
+        typer.echo(f"wrote {output}", err=True)
+    if plot_path is not None:
+        from .plots import plot_tune
+
+        typer.echo(f"wrote {plot_tune(report, plot_path)}", err=True)
 
 
 # ----------------------------------------------------------------------------- reference

@@ -288,3 +288,95 @@ def plot_frf(config, out, f_min=1.0, f_max=None) -> Path:
     ax.legend(fontsize=7, ncol=2)
     ax.set_title("linear drive-point FRF of the model")
     return _save(fig, out)
+
+
+# ----------------------------------------------------------------------------- cbc tune
+
+
+def plot_tune(report, out, grid: int = 9) -> Path:
+    """The (kd, mu) plane of ``cbc tune``: the LMS's stable region (below its bound along the
+    S-curves), the unfolding and stable bounds of kd with the design margins, contours of the
+    predicted experiment time and force error at the recommended waits, the recommendation,
+    the configured point and Table 3's (kd = 400 N s/m, mu = 10/fs)."""
+    import math
+
+    from .design.tune import KD_STABLE_MARGIN, KD_UNFOLD_MARGIN, MU_MARGIN, SEARCH_MU
+
+    cfg = report.config
+    designs = report.designs
+    kd_unfold = max(d.kd_min_one_to_one for d in designs.values())
+    kd_stable = min(d.kd_stable[1] for d in designs.values())
+    kds = np.array(sorted(report.bounds))
+    mus = np.array([report.bounds[k] for k in kds])
+    fig, ax = plt.subplots(figsize=(8.2, 5.6))
+    if kds.size:
+        ax.fill_between(kds, 1e-6, np.maximum(mus, 1e-6), color="tab:green", alpha=0.12,
+                        label="LMS stable (the least bound along the S-curves)")
+        ax.plot(kds, np.maximum(mus, 1e-6), color="tab:green", lw=1.4)
+        ax.plot(kds, np.maximum(MU_MARGIN * mus, 1e-6), color="tab:green", lw=0.9, ls="--",
+                label=r"$\mu$ margin: a third of the bound")
+    ax.axvline(max(kd_unfold, 1e-3), color="tab:red", lw=1.4, label=f"unfolding bound {kd_unfold:.3g} N s/m")
+    ax.axvline(KD_UNFOLD_MARGIN * max(kd_unfold, 1e-3), color="tab:red", lw=0.9, ls="--", label="twice the unfolding bound")
+    ax.axvline(kd_stable, color="tab:purple", lw=1.4, label=f"loop stable below {kd_stable:.4g} N s/m")
+    ax.axvline(KD_STABLE_MARGIN * kd_stable, color="tab:purple", lw=0.9, ls="--", label="half the stable bound")
+    rec = report.recommended
+    # contours from the search's own predictions (every kd x mu x waits it tried): the least
+    # predicted time that meets the target, and the max force error at the recommended waits
+    cands = report.candidates
+    grid_kd = sorted({c.settings.kd for c in cands})
+    if rec is not None and len(grid_kd) >= 2:
+        waits = (rec.settings.interval_periods, rec.settings.buffer_periods)
+        fractions = sorted(SEARCH_MU)
+
+        def nearest(c):  # the search's fraction of the capped step this candidate's mu came from
+            ratio = c.settings.lms_step / (MU_MARGIN * report.bounds[c.settings.kd])
+            return int(np.argmin([abs(math.log(ratio / f)) for f in fractions]))
+
+        K, M = np.meshgrid(grid_kd, fractions)
+        time_s = np.full(K.shape, np.nan)
+        error = np.full(K.shape, np.nan)
+        mu_grid = np.full(K.shape, np.nan)
+        for c in cands:
+            s = c.settings
+            bound = report.bounds.get(s.kd, 0)
+            if bound <= 0:
+                continue
+            b_ = nearest(c)
+            a_ = grid_kd.index(s.kd)
+            mu_grid[b_, a_] = s.lms_step
+            if c.meets(report.target):
+                time_s[b_, a_] = np.nanmin([time_s[b_, a_], c.time_s])
+            if (s.interval_periods, s.buffer_periods) == waits:
+                error[b_, a_] = c.summary()["force_error_max"]
+        ok = np.isfinite(mu_grid).all(axis=0)
+        if ok.sum() >= 2:
+            K, mu_grid, time_s, error = K[:, ok], mu_grid[:, ok], time_s[:, ok], error[:, ok]
+            if np.isfinite(time_s).sum() >= 4:
+                c1 = ax.contour(K, mu_grid, np.ma.masked_invalid(time_s), levels=5, colors="tab:blue", linewidths=0.9)
+                ax.clabel(c1, fmt=lambda v: f"{v:.0f} s", fontsize=7)
+                ax.plot([], [], color="tab:blue", lw=0.9, label="predicted time to reach the target [s]")
+            if np.isfinite(error).sum() >= 4:
+                c2 = ax.contour(K, mu_grid, np.ma.masked_invalid(np.log10(np.maximum(error, 1e-9))),
+                                levels=np.log10([0.001, 0.002, 0.005, 0.01, 0.02, 0.05]),
+                                colors="tab:orange", linewidths=0.8, linestyles="dotted")
+                ax.clabel(c2, fmt=lambda v: f"{10 ** v:.1%}", fontsize=7)
+                ax.plot([], [], color="tab:orange", lw=0.8, ls="dotted",
+                        label=f"predicted max force error (interval {waits[0]}, buffer {waits[1]})")
+            ax.plot(K.ravel(), mu_grid.ravel(), ".", ms=2, color="tab:gray", alpha=0.6)
+    if rec is not None:
+        s = rec.settings
+        ax.plot(s.kd, s.lms_step, "*", ms=15, color="k", label=f"recommended: kd {s.kd:.4g}, mu {s.lms_step:.3g}")
+    ax.plot(cfg.controller.kd, cfg.lms_step, "o", mfc="none", ms=9, color="tab:gray",
+            label=f"configured: kd {cfg.controller.kd:g}, mu {cfg.lms_step:.3g}")
+    ax.plot(400.0, 10.0 / cfg.experiment.sample_rate, "s", mfc="none", ms=8, color="tab:brown",
+            label="Table 3: kd 400, mu 10/fs")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("derivative gain kd [N s/m]")
+    ax.set_ylabel(r"LMS step $\mu$ [-]")
+    ax.set_ylim(bottom=max(1e-6, (mus[mus > 0].min() * 0.02) if (mus > 0).any() else 1e-6))
+    freqs = sorted(report.contexts)
+    ax.set_title(f"{cfg.name}: design plane at {', '.join(f'{f:g}' for f in freqs)} Hz")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="lower left")
+    return _save(fig, out)

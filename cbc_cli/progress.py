@@ -165,3 +165,75 @@ def print_manifold_summary(report, out):
         console.print("swept points corrected for the sweep's own force (first order; --no-sweep-correction "
                       "to fit them as recorded)")
 
+
+
+def _pct(v) -> str:
+    return "-" if v is None or v != v else f"{100 * v:.3g} %"
+
+
+def print_tune(report):
+    """``cbc tune``'s tables: the design figures per frequency, warnings, the recommendation and,
+    with --verify, predicted against simulated."""
+    console = _console()
+    cfg = report.config
+    t = report.target
+    table = Table(title=f"{cfg.name}: design figures (kd {cfg.controller.kd:g} N s/m, kp {cfg.controller.kp:g} N/m, "
+                        f"mu {cfg.lms_step:.3g}, delay {cfg.rig.delay_samples} sample(s))")
+    for col in ("f [Hz]", "kd unfolds above [N s/m]", "kd stable [N s/m]", "mu max: small / S-curve",
+                "LMS tau [periods] 0,1,..H", "min Re S", "Floquet max", "stepped [s]", "offline [s]",
+                "stepped max|F_nf| [N]", "stepped error med / max"):
+        table.add_column(col, justify="right")
+    for f in sorted(report.designs):
+        d = report.designs[f]
+        exact = "" if d.lms_monodromy_exact else "*"
+        cells = [f"{f:g}", f"{d.kd_min_one_to_one:.4g}", f"[{d.kd_stable[0]:.3g}, {d.kd_stable[1]:.5g}]",
+                 f"{d.lms_step_max:.4g} / {d.lms_step_max_scurve:.4g}{exact}",
+                 " ".join(f"{v:.3g}" for v in d.lms_time_constants_periods),
+                 f"{min(d.re_s):.3g}", f"{d.floquet_max:.3g}"]
+        if d.predicted:
+            st, off = d.predicted["stepped"], d.predicted["offline"]
+            cells += [f"{st.experiment_time_s:.2f}", f"{off.experiment_time_s:.2f}", f"{st.invasiveness_max:.3g}",
+                      f"{_pct(st.force_error_median)} / {_pct(st.force_error_max)}"]
+        else:
+            cells += ["unstable"] + ["-"] * 3
+        table.add_row(*cells)
+    console.print(table)
+    if any(not d.lms_monodromy_exact for d in report.designs.values()):
+        console.print("* the period is not a whole number of samples: the LMS bound is exact for the nearest frequency "
+                      "whose 20 periods or fewer hold a whole number of samples (within 0.1 % of it)")
+    for w in report.warnings:
+        Console(stderr=True).print(f"warning: {w}", highlight=False)
+    console.print(f"target: force error <= {_pct(t.median)} median and {_pct(t.max)} max against the model, "
+                  f"max|F_nf| <= {t.invasiveness:g} N; margins: kd in [2 x unfolding, 0.5 x stable], "
+                  "mu <= a third of its bound along the S-curves")
+    rec = report.recommended
+    if rec is None:
+        console.print(f"no recommendation: {report.note}")
+        return
+    s = rec.settings
+    p, v = rec.summary("predicted"), rec.summary("verified")
+    console.print(f"recommended: kd {s.kd:.4g} N s/m, kp {s.kp:g} N/m, lms_step {s.lms_step:.4g}, interval_periods "
+                  f"{s.interval_periods}, buffer_periods {s.buffer_periods}")
+    freqs = ", ".join(f"{f:g}" for f in sorted(rec.predicted))
+    console.print(f"  predicted at {freqs} Hz: {p['experiment_time_s']:.1f} s, force error {_pct(p['force_error_median'])} "
+                  f"median / {_pct(p['force_error_max'])} max, max|F_nf| {p['invasiveness_max']:.3g} N")
+    if v:
+        console.print(f"  simulated:  {v['experiment_time_s']:.1f} s, force error {_pct(v['force_error_median'])} "
+                      f"median / {_pct(v['force_error_max'])} max, max|F_nf| {v['invasiveness_max']:.3g} N")
+    if report.note:
+        console.print(f"  note: {report.note}")
+    if report.verification:
+        vt = Table(title="--verify: the configured settings, predicted / simulated")
+        for col in ("strategy", "f [Hz]", "time [s]", "periods per point", "max|F_nf| [N]", "error median", "error max"):
+            vt.add_column(col, justify="right")
+        for strategy, rows in report.verification.items():
+            for f, m in sorted(rows.items()):
+                pr = report.designs[f].predicted.get(strategy)
+                if pr is None:
+                    continue
+                vt.add_row(strategy, f"{f:g}", f"{pr.experiment_time_s:.2f} / {m['experiment_time_s']:.2f}",
+                           f"{pr.periods_per_point:.1f} / {m['periods_per_point']:.1f}",
+                           f"{pr.invasiveness_max:.3g} / {m['invasiveness_max']:.3g}",
+                           f"{_pct(pr.force_error_median)} / {_pct(m['force_error_median'])}",
+                           f"{_pct(pr.force_error_max)} / {_pct(m['force_error_max'])}")
+        console.print(vt)
