@@ -12,7 +12,23 @@ import time
 import numpy as np
 
 from ..results import SCurve
-from .harmonic_balance import DEFAULT_HARMONICS, Model, frc, scurve
+from .harmonic_balance import DEFAULT_HARMONICS, Model, backbone, frc, scurve
+
+
+def reference_frc(config, force_amplitude: float, span_hz, harmonics: int = DEFAULT_HARMONICS, stability=True):
+    """The model's FRC at ``force_amplitude`` [N] across ``span_hz`` with Floquet stability
+    (``stability="sparse"``: sampled and bisected, for figures)."""
+    return frc(Model.from_config(config), force_amplitude, span_hz, harmonics=harmonics, stability=stability)
+
+
+def reference_backbone(config, amplitude_range, points: int = 60, harmonics: int = DEFAULT_HARMONICS):
+    """The model's phase-resonance backbone over response amplitudes ``amplitude_range`` [m] (the
+    mode nearest the config's first frequency): a ReferenceCurve, force_amplitude the force that
+    holds each point at 90 deg."""
+    lo, hi = amplitude_range
+    amplitudes = np.geomspace(lo, hi, points) if lo > 0 and hi / lo > 20 else np.linspace(lo, hi, points)
+    m, c, k = config.system.mode_at(config.experiment.frequency_list[0])
+    return backbone(Model.from_config(config), amplitudes, (k / m) ** 0.5 / (2 * np.pi), harmonics=harmonics)
 
 
 def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS) -> SCurve:
@@ -34,7 +50,7 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
     """Write the model's S-curves (and FRCs at ``force_levels`` [N]) to ``out``; return a summary."""
     from ..store import Results, write_frc, write_results
 
-    amplitudes = np.linspace(config.strategy.amplitude_start, config.strategy.amplitude_stop, points)
+    amplitudes = np.linspace(*config.amplitude_range, points)
     curves = {i: reference_scurve(config, f, amplitudes, harmonics)
               for i, f in enumerate(config.experiment.frequency_list)}
     write_results(out, Results(config.to_yaml(), curves, {"reference_harmonics": harmonics}))

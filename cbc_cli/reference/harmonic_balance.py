@@ -293,6 +293,13 @@ class ReferenceCurve:
     def force_amplitude(self) -> np.ndarray:
         return np.hypot(self.force_harmonics[:, 1], self.force_harmonics[:, 2])
 
+    @property
+    def phase_lag_deg(self) -> np.ndarray:
+        """Lag of the response's fundamental behind the force's [deg]."""
+        from ..analysis.harmonics import phase_lag_deg
+
+        return phase_lag_deg(self.response_harmonics, self.force_harmonics)
+
 
 def turning_points(frequency_hz) -> np.ndarray:
     """Indices where an FRC's frequency reverses: its folds (saddle-nodes of a single mode)."""
@@ -461,8 +468,54 @@ def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int 
     Xs, ws, Fs = Xs[inside], ws[inside], np.array(forces)[inside]
     Fs[:, 0] = 0.0
     Fs[:, 3:] = 0.0  # the converged residual's non-fundamental part is zero to tolerance
-    stable = floquet_stable(model, Xs, Fs, ws) if stability else np.ones(ws.size, dtype=bool)
+    if stability == "sparse":
+        stable = floquet_stable_sparse(model, Xs, Fs, ws)
+    else:
+        stable = floquet_stable(model, Xs, Fs, ws) if stability else np.ones(ws.size, dtype=bool)
     return ReferenceCurve(ws / (2 * math.pi), Xs, Fs, stable)
+
+
+def backbone(model: Model, amplitudes, natural_frequency_hz: float, harmonics: int = DEFAULT_HARMONICS,
+             n_time: Optional[int] = None) -> ReferenceCurve:
+    """The phase-resonance backbone: for each response amplitude X_f [m], the frequency at which
+    the monoharmonic force that holds it leads the response's fundamental by 90 deg (its in-phase
+    component zero), by Brent's method in w from the last one's (the first from the natural
+    frequency of the mode traced, ``natural_frequency_hz``)."""
+    from scipy.optimize import brentq
+
+    hb = HarmonicBalance(model, harmonics, n_time)
+    amplitudes = np.sort(np.asarray(amplitudes, dtype=float))
+    xs = np.zeros((amplitudes.size, hb.nb))
+    fs = np.zeros((amplitudes.size, hb.nb))
+    ws = np.zeros(amplitudes.size)
+    w_prev = 2.0 * math.pi * float(natural_frequency_hz)
+    guess = None
+    for j, a in enumerate(amplitudes):
+        state = {"X": guess}
+
+        def in_phase(w):
+            X = hb.solve_point(a, w, state["X"])
+            state["X"] = X
+            r = hb.residual(X, w)
+            return r[1] / max(math.hypot(r[1], r[2]), 1e-300)
+
+        width = 0.01
+        lo, hi = w_prev * (1 - width), w_prev * (1 + width)
+        f_lo, f_hi = in_phase(lo), in_phase(hi)
+        while f_lo * f_hi > 0.0:
+            if width > 0.5:
+                raise HarmonicBalanceError(f"no phase resonance found at X_f = {a:g} m within 50 % of "
+                                           f"{w_prev / (2 * math.pi):.5g} Hz")
+            width *= 2.0
+            lo, hi = w_prev * (1 - width), w_prev * (1 + width)
+            f_lo, f_hi = in_phase(lo), in_phase(hi)
+        w = brentq(in_phase, lo, hi, xtol=1e-12 * w_prev, rtol=1e-13)
+        X = hb.solve_point(a, w, state["X"])
+        r = hb.residual(X, w)
+        xs[j], ws[j] = X, w
+        fs[j, 1:3] = r[1:3]
+        w_prev, guess = w, X
+    return ReferenceCurve(ws / (2 * math.pi), xs, fs)
 
 
 def floquet_multipliers(model: Model, coefficients, force_coefficients, omega: float,
@@ -501,6 +554,39 @@ def floquet_multipliers(model: Model, coefficients, force_coefficients, omega: f
     M = monodromy(x0, v0, np.ascontiguousarray(force_coefficients, dtype=float), omega, steps,
                   1e-6 * amp, 1e-6 * amp * omega, model.mass, model.damping, model.stiffness, poly, terms)
     return np.linalg.eigvals(M)
+
+
+SPARSE_STRIDE = 8  # floquet_stable_sparse: every this many points, bisected where the label changes
+
+
+def floquet_stable_sparse(model: Model, response_harmonics, force_harmonics, omegas) -> np.ndarray:
+    """:func:`floquet_stable` at every SPARSE_STRIDE-th point and at both ends, bisected between two
+    samples that differ down to the change; labels between equal samples are theirs (for figures:
+    a window of the other label narrower than the stride would be missed)."""
+    n = len(omegas)
+    known = {}
+
+    def label(j):
+        if j not in known:
+            known[j] = bool(floquet_stable(model, response_harmonics[j:j + 1], force_harmonics[j:j + 1],
+                                           omegas[j:j + 1])[0])
+        return known[j]
+
+    samples = sorted(set(range(0, n, SPARSE_STRIDE)) | {n - 1})
+    out = np.empty(n, dtype=bool)
+    for a, b in zip(samples[:-1], samples[1:]):
+        lo, hi = a, b
+        while hi - lo > 1 and label(lo) != label(hi):
+            mid = (lo + hi) // 2
+            if label(mid) == label(lo):
+                lo = mid
+            else:
+                hi = mid
+        out[a:lo + 1] = label(a)
+        out[lo + 1:b + 1] = label(b)
+    if n == 1:
+        out[0] = label(0)
+    return out
 
 
 def floquet_stable(model: Model, response_harmonics, force_harmonics, omegas) -> np.ndarray:
