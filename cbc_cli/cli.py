@@ -24,6 +24,7 @@ app = typer.Typer(
 EXIT_BAD_INPUT = 2
 EXIT_FAILED_SCURVES = 1
 EXIT_INTERRUPTED = 130
+SCURVE_DEFAULT = "offline,stepped,swept,uncorrected"
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT):
@@ -130,6 +131,8 @@ def run(
     for warning in _warnings(cfg, lms=True):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if cfg.strategy.continuation:
+        return _run_curve(cfg, out, resuming, quiet)
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
     writer = ResultsWriter(out, cfg.to_yaml(), resume=resuming)
     for note in writer.notes:
@@ -159,6 +162,38 @@ def run(
     if failed:
         typer.echo(f"{len(failed)} S-curve(s) did not complete: " + ", ".join(
             f"{i} ({all_curves[i].status}: {all_curves[i].message})" for i in sorted(failed)), err=True)
+        raise typer.Exit(EXIT_FAILED_SCURVES)
+
+
+def _run_curve(cfg, out, resuming, quiet):
+    """cbc run for pll, backbone and arclength: one curve, measured in one piece (the rig's
+    lock cannot be taken up again from a file, so --resume measures an unfinished one again)."""
+    from .progress import print_curve_summary, run_curve_with_progress
+    from .store import ResultsWriter, read_curves
+
+    if resuming:
+        kept = read_curves(out)
+        if kept and all(c.status == "complete" for c in kept.values()):
+            typer.echo(f"note: {out}: its {cfg.strategy.type} curve is complete; nothing to resume", err=True)
+            for curve in kept.values():
+                print_curve_summary(cfg, curve, out)
+            return
+        typer.echo(f"note: {out}: a {cfg.strategy.type} curve is measured in one piece; --resume measures the "
+                   "unfinished one again from the start", err=True)
+    writer = ResultsWriter(out, cfg.to_yaml())
+    curve = run_curve_with_progress(cfg, writer, quiet)
+    try:
+        writer.finish()
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted while merging: {out} links its curve in {writer.journal.directory.name}/", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    print_curve_summary(cfg, curve, out)
+    if curve.status == "interrupted":
+        typer.echo(f"interrupted: the {curve.points} point(s) measured are kept in {out}", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    if curve.status != "complete":
+        typer.echo(f"{cfg.strategy.type} did not complete ({curve.status}): {curve.message}; the {curve.points} "
+                   f"point(s) measured are kept in {out}", err=True)
         raise typer.Exit(EXIT_FAILED_SCURVES)
 
 
@@ -300,17 +335,26 @@ def plot(
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="PNG file; default <results>.png beside the results."),
     reference_overlay: bool = typer.Option(True, "--reference/--no-reference", help="Overlay the harmonic-balance S-curves of the stored config's model."),
 ):
-    """Plot S-curves (F_f against X_f per frequency) and the invasiveness history (PNG)."""
-    from .store import read_results
+    """Plot S-curves (F_f against X_f per frequency) and the invasiveness history, or the curves
+    of a pll, backbone or arclength run (amplitude and phase against frequency, the model's curve
+    and, for an FRC, the open-loop sweeps' jumps) (PNG)."""
+    from .store import read_curves, read_frcs, read_results
 
-    res = read_results(results)
+    res = read_results(results, require_scurves=False)
+    curves = read_curves(results)
     out = output or results.with_suffix(".png")
-    from .store import check_writable
+    from .store import ResultsError, check_writable
 
+    if not curves and not res.scurves:
+        raise ResultsError(f"{results}: the results file holds no S-curves and no measured curve")
     check_writable(out)
     from . import plots
 
-    written = plots.plot_results(res, out, reference=reference_overlay)
+    if curves:
+        written = [plots.plot_curves(res.model_config(), curves, out, reference=reference_overlay,
+                                     manifold_frcs=read_frcs(results))]
+    else:
+        written = plots.plot_results(res, out, reference=reference_overlay)
     for path in written:
         typer.echo(f"wrote {path}")
 
@@ -458,7 +502,7 @@ def sweep(
 @clean_errors
 def compare(
     config: Path = typer.Argument(..., help="YAML config file; each strategy runs on its frequencies with its other settings."),
-    strategies_text: str = typer.Option("offline,stepped,swept,uncorrected", "--strategies", help="Comma-separated strategies to compare."),
+    strategies_text: str = typer.Option(SCURVE_DEFAULT, "--strategies", help="Comma-separated strategies to compare; for an arclength or pll config the routes to its FRC: arclength, pll, manifold (16 stepped S-curves across the span and the GP slice), default all three."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Results file; default results/<name>-compare.h5 (the table goes beside it as .md)."),
     match: bool = typer.Option(True, "--match-rate/--no-match-rate", help="Find the sweep rate [m/s] at which swept matches stepped's force error (median and max)."),
     overwrite: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
@@ -470,6 +514,8 @@ def compare(
     from .strategies import REGISTRY
 
     names = [n.strip() for n in strategies_text.split(",") if n.strip()]
+    if cfg.strategy.type in ("arclength", "pll"):
+        return _compare_frc(cfg, config, strategies_text, output, overwrite)
     unknown = [n for n in names if n not in REGISTRY]
     if not names or unknown:
         _fail(f"--strategies: unknown strategy {', '.join(unknown) or '(none given)'} (known: {', '.join(REGISTRY)})")
@@ -512,6 +558,59 @@ def compare(
     replace_groups(out, groups)
     md = out.with_suffix(".md")
     md.write_text(f"# {cfg.name}: strategy comparison\n\n{table}\n")
+    typer.echo(table)
+    typer.echo(f"wrote {out} and {md}")
+
+
+def _compare_frc(cfg, config_path, strategies_text, output, overwrite):
+    """cbc compare for an FRC config (arclength or pll): the FRC at its force by each route."""
+    import numpy as np
+
+    from . import compare as cmp
+    from .reference.api import reference_frc
+    from .store import ResultsWriter, check_writable, replace_groups, write_frc
+
+    routes = cmp.available_frc_routes() if strategies_text == SCURVE_DEFAULT else \
+        [n.strip() for n in strategies_text.split(",") if n.strip()]
+    unknown = [n for n in routes if n not in cmp.FRC_ROUTES]
+    if not routes or unknown:
+        _fail(f"--strategies: unknown route {', '.join(unknown) or '(none given)'} for an FRC config "
+              f"(known: {', '.join(cmp.FRC_ROUTES)})")
+    out = output or Path("results") / f"{cfg.name}-compare.h5"
+    check_writable(out)
+    if out.exists() and not overwrite:
+        _fail(f"{out}: exists; use --force to overwrite it")
+    span = cmp.frc_span(cfg)
+    force = cfg.strategy.force_amplitude
+    model_curve = reference_frc(cfg, force, span, stability=False)
+    scores = []
+    for route in routes:
+        typer.echo(f"{route}: measuring the FRC at {force:g} N ...", err=True)
+        scores.append(cmp.run_frc_route(cfg, route, span, model_curve))
+    table = cmp.frc_markdown_table(scores, force, span)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = ResultsWriter(out, cfg.to_yaml())
+    measured = [sc for sc in scores if sc.route != "manifold"]
+    for j, sc in enumerate(measured):
+        writer.commit_curve(sc.curve, j)
+    for sc in scores:
+        if sc.route == "manifold":
+            for i, scurve in sc.scurves.items():
+                writer.commit(i, scurve)
+    writer.finish()
+    manifold = [sc for sc in scores if sc.route == "manifold"]
+    if manifold:  # the manifold's slice beside the measured curves, as cbc manifold writes it
+        write_frc(out, [(force, manifold[0].curve)], first=len(measured))
+    scurve_index = {sc.route: np.array(sorted(sc.scurves), dtype=int) for sc in scores if sc.route == "manifold"}
+    groups = {f"compare/{sc.route}": {"attrs": {
+        **({"scurves": scurve_index[sc.route]} if sc.route in scurve_index else {}),
+        "experiment_time_s": sc.experiment_time_s, "points": sc.points, "unstable_points": sc.unstable,
+        "peak_error": sc.peak_error, "fold_error_hz": sc.fold_error_hz,
+        "force_error_median": sc.force_error_median, "force_error_max": sc.force_error_max}} for sc in scores}
+    groups["compare"] = {"attrs": {"table_markdown": table}}
+    replace_groups(out, groups)
+    md = out.with_suffix(".md")
+    md.write_text(f"# {cfg.name}: routes to the FRC\n\n{table}\n")
     typer.echo(table)
     typer.echo(f"wrote {out} and {md}")
 

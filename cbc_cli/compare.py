@@ -172,3 +172,150 @@ def markdown_table(scores, n_frequencies: int, findings=()) -> str:
             f"{f.stepped_time_s:.1f} s (ratio {f.experiment_time_s / f.stepped_time_s:.2f})."
         )
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- one FRC, several routes
+
+FRC_ROUTES = ("arclength", "pll", "manifold")
+
+
+def available_frc_routes() -> list[str]:
+    """The routes of FRC_ROUTES this build can run (a curve strategy registered, or the manifold)."""
+    from .strategies import CURVES
+
+    return [r for r in FRC_ROUTES if r == "manifold" or r in CURVES]
+MANIFOLD_FREQUENCIES = 16   # the paper's manifolds had 16-17 S-curves across the span
+MANIFOLD_POINTS = 50        # ... of about 50 points each (Table 3's h = 1e-5 m on the beam)
+
+
+@dataclass
+class RouteScore:
+    """One route to the FRC at constant force, scored against the model."""
+
+    route: str
+    status: str
+    points: int
+    unstable: int
+    experiment_time_s: float
+    wall_time_s: float
+    peak_error: float             # X_f peak against the model's, relative
+    fold_error_hz: float          # largest |f_fold - f_fold,model| over the model's folds (nan: none matched)
+    force_error_median: float     # |F_HB(f, X_f) / F0 - 1| over the points
+    force_error_max: float
+    curve: object = None          # Curve (arclength, pll) or the manifold's FRC
+    scurves: dict = field(default_factory=dict)
+
+
+def frc_span(config) -> tuple[float, float]:
+    """The frequency span [Hz] of an FRC comparison: arclength's [f_start, f_end]; for a pll
+    config, from its lock frequency to where the model's FRC ends (1 % beyond its range)."""
+    freqs = config.experiment.frequency_list
+    if len(freqs) == 2:
+        return min(freqs), max(freqs)
+    return 0.95 * freqs[0], 1.15 * freqs[0]
+
+
+def route_config(config, route: str, span, model_curve):
+    """The config a route runs: the strategy's settings carried over where they apply."""
+    from .config import parse_config
+
+    d = config.resolved()
+    s = {k: v for k, v in d["strategy"].items() if v is not None}
+    force = config.strategy.force_amplitude
+    common = {k: s[k] for k in ("interval_periods", "buffer_periods", "tol_convergence", "lms_step", "max_points")
+              if k in s}
+    if route == "arclength":
+        d["strategy"] = {**{k: v for k, v in s.items() if not k.startswith("phase_") and k != "pll_kp" and
+                            k != "pll_ki"}, "type": "arclength", "force_amplitude": force}
+        d["experiment"]["frequencies"] = list(span)
+    elif route == "pll":
+        d["strategy"] = {**common, "type": "pll", "force_amplitude": force,
+                         "phase_start": s.get("phase_start", 10.0), "phase_stop": s.get("phase_stop", 170.0),
+                         "phase_step": s.get("phase_step", 2.0)}
+        below = model_curve.frequency_hz[np.argmin(np.abs(model_curve.phase_lag_deg - d["strategy"]["phase_start"]))]
+        d["experiment"]["frequencies"] = [float(below)]
+    else:  # the manifold route: stepped S-curves across the span, up to 10 % above the model's peak
+        top = 1.1 * float(model_curve.response_amplitude.max())
+        d["strategy"] = {k: v for k, v in common.items() if k != "max_points"}
+        d["strategy"].update({"type": "stepped", "amplitude_start": top / MANIFOLD_POINTS, "amplitude_stop": top,
+                              "amplitude_step": top / MANIFOLD_POINTS})
+        d["experiment"]["frequencies"] = {"start": span[0], "stop": span[1], "num": MANIFOLD_FREQUENCIES}
+    d.pop("output", None)
+    return parse_config(d)
+
+
+def _forcing_errors(model, frequency_hz, amplitude, force):
+    from .reference.harmonic_balance import scurve_force
+
+    hb = np.array([scurve_force(model, f, [x])[0] for f, x in zip(frequency_hz, amplitude)])
+    return np.abs(hb / force - 1.0)
+
+
+def _fold_error(measured, model_folds) -> float:
+    measured = np.sort(np.asarray(measured, dtype=float))
+    if not model_folds.size or measured.size != model_folds.size:
+        return float("nan")
+    return float(np.max(np.abs(measured - np.sort(model_folds))))
+
+
+def run_frc_route(config, route: str, span, model_curve, workers: int = 1) -> RouteScore:
+    """Measure the FRC at the config's force by one route and score it against the model FRC."""
+    from .reference.harmonic_balance import turning_points
+
+    model = Model.from_config(config)
+    force = config.strategy.force_amplitude
+    cfg = route_config(config, route, span, model_curve)
+    model_folds = model_curve.frequency_hz[turning_points(model_curve.frequency_hz)]
+    peak = float(model_curve.response_amplitude.max())
+    start = time.perf_counter()
+    scurves = {}
+    if route in ("arclength", "pll"):
+        from .strategies import get_curve
+
+        curve = get_curve(route).run(cfg, seed=cfg.experiment.seed)
+        wall = time.perf_counter() - start
+        f, x, stable, status, exp = (curve.frequency_hz, curve.response_amplitude, curve.stable, curve.status,
+                                     curve.experiment_time_s)
+        folds = (curve.folds or {}).get("frequency_hz", [])
+        if route == "pll":  # a phase-locked FRC's folds: where its frequency turns back
+            folds = f[turning_points(f)] if f.size > 2 else []
+    else:
+        from .manifold import run_manifold
+        from .store import Results
+        from .tasks import run_scurve
+
+        scurves = {i: run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))}
+        report = run_manifold(Results(cfg.to_yaml(), scurves), [force])
+        wall = time.perf_counter() - start
+        curve = report.frcs[0]
+        f, x, stable = curve.frequency_hz, curve.response_amplitude, curve.stable
+        status = "complete" if all(s.status == "complete" for s in scurves.values()) else "diverged"
+        exp = sum(s.experiment_time_s for s in scurves.values())
+        folds = curve.folds()[0]
+    err = _forcing_errors(model, f, x, force) if len(f) else np.array([np.nan])
+    return RouteScore(route=route, status=status, points=int(len(f)), unstable=int(np.sum(~np.asarray(stable))),
+                      experiment_time_s=float(exp), wall_time_s=wall,
+                      peak_error=float(np.max(x) / peak - 1.0) if len(x) else float("nan"),
+                      fold_error_hz=_fold_error(folds, model_folds), force_error_median=float(np.median(err)),
+                      force_error_max=float(np.max(err)), curve=curve, scurves=scurves)
+
+
+def frc_markdown_table(scores, force: float, span) -> str:
+    """The FRC routes side by side (experiment time, accuracy against the model, unstable points)."""
+    lines = [
+        f"FRC at {force:g} N across [{span[0]:g}, {span[1]:g}] Hz, scored against harmonic balance:",
+        "",
+        "| route | status | points | unstable points | experiment time | peak error | fold error [Hz] | "
+        "forcing error median | forcing error max | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for sc in scores:
+        fold = "-" if math.isnan(sc.fold_error_hz) else f"{sc.fold_error_hz:.3f}"
+        lines.append(
+            f"| {sc.route} | {sc.status} | {sc.points} | {sc.unstable} | {mmss(sc.experiment_time_s)} "
+            f"({sc.experiment_time_s:.1f} s) | {sc.peak_error:+.2%} | {fold} | {sc.force_error_median:.2%} | "
+            f"{sc.force_error_max:.2%} | {sc.wall_time_s:.2f} |")
+    lines.append("")
+    lines.append("Forcing error: the model's (harmonic balance) forcing at each measured (f, X_f) against the "
+                 "force held; the manifold route's points are its GP slice.")
+    return "\n".join(lines)

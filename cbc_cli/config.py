@@ -18,7 +18,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from .errors import InputError
 from .nonlinearity import REGISTRY, AnyTerm
 
-STRATEGIES = ("offline", "stepped", "swept", "uncorrected")
+SCURVE_STRATEGIES = ("offline", "stepped", "swept", "uncorrected")   # one S-curve per frequency
+CURVE_STRATEGIES = ("pll", "backbone", "arclength")                   # one curve across frequencies
+STRATEGIES = SCURVE_STRATEGIES + CURVE_STRATEGIES
 
 # Fourier analysis needs harmonic H of the highest frequency sampled at least this many times per cycle
 MIN_SAMPLES_PER_HARMONIC_CYCLE = 4.0
@@ -101,6 +103,12 @@ class System(_Model):
         largest drive-point receptance peak 1/(c w_n) (mode 3 of the beam preset)."""
         return max(self.modal, key=lambda mck: 1.0 / max(mck[1] * math.sqrt(mck[2] / mck[0]), 1e-300))
 
+    def mode_at(self, frequency_hz: float) -> tuple[float, float, float]:
+        """The mode (m, c, k) with the largest drive-point receptance |1 / (k - m w^2 + i c w)| at
+        ``frequency_hz``: the one a test near that frequency locks on or continues along."""
+        w = 2.0 * math.pi * float(frequency_hz)
+        return max(self.modal, key=lambda mck: 1.0 / max(abs(complex(mck[2] - mck[0] * w * w, mck[1] * w)), 1e-300))
+
     @property
     def linear_stiffness(self) -> float:
         """k [N/m] (of the target mode for a modal system)."""
@@ -124,9 +132,9 @@ class Controller(_Model):
 
 
 class Strategy(_Model):
-    type: Literal["offline", "stepped", "swept", "uncorrected"] = "stepped"
-    amplitude_start: float = Field(gt=0.0, description="reference X*_f at the first point [m]")
-    amplitude_stop: float = Field(gt=0.0, description="reference X*_f at the last point [m]")
+    type: Literal["offline", "stepped", "swept", "uncorrected", "pll", "backbone", "arclength"] = "stepped"
+    amplitude_start: Optional[float] = Field(None, gt=0.0, description="reference X*_f at the first point [m] (S-curve strategies)")
+    amplitude_stop: Optional[float] = Field(None, gt=0.0, description="reference X*_f at the last point [m] (S-curve strategies)")
     amplitude_step: float = Field(1.0e-5, gt=0.0, description="[m]")
     sweep_rate: float = Field(4.0e-5, gt=0.0, description="[m/s]")
     interval_periods: int = Field(10, ge=1)
@@ -137,17 +145,69 @@ class Strategy(_Model):
     tol_invasiveness_rel: float = Field(0.01, gt=0.0, description="[-]")
     max_corrections: int = Field(20, ge=0)
     lms_step: Optional[float] = Field(None, gt=0.0, description="LMS mu [-]; default 10/sample_rate")
+    # pll and arclength: the force held; pll: the phase lag stepped; backbone: the force stepped at 90 deg
+    force_amplitude: Optional[float] = Field(None, gt=0.0, description="excitation force held [N] (pll, arclength)")
+    phase_start: Optional[float] = Field(None, description="phase lag of the response behind the force at the first point [deg] (pll)")
+    phase_stop: Optional[float] = Field(None, description="[deg] (pll)")
+    phase_step: float = Field(2.0, description="[deg] (pll); its sign must lead from phase_start to phase_stop")
+    force_start: Optional[float] = Field(None, gt=0.0, description="force of the first backbone point [N] (backbone)")
+    force_stop: Optional[float] = Field(None, gt=0.0, description="[N] (backbone)")
+    force_step: float = Field(0.05, description="[N] (backbone); its sign must lead from force_start to force_stop")
+    phase_tolerance: float = Field(1.0, gt=0.0, description="a PLL point is taken when the phase error stays within this [deg]")
+    pll_kp: Optional[float] = Field(None, ge=0.0, description="PI gain of the phase-locked loop [rad/s per rad]; default: the closed-form design")
+    pll_ki: Optional[float] = Field(None, ge=0.0, description="[rad/s^2 per rad]; default: the closed-form design")
+    # arclength: pseudo-arclength in (frequency / half-power bandwidth, X* / linear resonant amplitude)
+    arclength_step: float = Field(0.5, gt=0.0, description="first step along the curve [scaled units] (arclength)")
+    arclength_step_min: float = Field(0.01, gt=0.0, description="step floor: below it the run ends as diverged [scaled]")
+    arclength_step_max: float = Field(1.0, gt=0.0, description="[scaled]")
+    max_points: int = Field(400, ge=2, description="point budget of a pll, backbone or arclength run")
+    corrector_iterations: int = Field(6, ge=1, description="corrector evaluations before a step is retried at half the step")
+    corrector_tolerance: float = Field(0.004, gt=0.0, description="|F_f / force_amplitude - 1| accepted by the corrector [-]")
+    harmonic_cancellation: Literal["lms", "offline"] = Field(
+        "lms", description="arclength: higher harmonics cancelled online by the LMS, or by offline corrections")
 
     @model_validator(mode="after")
     def _range(self):
         if self.tol_convergence != "auto" and not self.tol_convergence > 0:
             raise ValueError(f"tol_convergence: must be > 0 m or 'auto', got {self.tol_convergence!r}")
-        if self.amplitude_stop <= self.amplitude_start:
+        t = self.type
+        need = {"pll": ("force_amplitude", "phase_start", "phase_stop"),
+                "backbone": ("force_start", "force_stop"),
+                "arclength": ("force_amplitude",)}.get(t, ("amplitude_start", "amplitude_stop"))
+        for key in need:
+            if getattr(self, key) is None:
+                raise ValueError(f"strategy.{key}: required key missing (strategy {t})")
+        if t in SCURVE_STRATEGIES and self.amplitude_stop <= self.amplitude_start:
             raise ValueError(
                 f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
                 f"amplitude_start ({self.amplitude_start:g} m)"
             )
+        if t == "pll":
+            for key in ("phase_start", "phase_stop"):
+                v = getattr(self, key)
+                if not 0.0 < v < 180.0:
+                    raise ValueError(f"strategy.{key}: {v:g} deg is outside (0, 180): a single mode's phase lag "
+                                     "behind the force lies between 0 and 180 deg")
+            _steps_reach("phase", self.phase_start, self.phase_stop, self.phase_step, "deg")
+        if t == "backbone":
+            _steps_reach("force", self.force_start, self.force_stop, self.force_step, "N")
+        if self.arclength_step_min >= self.arclength_step_max:
+            raise ValueError("strategy.arclength_step_min: must be smaller than arclength_step_max")
         return self
+
+    @property
+    def continuation(self) -> bool:
+        """A curve strategy (pll, backbone, arclength): one curve across frequencies, not S-curves."""
+        return self.type in CURVE_STRATEGIES
+
+
+def _steps_reach(name, start, stop, step, unit):
+    """A stepped parameter must reach its stop from its start: a non-zero step of the right sign."""
+    if start == stop:
+        return
+    if step == 0 or (stop - start) * step < 0:
+        raise ValueError(f"strategy.{name}_step: {step:g} {unit} cannot reach {name}_stop {stop:g} {unit} from "
+                         f"{name}_start {start:g} {unit} (give a step of sign {'+' if stop > start else '-'})")
 
 
 class FrequencyRange(_Model):
@@ -243,7 +303,35 @@ class Config(_Model):
                 f"strategy.lms_step: {mu:g} makes the LMS filter unstable "
                 f"(needs mu < 2/(1+harmonics) = {limit:g})"
             )
+        freqs = exp.frequency_list
+        t = self.strategy.type
+        if t in ("pll", "backbone") and len(freqs) != 1:
+            raise ValueError(f"experiment.frequencies: {t} starts its lock at one frequency, got {len(freqs)}")
+        if t == "arclength" and (len(freqs) != 2 or freqs[0] == freqs[1]):
+            raise ValueError("experiment.frequencies: arclength continues across [f_start, f_end], two different "
+                             f"frequencies, got {freqs}")
         return self
+
+    @property
+    def largest_force(self) -> Optional[float]:
+        """The largest excitation force of a curve strategy [N] (None for S-curve strategies)."""
+        s = self.strategy
+        if s.type == "backbone":
+            return max(s.force_start, s.force_stop)
+        return s.force_amplitude if s.type in CURVE_STRATEGIES else None
+
+    @property
+    def amplitude_range(self) -> tuple[float, float]:
+        """(smallest, largest) response amplitude the run may see [m]: the reference range of an
+        S-curve strategy; for a curve strategy, up to the linear resonant amplitude F/(c w_n) of
+        its largest force on the target mode (the model's scale, used for the simulated rig's
+        integration step and runaway limit only, and by cbc reference)."""
+        s = self.strategy
+        if s.type in SCURVE_STRATEGIES:
+            return s.amplitude_start, s.amplitude_stop
+        m, c, k = self.system.mode_at(self.experiment.frequency_list[0])
+        top = self.largest_force / max(c * math.sqrt(k / m), 1e-300)
+        return 1e-3 * top, top
 
     @property
     def lms_step(self) -> float:
@@ -366,7 +454,7 @@ def _describe(err, data) -> str:
     msg = err["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
-        if msg.startswith("experiment.") or msg.startswith("strategy."):
+        if msg.startswith("experiment.") or msg.startswith("strategy.") or msg.startswith("amplitude_stop"):
             return msg
     inp = err.get("input")
     shown = "" if isinstance(inp, (dict, list)) or inp is None else f" (got {inp!r})"

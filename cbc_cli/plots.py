@@ -380,3 +380,74 @@ def plot_tune(report, out, grid: int = 9) -> Path:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="lower left")
     return _save(fig, out)
+
+
+# ----------------------------------------------------------------------------- curves measured directly
+
+CURVE_COLORS = {"arclength": "tab:red", "pll": "tab:blue", "backbone": "tab:green", "manifold": "tab:olive"}
+MODEL_COLOR = "0.35"  # the harmonic-balance model: thin, grey, dashed where unstable
+
+
+def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs=()) -> Path:
+    """The curves of a pll, backbone or arclength results file: amplitude and phase against
+    frequency (and, for a backbone, force against amplitude), the measured points drawn over the
+    model's curve (harmonic balance, thin grey: stable solid, unstable dashed) and, for an FRC,
+    the open-loop sweeps' jumps and a manifold's FRC at the same force where the file has one."""
+    from .reference.api import reference_backbone, reference_frc
+
+    backbone = curves.get("backbone")
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    ax, axp = axes
+    for key, c in sorted(curves.items()):
+        if c.kind != "frc" or not c.points:
+            continue
+        color = CURVE_COLORS.get(c.strategy, "tab:red")
+        if reference:
+            lo, hi = float(c.frequency_hz.min()), float(c.frequency_hz.max())
+            pad = 0.02 * (hi - lo if hi > lo else hi)
+            ref = reference_frc(config, c.set_force, (lo - pad, hi + pad), stability="sparse")
+            plot_frc(ax, ref.frequency_hz, ref.response_amplitude, ref.stable, MODEL_COLOR, lw=0.9,
+                     label=f"model FRC (harmonic balance), {c.set_force:g} N")
+            axp.plot(ref.frequency_hz, ref.phase_lag_deg, color=MODEL_COLOR, lw=0.9, label="model")
+            from .reference.sweeps import sweeps_up_down
+
+            for sweep, style in zip(sweeps_up_down(config, c.set_force, span=(lo - pad, hi + pad)), ("tab:cyan", "tab:purple")):
+                ax.plot(sweep.frequency_hz, sweep.response_amplitude * 1e3, lw=0.7, color=style,
+                        label=f"open-loop sweep {sweep.direction} ({sweep.rate_hz_per_s:g} Hz/s)")
+        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, lw=1.4,
+                 label=f"{c.strategy}: {c.points} points, {int(np.sum(~c.stable))} unstable")
+        ax.plot(c.frequency_hz[c.stable], c.response_amplitude[c.stable] * 1e3, "o", ms=3, color=color)
+        ax.plot(c.frequency_hz[~c.stable], c.response_amplitude[~c.stable] * 1e3, "o", ms=3.5, mfc="white", color=color)
+        if c.folds and len(c.folds["frequency_hz"]):
+            ax.plot(c.folds["frequency_hz"], np.asarray(c.folds["response_amplitude"]) * 1e3, "x", ms=8, mew=2,
+                    color="k", label="folds (measured)")
+        axp.plot(c.frequency_hz, c.phase_lag_deg, "o-", ms=3, lw=1.0, color=color, label=c.strategy)
+        for frc in manifold_frcs:
+            if abs(frc.force_amplitude - c.set_force) <= 1e-9 * c.set_force:
+                plot_frc(ax, frc.frequency_hz, frc.response_amplitude, frc.stable, CURVE_COLORS["manifold"],
+                         lw=1.2, label=f"CBC manifold FRC, {frc.force_amplitude:g} N")
+    if backbone is not None and backbone.points:
+        color = CURVE_COLORS["backbone"]
+        if reference:
+            ref = reference_backbone(config, (0.8 * backbone.response_amplitude.min(), 1.1 * backbone.response_amplitude.max()))
+            ax.plot(ref.frequency_hz, ref.response_amplitude * 1e3, color=MODEL_COLOR, lw=0.9,
+                    label="model backbone (harmonic balance, 90 deg)")
+            axp.plot(ref.response_amplitude * 1e3, ref.force_amplitude, color=MODEL_COLOR, lw=0.9, label="model")
+        ax.plot(backbone.frequency_hz, backbone.response_amplitude * 1e3, "o-", ms=3.5, lw=1.4, color=color,
+                label=f"backbone (pll, 90 deg): {backbone.points} points")
+        axp.plot(backbone.response_amplitude * 1e3, backbone.force_amplitude, "o-", ms=3.5, lw=1.4, color=color,
+                 label="backbone")
+        axp.set_xlabel("response amplitude $X_f$ [mm]")
+        axp.set_ylabel("force amplitude $F_f$ [N]")
+        axp.set_title("force along the backbone")
+    else:
+        axp.set_xlabel("excitation frequency [Hz]")
+        axp.set_ylabel("phase lag of $x$ behind $f$ [deg]")
+        axp.set_title("phase lag of the fundamental")
+    ax.set_xlabel("excitation frequency [Hz]")
+    ax.set_ylabel("response amplitude $X_f$ [mm]")
+    ax.set_title(f"{config.name}: measured directly (unstable: dashed, open markers)")
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="best")
+    return _save(fig, out)

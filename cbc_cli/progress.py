@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -237,3 +238,67 @@ def print_tune(report):
                            f"{_pct(pr.force_error_median)} / {_pct(m['force_error_median'])}",
                            f"{_pct(pr.force_error_max)} / {_pct(m['force_error_max'])}")
         console.print(vt)
+
+
+def run_curve_with_progress(cfg, writer, quiet):
+    """Measure a pll, backbone or arclength curve with a progress bar of its points, committing
+    it to the results file every few points and at the end; returns the :class:`Curve`."""
+    from .strategies import get_curve
+
+    console = Console(stderr=True)
+    strategy = get_curve(cfg.strategy.type)
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("points"),
+                        TimeElapsedColumn(), console=console, disable=quiet or not console.is_terminal,
+                        transient=False)
+    task = progress.add_task(f"{cfg.name}: {cfg.strategy.type}", total=strategy.expected_points(cfg))
+
+    def point(done, total):
+        progress.update(task, completed=done, total=max(total, done))
+
+    def checkpoint(curve):
+        writer.commit_curve(curve)
+
+    progress.start()
+    try:
+        curve = strategy.run(cfg, seed=cfg.experiment.seed, on_point=point, checkpoint=checkpoint)
+    finally:
+        progress.stop()
+    writer.commit_curve(curve)
+    return curve
+
+
+def print_curve_summary(cfg, curve, out):
+    """One row for a directly measured curve: points, the unstable ones, folds, times."""
+    console = _console()
+    what = {"pll": "phase-locked FRC", "backbone": "phase-resonance backbone", "arclength": "arclength CBC FRC"}
+    table = Table(title=f"{cfg.name}: {what.get(curve.strategy, curve.strategy)} -> {out}")
+    columns = ["status", "points", "f [Hz]", "X_f [m]", "phase [deg]"]
+    if curve.kind == "frc":
+        columns += ["force [N]", "unstable", "folds [Hz]"]
+    else:
+        columns += ["force [N]"]
+    columns += ["exp. time", "wall [s]"]
+    for col in columns:
+        table.add_column(col, justify="left" if col == "status" else "right")
+
+    def span(values, fmt):
+        values = np.asarray(values, dtype=float)
+        return f"{fmt.format(values.min())}-{fmt.format(values.max())}" if values.size else "-"
+
+    cells = [curve.status, str(curve.points), span(curve.frequency_hz, "{:.4g}"),
+             span(curve.response_amplitude, "{:.3g}"), span(curve.phase_lag_deg, "{:.1f}")]
+    if curve.kind == "frc":
+        folds = curve.folds["frequency_hz"] if curve.folds else []
+        cells += [f"{curve.set_force:g}", str(int(np.sum(~curve.stable))) if curve.points else "0",
+                  ", ".join(f"{f:.4g}" for f in folds) or "-"]
+    else:
+        cells += [span(curve.force_amplitude, "{:.3g}")]
+    cells += [mmss(curve.experiment_time_s), f"{curve.wall_time_s:.2f}"]
+    table.add_row(*cells)
+    if curve.message:
+        table.caption = curve.message
+    console.print(table)
+    factor = curve.experiment_time_s / curve.wall_time_s if curve.wall_time_s > 0 else float("nan")
+    per_point = curve.experiment_time_s / curve.points if curve.points else float("nan")
+    console.print(f"experiment time {mmss(curve.experiment_time_s)} ({curve.experiment_time_s:.1f} s of rig time, "
+                  f"{per_point:.2f} s per point); wall {curve.wall_time_s:.2f} s, {factor:.0f}x real time")

@@ -95,3 +95,30 @@ def real_time_factor(rows) -> float:
     rows = list(rows)
     wall = sum(r.wall_time_s for r in rows)
     return sum(r.experiment_time_s for r in rows) / wall if wall > 0 else float("nan")
+
+
+@dataclass
+class Curve:
+    """A curve measured directly across frequencies: an FRC at constant force (pll, arclength:
+    /frc/<j>/) or a backbone (backbone: /backbone/). Fields are the HDF5 attributes and datasets."""
+
+    kind: str                        # "frc" or "backbone"
+    strategy: str
+    status: str
+    experiment_time_s: float
+    wall_time_s: float
+    frequency_hz: np.ndarray         # (m,) [Hz]
+    response_amplitude: np.ndarray   # (m,) X_f [m]
+    force_amplitude: np.ndarray      # (m,) F_f [N], as measured
+    phase_lag_deg: np.ndarray        # (m,) lag of the response's fundamental behind the force's [deg]
+    time: np.ndarray                 # (m,) experiment time of each point [s]
+    response_harmonics: np.ndarray   # (m, 2H+1)
+    force_harmonics: np.ndarray      # (m, 2H+1)
+    stable: Optional[np.ndarray] = None   # (m,) FRC only: open-loop stability of each orbit
+    set_force: float = float("nan")       # FRC only: the force held [N] (attribute force_amplitude)
+    message: str = ""
+    folds: Optional[dict] = None          # arclength: frequency_hz, response_amplitude, force_amplitude at the folds
+
+    @property
+    def points(self) -> int:
+        return int(self.frequency_hz.shape[0])

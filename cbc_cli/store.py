@@ -23,7 +23,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError
-from .results import History, SCurve, Summary, summarise
+from .results import Curve, History, SCurve, Summary, summarise
 
 HISTORY_FIELDS = tuple(f.name for f in fields(History))  # /scurves/<i>/history/ datasets
 
@@ -58,6 +58,78 @@ def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
         hist = group.create_group("history")
         for name in HISTORY_FIELDS:
             _dataset(hist, name, np.asarray(getattr(scurve.history, name), dtype=float))
+
+
+CURVE_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s", "message")
+CURVE_DATASETS = ("frequency_hz", "response_amplitude", "phase_lag_deg", "time", "response_harmonics",
+                  "force_harmonics")
+
+
+def write_curve(group: h5py.Group, curve: Curve) -> None:
+    """Fill /frc/<j>/ or /backbone/ from a :class:`Curve` (DESIGN.md, Second round)."""
+    for name in CURVE_ATTRS:
+        group.attrs[name] = getattr(curve, name)
+    for name in CURVE_DATASETS:
+        _dataset(group, name, np.asarray(getattr(curve, name), dtype=float))
+    if curve.kind == "backbone":
+        _dataset(group, "force_amplitude", np.asarray(curve.force_amplitude, dtype=float))
+    else:
+        group.attrs["force_amplitude"] = float(curve.set_force)
+        _dataset(group, "force_amplitude_measured", np.asarray(curve.force_amplitude, dtype=float))
+        _dataset(group, "stable", np.asarray(curve.stable, dtype=bool))
+
+
+def read_curve(group: h5py.Group, kind: str) -> Curve:
+    a = group.attrs
+    data = {n: group[n][()] for n in CURVE_DATASETS if n in group}
+    nb = data["response_harmonics"].shape[1] if "response_harmonics" in data else 1
+    m = group["frequency_hz"].shape[0]
+    if kind == "backbone":
+        force, set_force, stable = group["force_amplitude"][()], float("nan"), None
+    else:
+        force = group["force_amplitude_measured"][()] if "force_amplitude_measured" in group else np.full(m, np.nan)
+        set_force, stable = float(a.get("force_amplitude", np.nan)), group["stable"][()].astype(bool)
+    return Curve(kind=kind, strategy=_text(a.get("strategy", "")), status=_text(a.get("status", "complete")),
+                 experiment_time_s=float(a.get("experiment_time_s", 0.0)), wall_time_s=float(a.get("wall_time_s", 0.0)),
+                 frequency_hz=data["frequency_hz"], response_amplitude=data["response_amplitude"], force_amplitude=force,
+                 phase_lag_deg=data.get("phase_lag_deg", np.full(m, np.nan)), time=data.get("time", np.zeros(m)),
+                 response_harmonics=data.get("response_harmonics", np.zeros((m, nb))),
+                 force_harmonics=data.get("force_harmonics", np.zeros((m, nb))), stable=stable, set_force=set_force,
+                 message=_text(a.get("message", "")))
+
+
+def read_curves(path) -> dict:
+    """The curves measured directly in a results file: {"frc/<j>": Curve, "backbone": Curve} for
+    those written by a pll, backbone or arclength run (a strategy attribute)."""
+    out = {}
+    with open_results(path) as f:
+        if "frc" in f:
+            for name in sorted(f["frc"], key=_natural):
+                g = f["frc"][name]
+                if "strategy" in g.attrs:
+                    curve = out[f"frc/{name}"] = read_curve(g, "frc")
+                    if curve.strategy == "arclength" and "folds" in f:
+                        curve.folds = {k: f["folds"][k][()] for k in f["folds"]}
+        if "backbone" in f:
+            out["backbone"] = read_curve(f["backbone"], "backbone")
+    return out
+
+
+def read_frcs(path) -> list:
+    """The FRCs a manifold slice wrote to /frc/<j>/ (not those measured directly), each with
+    force_amplitude [N], frequency_hz, response_amplitude and stable."""
+    from types import SimpleNamespace
+
+    out = []
+    with open_results(path) as f:
+        for name in sorted(f["frc"], key=_natural) if "frc" in f else ():
+            g = f["frc"][name]
+            if "strategy" not in g.attrs and "frequency_hz" in g:
+                out.append(SimpleNamespace(force_amplitude=float(g.attrs.get("force_amplitude", np.nan)),
+                                           frequency_hz=g["frequency_hz"][()],
+                                           response_amplitude=g["response_amplitude"][()],
+                                           stable=g["stable"][()].astype(bool)))
+    return out
 
 
 def read_scurve(group: h5py.Group) -> SCurve:
@@ -209,17 +281,37 @@ class ResultsWriter:
         self.journal.write(index, scurve)
         self.link(index)
 
+    def commit_curve(self, curve: Curve, index: int = 0) -> None:
+        """Write a directly measured curve (/frc/<index> or /backbone) to the journal and link it;
+        called again as the curve grows, each call replaces the last (a killed run keeps its points)."""
+        name = "backbone" if curve.kind == "backbone" else f"frc/{index}"
+        target = self.journal.directory / f"{self.journal.token}-{name.replace('/', '-')}.h5"
+        self.journal.directory.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(target.name + ".tmp")
+        with h5py.File(tmp, "w") as f:
+            write_curve(f.create_group("curve"), curve)
+            if curve.folds is not None:
+                g = f.create_group("folds")
+                for key, value in curve.folds.items():
+                    _dataset(g, key, np.asarray(value, dtype=float))
+        os.replace(tmp, target)
+        self._link(name, (self.journal.link_name(target.name), "/curve"))
+        if curve.folds is not None:
+            self._link("folds", (self.journal.link_name(target.name), "/folds"))
+
     def link(self, index: int) -> None:
-        """Link S-curve ``index``, already written to the journal (by a worker), from the results
-        file: a copy of the (small) file with one link more, renamed over it."""
-        name = f"scurves/{index}"
-        self._links[name] = (self.journal.link_name(self.journal.file(index).name), "/scurve")
+        """Link S-curve ``index``, already written to the journal (by a worker), from the results file."""
+        self._link(f"scurves/{index}", (self.journal.link_name(self.journal.file(index).name), "/scurve"))
+
+    def _link(self, name: str, target: tuple) -> None:
+        """A copy of the (small) results file with one link more, renamed over it."""
+        self._links[name] = target
         tmp = self.path.with_name(self.path.name + ".tmp")
         shutil.copyfile(self.path, tmp)
         with h5py.File(tmp, "r+") as f:
             if name in f:
                 del f[name]
-            f[name] = h5py.ExternalLink(*self._links[name])
+            f[name] = h5py.ExternalLink(*target)
         os.replace(tmp, self.path)
 
     def committed(self) -> list[int]:
@@ -246,7 +338,16 @@ class ResultsWriter:
                     if key != JOURNAL_ATTR:
                         dst.attrs[key] = value
                 for name in src:
-                    if name != "scurves":
+                    if name == "scurves":
+                        continue
+                    item = src.get(name, getlink=True)
+                    if isinstance(item, h5py.HardLink) and isinstance(src[name], h5py.Group):
+                        grp = dst.create_group(name)  # e.g. /frc holding links: copy each member
+                        for attr, value in src[name].attrs.items():
+                            grp.attrs[attr] = value
+                        for member in src[name]:
+                            src.copy(src[name][member], grp, name=member)
+                    else:
                         src.copy(src[name], dst, name=name)
                 grp = dst.create_group("scurves")
                 for name in sorted(src["scurves"], key=_natural):
@@ -371,6 +472,8 @@ def read_results(path, require_scurves: bool = True) -> Results:
         if "config" not in f.attrs or "scurves" not in f:
             if require_scurves:
                 raise ResultsError(f"{path}: not a cbc_cli results file (no /scurves group or config attribute)")
+            if "config" not in f.attrs:
+                raise ResultsError(f"{path}: not a cbc_cli results file (no config attribute)")
         scurves = {}
         if "scurves" in f:
             for index, group in scurve_groups(f, path):
@@ -427,16 +530,16 @@ def check_writable(path) -> None:
         raise ResultsError(f"{path}: is a directory")
 
 
-def replace_groups(path, groups: dict[str, dict]) -> None:
+def replace_groups(path, groups: dict[str, dict], whole: bool = True) -> None:
     """Atomically (re)write top-level groups of an existing results file.
 
     ``groups`` maps a group path (e.g. ``frc/0``, ``manifold``) to a dict with optional
     ``attrs`` (dict) and ``datasets`` (name -> array); a top-level name in ``groups`` that
-    already exists is replaced whole.
+    already exists is replaced whole (``whole=False``: only the groups named).
     """
     path = Path(path)
     with atomic_file(path, copy_existing=True) as f:
-        for top in {name.split("/")[0] for name in groups}:
+        for top in ({name.split("/")[0] for name in groups} if whole else groups):
             if top in f:
                 del f[top]
         for name, spec in groups.items():
@@ -447,11 +550,11 @@ def replace_groups(path, groups: dict[str, dict]) -> None:
                 g.create_dataset(key, data=np.asarray(value))
 
 
-def write_frc(path, curves) -> None:
-    """Write /frc/<j>/ from (force_amplitude [N], curve) pairs; a curve has frequency_hz,
-    response_amplitude, stable and optionally amplitude_std and response/force harmonics."""
+def write_frc(path, curves, first: int = 0) -> None:
+    """Write /frc/<j>/ (j from ``first``) from (force_amplitude [N], curve) pairs; a curve has
+    frequency_hz, response_amplitude, stable and optionally amplitude_std and response/force harmonics."""
     groups = {}
-    for j, (level, curve) in enumerate(curves):
+    for j, (level, curve) in enumerate(curves, start=first):
         data = {
             "frequency_hz": np.asarray(curve.frequency_hz, dtype=float),
             "response_amplitude": np.asarray(curve.response_amplitude, dtype=float),
@@ -462,7 +565,7 @@ def write_frc(path, curves) -> None:
             if value is not None:
                 data[extra] = np.asarray(value)
         groups[f"frc/{j}"] = {"attrs": {"force_amplitude": float(level)}, "datasets": data}
-    replace_groups(path, groups)
+    replace_groups(path, groups, whole=first == 0)
 
 
 def read_group(path, name: str) -> Optional[dict]:

@@ -976,6 +976,8 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
     from ..reference.harmonic_balance import HarmonicBalance, HarmonicBalanceError, Model
 
     out = []
+    if config.strategy.type in ("pll", "backbone"):
+        return out  # no CBC controller: a plain sine whose frequency the phase-locked loop moves
     loop = Loop.from_config(config)
     kd, kp = loop.kd, loop.kp
     if loop.spectral_radius() >= 1.0:
@@ -992,13 +994,15 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
     model = Model.from_config(config)
     hb = HarmonicBalance(model, min(CHECK_HARMONICS, config.experiment.harmonics))
     s = config.strategy
-    grid = np.linspace(s.amplitude_start, s.amplitude_stop, CHECK_POINTS)
-    lms_strategy = s.type in ("stepped", "swept")
+    grid = np.linspace(*config.amplitude_range, CHECK_POINTS)
+    # arclength: the controller and the LMS at the span's ends (the S-curve folding is no concern:
+    # the corrector solves for the reference, it does not sweep it)
+    lms_strategy = s.type in ("stepped", "swept") or (s.type == "arclength" and s.harmonic_cancellation == "lms")
     for f in config.experiment.frequency_list:
         omega = 2.0 * math.pi * f
         forces, guess, amps = [], None, []
         try:
-            for j, a in enumerate(grid):
+            for j, a in enumerate(grid if not s.continuation else ()):
                 x = hb.solve_point(a, omega, None if guess is None else guess * (a / grid[j - 1]))
                 guess = x
                 r = hb.residual(x, omega)

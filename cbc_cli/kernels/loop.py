@@ -53,7 +53,9 @@ S_GAIN = 15             # amplifier gain [N/V] (0: ideal actuator)
 S_VOLTAGE_LIMIT = 16    # amplifier output limit [V]
 S_DRIFT = 17            # stationary std of the displacement channel's drift [m] (0: none)
 S_DRIFT_TIME = 18       # its time constant [s]
-N_SETTINGS = 19
+S_PHASE_ORIGIN = 19     # the (real) sample index at which the excitation phase w t was 0: moved
+                        # when the frequency changes, so that the phase stays continuous
+N_SETTINGS = 20
 
 # indices into the ``options`` int64 array
 O_HARMONICS = 0
@@ -127,8 +129,9 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     delay_line: (delay + 1,) force commands not yet applied [N], in/out.
     drift: [u, d] state of the displacement drift [m] (see drift_coefficients), in/out.
     out_saturated: per period, the samples whose command the amplifier clipped.
-    counters: [sample index, completed periods] since the S-curve start, in/out; a call
-    starts on a period boundary and ends on one (except on divergence).
+    counters: [sample index, completed periods] since the S-curve start (periods counted from the
+    phase origin settings[S_PHASE_ORIGIN]), in/out; a call starts on a period boundary and ends
+    on one (except on divergence).
     reference: [X*1s m, X*1c m] in/out (a sweep ramps X*1s at settings[S_RAMP] m/s).
     reference_nf: fixed non-fundamental reference coefficients (MODE_FIXED).
     weights: LMS weights (MODE_LMS), in/out.
@@ -186,6 +189,7 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     h = dt / substeps
     delta = omega * dt
     samples_per_period = 2.0 * math.pi / delta
+    origin = settings[S_PHASE_ORIGIN]
     cd = math.cos(delta)
     sd = math.sin(delta)
 
@@ -211,9 +215,9 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     out_lowest[0] = math.inf
 
     while written < max_periods:
-        i_end = int(math.ceil((p + 1) * samples_per_period))
+        i_end = int(math.ceil(origin + (p + 1) * samples_per_period))
         n = i_end - i
-        theta0 = 2.0 * math.pi * (i / samples_per_period - p)
+        theta0 = 2.0 * math.pi * ((i - origin) / samples_per_period - p)
         s1 = math.sin(theta0)
         c1 = math.cos(theta0)
         for b in range(nb):

@@ -1,10 +1,16 @@
-"""Continuation strategies, registered by their YAML ``type`` (offline, stepped, swept, uncorrected)."""
+"""Continuation strategies, registered by their YAML ``type``: the S-curve strategies (offline,
+stepped, swept, uncorrected) in REGISTRY, the curve strategies (arclength, pll, backbone) in CURVES."""
 
-from . import offline, stepped, swept  # noqa: F401  (registration)
+from . import arclength, offline, stepped, swept  # noqa: F401  (registration)
 from .base import REGISTRY, ContinuationStrategy, Interrupted, Rig
+from .curves import CURVES, CurveStrategy
 
-__all__ = ["REGISTRY", "ContinuationStrategy", "Interrupted", "Rig", "get"]
+__all__ = ["CURVES", "REGISTRY", "ContinuationStrategy", "CurveStrategy", "Interrupted", "Rig", "get", "get_curve"]
 
 
 def get(name: str) -> ContinuationStrategy:
     return REGISTRY[name]()
+
+
+def get_curve(name: str) -> CurveStrategy:
+    return CURVES[name]()

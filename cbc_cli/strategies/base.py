@@ -37,7 +37,7 @@ def integration_substeps(config: Config) -> int:
     Rates considered: the stiffest linearisation up to amplitude_stop, (c + kd)/m, the drive.
     """
     sysc = config.system
-    amp = config.strategy.amplitude_stop
+    amp = config.amplitude_range[1]
     xs = np.linspace(-amp, amp, 201)
     dfdx, dfdv = total_derivatives(sysc.nonlinearity, xs, np.zeros_like(xs))
     extra = abs(config.controller.kp) + float(np.max(np.abs(dfdx)))
@@ -127,8 +127,8 @@ class Rig:
         self.settings[loop.S_DT] = self.dt
         self.settings[loop.S_MU] = config.lms_step
         self.settings[loop.S_NOISE] = exp.measurement_noise
-        self.settings[loop.S_RUNAWAY] = RUNAWAY_FACTOR * strat.amplitude_stop
-        self.settings[loop.S_STOP_AMPLITUDE] = strat.amplitude_stop
+        self.settings[loop.S_RUNAWAY] = RUNAWAY_FACTOR * config.amplitude_range[1]
+        self.settings[loop.S_STOP_AMPLITUDE] = config.amplitude_range[1]
         self.settings[loop.S_TOL] = strat.tol_convergence if strat.tol_convergence != "auto" else 0.0
         hw = config.rig
         self.settings[loop.S_VELOCITY_NOISE] = hw.velocity_noise
@@ -186,6 +186,19 @@ class Rig:
         self.history.n += written
         return Segment(int(code), out_x[:written], out_f[:written], out_t[:written], out_r[:written],
                        out_s[:written], float(self._lowest[0]))
+
+    def retune(self, frequency_hz: float) -> None:
+        """Change the excitation frequency between two calls with the phase continuous: the next
+        sample's phase w t stays what it was, and the period count restarts from it (the
+        plant's state, the reference, the LMS weights and the delay line carry over)."""
+        i = float(self.counters[0])
+        old = self.settings[loop.S_OMEGA] * self.dt
+        phase = ((i - self.settings[loop.S_PHASE_ORIGIN]) * old) % (2.0 * math.pi)
+        new = 2.0 * math.pi * float(frequency_hz) * self.dt
+        self.frequency_hz = float(frequency_hz)
+        self.settings[loop.S_OMEGA] = new / self.dt
+        self.settings[loop.S_PHASE_ORIGIN] = i - phase / new
+        self.counters[1] = 0
 
     def wait_steady(self, mode: int) -> Segment:
         """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""

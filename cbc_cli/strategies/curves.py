@@ -1,0 +1,106 @@
+"""The base of the strategies that measure one curve across frequencies (pll, backbone, arclength),
+and the bookkeeping of its points. Unlike the S-curve strategies they run as one task."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable, ClassVar, Optional
+
+import numpy as np
+
+from ..analysis.harmonics import fundamental_amplitude, phase_lag_deg
+from ..config import Config
+from ..results import Curve
+
+ProgressCallback = Callable[[int, int], None]
+CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points
+
+
+class CurvePoints:
+    """The points of a curve as they are taken: coefficients of x and f, frequency, time, labels."""
+
+    def __init__(self, harmonics: int):
+        self.nb = 2 * harmonics + 1
+        self.x: list[np.ndarray] = []
+        self.f: list[np.ndarray] = []
+        self.frequency: list[float] = []
+        self.time: list[float] = []
+        self.stable: list[bool] = []
+
+    def add(self, x, f, frequency_hz: float, t: float, stable: bool = True) -> None:
+        self.x.append(np.asarray(x, dtype=float))
+        self.f.append(np.asarray(f, dtype=float))
+        self.frequency.append(float(frequency_hz))
+        self.time.append(float(t))
+        self.stable.append(bool(stable))
+
+    def __len__(self) -> int:
+        return len(self.frequency)
+
+    def curve(self, kind, strategy, status, experiment_time, wall, set_force=math.nan, message="",
+              folds=None) -> Curve:
+        x = np.array(self.x).reshape(-1, self.nb)
+        f = np.array(self.f).reshape(-1, self.nb)
+        return Curve(kind=kind, strategy=strategy, status=status, experiment_time_s=float(experiment_time),
+                     wall_time_s=float(wall), frequency_hz=np.array(self.frequency, dtype=float),
+                     response_amplitude=fundamental_amplitude(x), force_amplitude=fundamental_amplitude(f),
+                     phase_lag_deg=phase_lag_deg(x, f) if len(self) else np.zeros(0),
+                     time=np.array(self.time, dtype=float), response_harmonics=x, force_harmonics=f,
+                     stable=np.array(self.stable, dtype=bool) if kind == "frc" else None,
+                     set_force=float(set_force), message=message, folds=folds)
+
+
+class Diverged(Exception):
+    """The run cannot go on; the message names where and why (the points so far are kept)."""
+
+
+class CurveStrategy:
+    """Base of the curve strategies: measure one curve from rest on a fresh rig."""
+
+    name: ClassVar[str]
+    kind: ClassVar[str]   # "frc" or "backbone"
+
+    def expected_points(self, config: Config) -> int:
+        return config.strategy.max_points
+
+    def measure(self, config: Config, points: CurvePoints, on_point, save, seed: int) -> tuple[str, str]:
+        """Take the points into ``points`` (calling ``save()`` after each); set ``self.rig`` and
+        ``self.extras`` (Curve fields: set_force, folds) as it goes; return (status, message).
+        Raise :class:`Diverged` to end early. Subclasses implement."""
+        raise NotImplementedError
+
+    def run(self, config: Config, seed: int = 0, on_point: Optional[ProgressCallback] = None,
+            checkpoint: Optional[Callable[[Curve], None]] = None) -> Curve:
+        """Measure the curve; the points so far are kept whatever ends the run (a Diverged, a
+        Ctrl-C), and committed every CHECKPOINT_POINTS points through ``checkpoint``."""
+        points = CurvePoints(config.experiment.harmonics)
+        start = time.perf_counter()
+        self.rig = None
+        self.extras = {}
+
+        def snapshot(status="interrupted", message="running"):
+            rig_time = self.rig.time if self.rig is not None else 0.0
+            return points.curve(self.kind, self.name, status, rig_time, time.perf_counter() - start,
+                                message=message, **self.extras)
+
+        def save():
+            if checkpoint is not None and len(points) and len(points) % CHECKPOINT_POINTS == 0:
+                checkpoint(snapshot())
+
+        try:
+            status, message = self.measure(config, points, on_point, save, seed)
+        except Diverged as exc:
+            status, message = "diverged", str(exc)
+        except KeyboardInterrupt:
+            status, message = "interrupted", "interrupted by the user"
+        return snapshot(status, message)
+
+
+CURVES: dict[str, type[CurveStrategy]] = {}
+
+
+def register_curve(cls):
+    """Class decorator: register a curve strategy under its YAML ``type`` name."""
+    CURVES[cls.name] = cls
+    return cls
