@@ -298,8 +298,10 @@ def reference(
     force_levels: List[float] = typer.Option([], "--force", help="Forcing amplitude F0 [N] of an FRC to compute (repeatable); writes /frc/<j>/ with stability."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing output file."),
     frf: Optional[Path] = typer.Option(None, "--frf", help="Also draw the linear drive-point FRF |X/F| [m/N] of the model (PNG)."),
+    with_backbone: bool = typer.Option(False, "--backbone", help="Also compute the backbone (phase resonance: the response's fundamental lagging the force by 90 deg) over the config's amplitude range, --points points; writes /backbone/."),
 ):
-    """Harmonic balance of the config's model: S-curves at its frequencies, FRCs at --force levels."""
+    """Harmonic balance of the config's model: S-curves at its frequencies, FRCs at --force levels,
+    the backbone with --backbone."""
     cfg = _load(config)
     if harmonics < 1:
         _fail("--harmonics: must be >= 1")
@@ -317,7 +319,8 @@ def reference(
     from .reference.api import write_reference
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    summary = write_reference(cfg, out, harmonics=harmonics, points=points, force_levels=force_levels)
+    summary = write_reference(cfg, out, harmonics=harmonics, points=points, force_levels=force_levels,
+                              with_backbone=with_backbone)
     typer.echo(summary)
     if frf:
         from .plots import plot_frf

@@ -179,6 +179,13 @@ def markdown_table(scores, n_frequencies: int, findings=()) -> str:
 FRC_ROUTES = ("arclength", "pll", "manifold")
 
 
+# the settings of the shipped beam configs of each route (configs/beam-cubic-{arclength,pll}.yaml)
+ROUTE_SETTINGS = {
+    "arclength": {"lms_step": 5.0e-3, "interval_periods": 5, "buffer_periods": 5, "tol_convergence": 2.0e-7},
+    "pll": {"lms_step": 0.02, "interval_periods": 2, "buffer_periods": 5, "tol_convergence": 1.0e-7},
+}
+
+
 def available_frc_routes() -> list[str]:
     """The routes of FRC_ROUTES this build can run (a curve strategy registered, or the manifold)."""
     from .strategies import CURVES
@@ -224,6 +231,11 @@ def route_config(config, route: str, span, model_curve):
     force = config.strategy.force_amplitude
     common = {k: s[k] for k in ("interval_periods", "buffer_periods", "tol_convergence", "lms_step", "max_points")
               if k in s}
+    if route in ROUTE_SETTINGS and config.strategy.type != route:
+        # a route's own settings where the config is another's: the LMS step of a PLL's phase
+        # detector (0.02) would make the CBC loop's LMS unstable, and arclength's is slow for a PLL
+        common = {**{k: v for k, v in common.items() if k == "max_points"}, **ROUTE_SETTINGS[route]}
+        s = {**s, **ROUTE_SETTINGS[route]}
     if route == "arclength":
         d["strategy"] = {**{k: v for k, v in s.items() if not k.startswith("phase_") and k != "pll_kp" and
                             k != "pll_ki"}, "type": "arclength", "force_amplitude": force}

@@ -446,7 +446,7 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
         axp.set_title("phase lag of the fundamental")
     ax.set_xlabel("excitation frequency [Hz]")
     ax.set_ylabel("response amplitude $X_f$ [mm]")
-    ax.set_title(f"{config.name}: measured directly (unstable: dashed, open markers)")
+    ax.set_title(f"{config.name}: measured directly" + (" (unstable: dashed, open markers)" if backbone is None else ""))
     for a in axes:
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")

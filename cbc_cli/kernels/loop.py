@@ -227,18 +227,10 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
         saturated = 0
         for _ in range(n):
             fill_basis(q, s1, c1, harmonics)
-            xm = x
+            xm, du, dd = measure_displacement(x, noise, use_drift, a_drift, b_drift, du, dd, qx, range_x)
             vm = v
-            if noise > 0.0:
-                xm += noise * np.random.standard_normal()
             if vnoise > 0.0:
                 vm += vnoise * np.random.standard_normal()
-            if use_drift:
-                du = a_drift * du + b_drift * np.random.standard_normal()
-                dd = a_drift * dd + (1.0 - a_drift) * du
-                xm += dd
-            if qx > 0.0:
-                xm = min(max(qx * math.floor(xm / qx + 0.5), -range_x), range_x)
             if qv > 0.0:
                 vm = min(max(qv * math.floor(vm / qv + 0.5), -range_v), range_v)
             xr = x1s * s1 + x1c * c1
@@ -261,13 +253,8 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 if mode == MODE_LMS:
                     me = mu * (xm - rq)  # e = x - w.q with the same w.q (eq. 23)
             f = kp * (xr - xm) + kd * (vr - vm)
-            if delay > 0:  # the command computed now acts `delay` samples later
-                slot = i % (delay + 1)
-                delay_line[slot] = f
-                f = delay_line[(i + 1) % (delay + 1)]
-            if gain > 0.0 and abs(f) > gain * vlimit:
-                f = gain * vlimit if f > 0.0 else -gain * vlimit
-                saturated += 1
+            f, clipped = actuate(f, i, delay, delay_line, gain, vlimit)
+            saturated += clipped
             if me != 0.0:  # LMS: w += mu q e (eq. 23), with the period's Fourier sums
                 for b in range(nb):
                     qb = q[b]
@@ -318,14 +305,39 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
 
 
 @njit(cache=True, inline="always")
-def _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s):
-    """Write the loop's state back for the next call: the plant's (the scalar path keeps x, v;
-    the modal one its q, q'), the drift's, the counters and the ramped reference."""
+def measure_displacement(x, noise, use_drift, a_drift, b_drift, du, dd, qx, range_x):
+    """The displacement channel: x + white noise + drift (state du, dd advanced), then the ADC.
+    Returns (xm, du, dd)."""
+    xm = x
+    if noise > 0.0:
+        xm += noise * np.random.standard_normal()
+    if use_drift:
+        du = a_drift * du + b_drift * np.random.standard_normal()
+        dd = a_drift * dd + (1.0 - a_drift) * du
+        xm += dd
+    if qx > 0.0:
+        xm = min(max(qx * math.floor(xm / qx + 0.5), -range_x), range_x)
+    return xm, du, dd
+
+
+@njit(cache=True, inline="always")
+def actuate(f, i, delay, delay_line, gain, vlimit):
+    """The force that acts for a command computed at sample i: ``delay`` samples later (the delay
+    line), clipped by the amplifier. Returns (force, 1 if clipped else 0)."""
+    if delay > 0:
+        delay_line[i % (delay + 1)] = f
+        f = delay_line[(i + 1) % (delay + 1)]
+    if gain > 0.0 and abs(f) > gain * vlimit:
+        return (gain * vlimit if f > 0.0 else -gain * vlimit), 1
+    return f, 0
+
+
+@njit(cache=True, inline="always")
+def save_plant(state, qs, qds, x, v, drift, du, dd):
+    """Write the plant's state (the scalar path keeps x, v; the modal one its q, q') and the
+    drift's back for the next call."""
     drift[0] = du
     drift[1] = dd
-    counters[0] = i
-    counters[1] = p
-    reference[0] = x1s
     n = qs.size
     if n == 1:
         state[0] = x
@@ -334,3 +346,13 @@ def _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s):
         for j in range(n):
             state[j] = qs[j]
             state[n + j] = qds[j]
+
+
+@njit(cache=True, inline="always")
+def _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s):
+    """Write the loop's state back for the next call: the plant's, the drift's, the counters and
+    the ramped reference."""
+    save_plant(state, qs, qds, x, v, drift, du, dd)
+    counters[0] = i
+    counters[1] = p
+    reference[0] = x1s

@@ -46,9 +46,10 @@ def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = D
 
 
 def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int = 100,
-                    force_levels=()) -> str:
-    """Write the model's S-curves (and FRCs at ``force_levels`` [N]) to ``out``; return a summary."""
-    from ..store import Results, write_frc, write_results
+                    force_levels=(), with_backbone: bool = False) -> str:
+    """Write the model's S-curves (and FRCs at ``force_levels`` [N], and the backbone over the
+    config's amplitude range) to ``out``; return a summary."""
+    from ..store import Results, replace_groups, write_frc, write_results
 
     amplitudes = np.linspace(*config.amplitude_range, points)
     curves = {i: reference_scurve(config, f, amplitudes, harmonics)
@@ -69,4 +70,16 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                 f"at {c.frequency_hz[peak]:.4g} Hz, {int((~c.stable).sum())} unstable point(s)"
             )
         write_frc(out, curves_frc)
+    if with_backbone:
+        bb = reference_backbone(config, config.amplitude_range, points, harmonics)
+        n = bb.frequency_hz.size
+        data = {"frequency_hz": bb.frequency_hz, "response_amplitude": bb.response_amplitude,
+                "force_amplitude": bb.force_amplitude, "phase_lag_deg": bb.phase_lag_deg, "time": np.zeros(n),
+                "response_harmonics": bb.response_harmonics, "force_harmonics": bb.force_harmonics}
+        replace_groups(out, {"backbone": {"attrs": {"strategy": "harmonic_balance", "status": "complete",
+                                                    "experiment_time_s": 0.0, "wall_time_s": 0.0},
+                                          "datasets": data}})
+        lines.append(f"backbone (90 deg): {n} points, X_f {bb.response_amplitude[0]:.4g} to "
+                     f"{bb.response_amplitude[-1]:.4g} m, {bb.frequency_hz[0]:.5g} to {bb.frequency_hz[-1]:.5g} Hz, "
+                     f"force {bb.force_amplitude[0]:.4g} to {bb.force_amplitude[-1]:.4g} N")
     return "\n".join(lines)

@@ -1,7 +1,7 @@
 """Continuation strategies, registered by their YAML ``type``: the S-curve strategies (offline,
 stepped, swept, uncorrected) in REGISTRY, the curve strategies (arclength, pll, backbone) in CURVES."""
 
-from . import arclength, offline, stepped, swept  # noqa: F401  (registration)
+from . import arclength, offline, pll, stepped, swept  # noqa: F401  (registration)
 from .base import REGISTRY, ContinuationStrategy, Interrupted, Rig
 from .curves import CURVES, CurveStrategy
 

@@ -58,7 +58,7 @@ from scipy.optimize import root
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..kernels import loop
 from .base import Rig, failed
-from .curves import CurveStrategy, Diverged, register_curve
+from .curves import CurveStrategy, Diverged, FoldTracker, register_curve
 
 START_FRACTION = 0.05     # the first evaluation's X*: this fraction of the linear resonant amplitude
 START_ITERATIONS = 12     # corrector evaluations at the first two frequencies
@@ -109,8 +109,8 @@ class Arclength(CurveStrategy):
         self.rig.seed(seed)
         self.mode = loop.MODE_LMS if s.harmonic_cancellation == "lms" else loop.MODE_FIXED
         self.retries = []
-        self.extras = {"set_force": force, "folds": {"frequency_hz": [], "response_amplitude": [],
-                                                     "force_amplitude": []}}
+        folds = FoldTracker(sense, FOLD_MOVE)
+        self.extras = {"set_force": force, "folds": folds.folds}
         total = self.expected_points(config)
 
         # the first two points: at f_start from a small X*, and one step on, the frequency held
@@ -126,8 +126,8 @@ class Arclength(CurveStrategy):
         # the phase lag grows monotonically along a single mode's FRC: the sense it goes
         self.phase_sense = 1.0 if p1.phase >= p0.phase else -1.0
         accepted = [p0, p1]
-        travel = sense      # the sense the frequency goes in since the last fold
-        extreme = 1         # the point farthest along it: the next fold's candidate
+        folds.update(accepted[:1], points)
+        folds.update(accepted, points)
         while True:
             last, before = accepted[-1], accepted[-2]
             if len(points) >= s.max_points:
@@ -145,17 +145,7 @@ class Arclength(CurveStrategy):
             new, used = result
             accepted.append(new)
             self._take(points, new, points.stable[-1], on_point, total)
-            # a fold: the frequency has gone back from its extreme by more than the points' scatter
-            # (hysteresis: a wobble at a fold's tip is not two more folds); the points after the
-            # extreme change stability
-            if (new.at[0] - accepted[extreme].at[0]) * travel > 0.0:
-                extreme = len(accepted) - 1
-            elif (accepted[extreme].at[0] - new.at[0]) * travel > FOLD_MOVE:
-                self._fold(*accepted[extreme - 1:extreme + 2])
-                for k in range(extreme + 1, len(points)):
-                    points.stable[k] = not points.stable[extreme]
-                travel = -travel
-                extreme = len(accepted) - 1
+            folds.update(accepted, points)
             save()
             a, b = last.at - before.at, new.at - last.at
             turn = math.acos(min(1.0, max(-1.0, a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))))
@@ -375,20 +365,6 @@ class Arclength(CurveStrategy):
         points.add(p.x, p.f, p.frequency_hz, p.time, stable)
         if on_point is not None:
             on_point(len(points), max(total, len(points)))
-
-    def _fold(self, before, turn, after):
-        """The fold between three points where the frequency turns: the vertex of the parabola
-        through them (frequency, X_f and F_f in chord length), within the two chords."""
-        trio = (before, turn, after)
-        s1 = np.linalg.norm(turn.at - before.at)
-        knots = np.array([0.0, s1, s1 + np.linalg.norm(after.at - turn.at)])
-        fit = np.polyfit(knots, [p.frequency_hz for p in trio], 2)
-        top = min(max(-fit[1] / (2 * fit[0]), 0.0), knots[-1]) if fit[0] != 0.0 else s1
-        folds = self.extras["folds"]
-        folds["frequency_hz"].append(float(np.polyval(fit, top)))
-        for key, attr in (("response_amplitude", "x"), ("force_amplitude", "f")):
-            amp = [math.hypot(getattr(p, attr)[1], getattr(p, attr)[2]) for p in trio]
-            folds[key].append(float(np.polyval(np.polyfit(knots, amp, 2), top)))
 
     def _retried(self) -> str:
         if not self.retries:

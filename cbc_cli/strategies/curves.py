@@ -51,6 +51,47 @@ class CurvePoints:
                      set_force=float(set_force), message=message, folds=folds)
 
 
+class FoldTracker:
+    """The folds of an FRC from the turns of its frequency, and the stability labels they flip.
+
+    A single mode's orbits change stability at the folds of its FRC, where the frequency turns
+    back. A turn counts once the frequency has gone back from its extreme by ``move`` (in the
+    points' scaled frequency ``at[0]``), so that a wobble at a fold's tip is not two more folds;
+    the points after the extreme then take the other label, and the fold is the vertex of the
+    parabola through the three points around the extreme (frequency, X_f and F_f in chord length
+    of ``at``). Points need ``at``, ``frequency_hz``, ``x`` and ``f``."""
+
+    def __init__(self, sense: float, move: float):
+        self.travel = sense      # the sense the frequency goes in since the last fold
+        self.move = move
+        self.extreme = None      # index of the point farthest along it: the next fold's candidate
+        self.folds = {"frequency_hz": [], "response_amplitude": [], "force_amplitude": []}
+
+    def update(self, accepted: list, points: CurvePoints) -> None:
+        """After a point is appended to ``accepted`` (and ``points``, index for index from the end)."""
+        new = accepted[-1]
+        if self.extreme is None or (new.at[0] - accepted[self.extreme].at[0]) * self.travel > 0.0:
+            self.extreme = len(accepted) - 1
+        elif (accepted[self.extreme].at[0] - new.at[0]) * self.travel > self.move:
+            self._vertex(*accepted[self.extreme - 1:self.extreme + 2])
+            offset = len(points) - len(accepted)
+            for k in range(offset + self.extreme + 1, len(points)):
+                points.stable[k] = not points.stable[offset + self.extreme]
+            self.travel = -self.travel
+            self.extreme = len(accepted) - 1
+
+    def _vertex(self, before, turn, after):
+        trio = (before, turn, after)
+        s1 = np.linalg.norm(turn.at - before.at)
+        knots = np.array([0.0, s1, s1 + np.linalg.norm(after.at - turn.at)])
+        fit = np.polyfit(knots, [p.frequency_hz for p in trio], 2)
+        top = min(max(-fit[1] / (2 * fit[0]), 0.0), knots[-1]) if fit[0] != 0.0 else s1
+        self.folds["frequency_hz"].append(float(np.polyval(fit, top)))
+        for key, attr in (("response_amplitude", "x"), ("force_amplitude", "f")):
+            amp = [math.hypot(getattr(p, attr)[1], getattr(p, attr)[2]) for p in trio]
+            self.folds[key].append(float(np.polyval(np.polyfit(knots, amp, 2), top)))
+
+
 class Diverged(Exception):
     """The run cannot go on; the message names where and why (the points so far are kept)."""
 

@@ -1,0 +1,216 @@
+"""Phase-locked loop on the simulated rig: a plain sine whose frequency a PI law moves to hold the
+phase lag of the response's fundamental behind the force's, measured by LMS filters.
+
+One call runs whole excitation periods (the phase theta wrapping 2 pi) until a stop rule fires and
+returns ``(status, periods)``; the stepping of the target phase or of the force is in Python.
+
+Per sample i (dt = 1 / sample rate):
+  measure   xm = x + noise + drift (then ADC), as the CBC rig (loop.measure_displacement)
+  LMS       e_x = xm - w_x.q, w_x += mu q e_x; the same for the force f: the paper's Fourier-basis
+            filter (eq. 23) at the excitation phase, q = [1, sin theta, cos theta, ..., cos H theta]
+  phase     lag = arg(W_f1) - arg(W_x1) - w dt / 2, W_1 = w_1c + i w_1s (the force held over a
+            sample acts half a sample after its samples); error e = target - lag (wrapped)
+  PI        w = w_I + kp e, w_I += (ki e + r) dt (rad/s): the lag grows with the frequency through
+            a single mode's resonance, so a lag short of the target raises the frequency; r is a
+            feed-forward rate (the frequency change a step is expected to need, spread over it)
+  command   f = F sin theta, through the delay line and the amplifier (loop.actuate)
+  plant     RK4 over [t_i, t_i + dt) with f held, then theta += w dt
+Per period: least-squares Fourier coefficients of xm and f over the period's samples (at the
+period's mean phase increment: exact at a constant frequency; at lock the frequency moves by the
+noise only), the mean frequency and the largest |e|; every ``interval`` periods the Fig. 10
+indicator over the last ``buffer`` periods and their largest |e| against the tolerances.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
+
+from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
+from .loop import (FAST, O_BUFFER, O_DELAY, O_HARMONICS, O_INTERVAL, O_MAX_PERIODS, O_SUBSTEPS, S_DRIFT,
+                   S_DRIFT_TIME, S_DT, S_GAIN, S_MU, S_NOISE, S_QUANT_X, S_RANGE_X, S_RUNAWAY, S_TOL,
+                   S_VOLTAGE_LIMIT, actuate, drift_coefficients, measure_displacement, save_plant,
+                   steady_state_indicator)
+from .plant import rk4_hold, rk4_modal
+from .status import LOCK_LOST, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
+
+# indices into the ``pll`` float64 array (settings of the lock; P_THETA.. are its state, in/out)
+P_FORCE = 0          # excitation amplitude commanded [N]
+P_TARGET = 1         # phase lag wanted [rad]
+P_KP = 2             # [rad/s per rad]
+P_KI = 3             # [rad/s^2 per rad]
+P_OMEGA_MIN = 4      # the lock is lost when the frequency leaves [min, max] [rad/s]
+P_OMEGA_MAX = 5
+P_PHASE_TOL = 6      # a point's periods must keep |e| below this [rad]
+P_THETA = 7          # excitation phase in [0, 2 pi) [rad], state
+P_OMEGA_I = 8        # the PI law's integral part: the frequency when the error is zero [rad/s], state
+P_ERROR = 9          # the latest phase error [rad], out
+P_RAMP = 10          # feed-forward: the integral part also moves at this rate [rad/s^2]
+N_PLL = 11
+
+
+@njit(cache=True, fastmath=FAST)
+def advance(plant, poly, terms, settings, options, pll, state, counters, delay_line, drift, wx, wf,
+            out_x, out_f, out_time, out_frequency, out_error, out_lowest):
+    """Run the phase-locked loop period by period until the stop rule fires.
+
+    plant, poly, terms, settings, options, state, counters, delay_line, drift: as
+    :func:`cbc_cli.kernels.loop.advance` (the CBC gains, reference and S_OMEGA unused).
+    pll: see the P_* indices. wx, wf: (2H+1,) LMS weights of the response and of the force, in/out.
+    out_*: one row per period: x and f coefficients, end time [s], mean frequency [Hz], largest
+    |phase error| [rad]; out_lowest[0]: the lowest Fig. 10 indicator of the call's checks.
+    Stop rule: every ``interval`` periods (once ``buffer`` are done), steady when the indicator is
+    below settings[S_TOL] and |e| stayed below the phase tolerance over the buffer (tol <= 0: run
+    ``max_periods`` periods). LOCK_LOST when the frequency leaves its bounds.
+    Returns (status, periods written).
+    """
+    harmonics = options[O_HARMONICS]
+    substeps = options[O_SUBSTEPS]
+    interval = options[O_INTERVAL]
+    buffer = options[O_BUFFER]
+    max_periods = options[O_MAX_PERIODS]
+    delay = options[O_DELAY]
+    dt = settings[S_DT]
+    mu = settings[S_MU]
+    noise = settings[S_NOISE]
+    limit = settings[S_RUNAWAY]
+    tol = settings[S_TOL]
+    qx = settings[S_QUANT_X]
+    range_x = settings[S_RANGE_X]
+    gain = settings[S_GAIN]
+    vlimit = settings[S_VOLTAGE_LIMIT]
+    use_drift = settings[S_DRIFT] > 0.0
+    a_drift = 0.0
+    b_drift = 0.0
+    if use_drift:
+        a_drift, b_drift = drift_coefficients(settings[S_DRIFT], settings[S_DRIFT_TIME], dt)
+    du = drift[0]
+    dd = drift[1]
+    force = pll[P_FORCE]
+    target = pll[P_TARGET]
+    kp = pll[P_KP]
+    ki = pll[P_KI]
+    w_min = pll[P_OMEGA_MIN]
+    w_max = pll[P_OMEGA_MAX]
+    phase_tol = pll[P_PHASE_TOL]
+    theta = pll[P_THETA]
+    w_int = pll[P_OMEGA_I]
+    err = pll[P_ERROR]
+    ramp_step = pll[P_RAMP] * dt
+
+    nb = 2 * harmonics + 1
+    n_modes = plant.shape[0]
+    inv_mass = 1.0 / plant[0, 0]
+    damping = plant[0, 1]
+    stiffness = plant[0, 2]
+    qs = np.empty(n_modes)
+    qds = np.empty(n_modes)
+    scratch = np.zeros((4, n_modes))
+    x = 0.0
+    v = 0.0
+    for j in range(n_modes):
+        qs[j] = state[j]
+        qds[j] = state[n_modes + j]
+        x += qs[j]
+        v += qds[j]
+    h = dt / substeps
+    i = counters[0]
+    p = counters[1]
+    q = np.empty(nb)
+    bx = np.empty(nb)
+    bf = np.empty(nb)
+    gram = np.empty((nb, nb))
+    two_pi = 2.0 * math.pi
+    status = NOT_CONVERGED
+    written = 0
+    out_lowest[0] = math.inf
+
+    while written < max_periods:
+        for b in range(nb):
+            bx[b] = 0.0
+            bf[b] = 0.0
+        theta0 = theta
+        n = 0
+        w_sum = 0.0
+        worst = 0.0
+        while True:
+            s1 = math.sin(theta)
+            c1 = math.cos(theta)
+            fill_basis(q, s1, c1, harmonics)
+            xm, du, dd = measure_displacement(x, noise, use_drift, a_drift, b_drift, du, dd, qx, range_x)
+            f, clipped = actuate(force * s1, i, delay, delay_line, gain, vlimit)
+            ex = xm
+            ef = f
+            for b in range(nb):
+                ex -= wx[b] * q[b]
+                ef -= wf[b] * q[b]
+            ex *= mu
+            ef *= mu
+            for b in range(nb):
+                qb = q[b]
+                wx[b] += ex * qb
+                wf[b] += ef * qb
+                bx[b] += qb * xm
+                bf[b] += qb * f
+            # the lag of the response's fundamental behind the force's, against the target; the force
+            # held over the sample interval (zero-order hold) acts half a sample after its samples
+            lag = math.atan2(wf[2], wf[1]) - math.atan2(wx[2], wx[1]) - 0.5 * (w_int + kp * err) * dt
+            err = target - lag
+            err -= two_pi * math.floor((err + math.pi) / two_pi)
+            if abs(err) > worst:
+                worst = abs(err)
+            omega = w_int + kp * err
+            w_int += ki * err * dt + ramp_step
+            w_sum += omega
+            if n_modes == 1:
+                x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms)
+            else:
+                x, v = rk4_modal(qs, qds, f, h, substeps, plant, poly, terms, scratch)
+            i += 1
+            n += 1
+            if not (abs(x) <= limit) or v != v:
+                _save(pll, state, qs, qds, x, v, drift, du, dd, counters, i, p, theta, w_int, err)
+                return (NON_FINITE if (x != x or v != v) else RUNAWAY), written
+            if not (w_min <= omega <= w_max):
+                _save(pll, state, qs, qds, x, v, drift, du, dd, counters, i, p, theta, w_int, err)
+                return LOCK_LOST, written
+            theta += omega * dt
+            if theta >= two_pi:
+                theta -= two_pi
+                break
+        delta = w_sum * dt / n
+        gram_matrix(theta0, delta, n, harmonics, gram)
+        cholesky_inplace(gram)
+        cholesky_solve(gram, bx, out_x[written])
+        cholesky_solve(gram, bf, out_f[written])
+        zoh_correct(out_f[written], delta, harmonics)
+        out_time[written] = i * dt
+        out_frequency[written] = w_sum / n / two_pi
+        out_error[written] = worst
+        p += 1
+        written += 1
+        if tol > 0.0 and written % interval == 0 and written >= buffer:
+            indicator = steady_state_indicator(out_x, written, buffer)
+            if indicator < out_lowest[0]:
+                out_lowest[0] = indicator
+            locked = True
+            for r in range(written - buffer, written):
+                if out_error[r] > phase_tol:
+                    locked = False
+            if indicator < tol and locked:
+                status = STEADY
+                break
+    _save(pll, state, qs, qds, x, v, drift, du, dd, counters, i, p, theta, w_int, err)
+    return status, written
+
+
+@njit(cache=True, inline="always")
+def _save(pll, state, qs, qds, x, v, drift, du, dd, counters, i, p, theta, w_int, err):
+    save_plant(state, qs, qds, x, v, drift, du, dd)
+    counters[0] = i
+    counters[1] = p
+    pll[P_THETA] = theta
+    pll[P_OMEGA_I] = w_int
+    pll[P_ERROR] = err
