@@ -231,11 +231,12 @@ def route_config(config, route: str, span, model_curve):
     force = config.strategy.force_amplitude
     common = {k: s[k] for k in ("interval_periods", "buffer_periods", "tol_convergence", "lms_step", "max_points")
               if k in s}
-    if route in ROUTE_SETTINGS and config.strategy.type != route:
+    own = "arclength" if route == "manifold" else route    # the CBC routes share the CBC loop's settings
+    if config.strategy.type != own:
         # a route's own settings where the config is another's: the LMS step of a PLL's phase
-        # detector (0.02) would make the CBC loop's LMS unstable, and arclength's is slow for a PLL
-        common = {**{k: v for k, v in common.items() if k == "max_points"}, **ROUTE_SETTINGS[route]}
-        s = {**s, **ROUTE_SETTINGS[route]}
+        # detector (0.02) would make the CBC loop's LMS unstable, and CBC's is slow for a PLL
+        common = {**{k: v for k, v in common.items() if k == "max_points"}, **ROUTE_SETTINGS[own]}
+        s = {**s, **ROUTE_SETTINGS[own]}
     if route == "arclength":
         d["strategy"] = {**{k: v for k, v in s.items() if not k.startswith("phase_") and k != "pll_kp" and
                             k != "pll_ki"}, "type": "arclength", "force_amplitude": force}
