@@ -161,10 +161,6 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
 
     nb = 2 * harmonics + 1
     n_modes = plant.shape[0]
-    mass = plant[0, 0]
-    damping = plant[0, 1]
-    stiffness = plant[0, 2]
-    inv_mass = 1.0 / mass
     delay = options[O_DELAY]
     vnoise = settings[S_VELOCITY_NOISE]
     qx = settings[S_QUANT_X]
@@ -173,31 +169,16 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     range_v = settings[S_RANGE_V]
     gain = settings[S_GAIN]
     vlimit = settings[S_VOLTAGE_LIMIT]
-    use_drift = settings[S_DRIFT] > 0.0
-    a_drift = 0.0
-    b_drift = 0.0
-    if use_drift:
-        a_drift, b_drift = drift_coefficients(settings[S_DRIFT], settings[S_DRIFT_TIME], dt)
+    use_drift, a_drift, b_drift = drift_setup(settings, dt)
     du = drift[0]
     dd = drift[1]
-    qs = np.empty(n_modes)
-    qds = np.empty(n_modes)
-    scratch = np.zeros((4, n_modes))
-    for j in range(n_modes):
-        qs[j] = state[j]
-        qds[j] = state[n_modes + j]
+    qs, qds, scratch, x, v, inv_mass, damping, stiffness = load_plant(plant, state)
     h = dt / substeps
     delta = omega * dt
     samples_per_period = 2.0 * math.pi / delta
     origin = settings[S_PHASE_ORIGIN]
     cd = math.cos(delta)
     sd = math.sin(delta)
-
-    x = 0.0
-    v = 0.0
-    for j in range(n_modes):
-        x += qs[j]
-        v += qds[j]
     i = counters[0]
     p = counters[1]
     x1s = reference[0]
@@ -302,6 +283,33 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 break
     _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s)
     return status, written
+
+
+@njit(cache=True, inline="always")
+def load_plant(plant, state):
+    """A kernel's plant state on entry: (q, q', RK4 scratch, drive-point x and x', and the first
+    mode's 1/m, c, k for the one-mode path)."""
+    n = plant.shape[0]
+    qs = np.empty(n)
+    qds = np.empty(n)
+    scratch = np.zeros((4, n))
+    x = 0.0
+    v = 0.0
+    for j in range(n):
+        qs[j] = state[j]
+        qds[j] = state[n + j]
+        x += qs[j]
+        v += qds[j]
+    return qs, qds, scratch, x, v, 1.0 / plant[0, 0], plant[0, 1], plant[0, 2]
+
+
+@njit(cache=True, inline="always")
+def drift_setup(settings, dt):
+    """(drift on, a, b) of the displacement channel's drift (see drift_coefficients)."""
+    if settings[S_DRIFT] > 0.0:
+        a, b = drift_coefficients(settings[S_DRIFT], settings[S_DRIFT_TIME], dt)
+        return True, a, b
+    return False, 0.0, 0.0
 
 
 @njit(cache=True, inline="always")

@@ -29,10 +29,9 @@ from numba import njit
 from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
 
 from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
-from .loop import (FAST, O_BUFFER, O_DELAY, O_HARMONICS, O_INTERVAL, O_MAX_PERIODS, O_SUBSTEPS, S_DRIFT,
-                   S_DRIFT_TIME, S_DT, S_GAIN, S_MU, S_NOISE, S_QUANT_X, S_RANGE_X, S_RUNAWAY, S_TOL,
-                   S_VOLTAGE_LIMIT, actuate, drift_coefficients, measure_displacement, save_plant,
-                   steady_state_indicator)
+from .loop import (FAST, O_BUFFER, O_DELAY, O_HARMONICS, O_INTERVAL, O_MAX_PERIODS, O_SUBSTEPS, S_DT, S_GAIN,
+                   S_MU, S_NOISE, S_QUANT_X, S_RANGE_X, S_RUNAWAY, S_TOL, S_VOLTAGE_LIMIT, actuate, drift_setup,
+                   load_plant, measure_displacement, save_plant, steady_state_indicator)
 from .plant import rk4_hold, rk4_modal
 from .status import LOCK_LOST, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 
@@ -81,11 +80,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     range_x = settings[S_RANGE_X]
     gain = settings[S_GAIN]
     vlimit = settings[S_VOLTAGE_LIMIT]
-    use_drift = settings[S_DRIFT] > 0.0
-    a_drift = 0.0
-    b_drift = 0.0
-    if use_drift:
-        a_drift, b_drift = drift_coefficients(settings[S_DRIFT], settings[S_DRIFT_TIME], dt)
+    use_drift, a_drift, b_drift = drift_setup(settings, dt)
     du = drift[0]
     dd = drift[1]
     force = pll[P_FORCE]
@@ -102,19 +97,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
 
     nb = 2 * harmonics + 1
     n_modes = plant.shape[0]
-    inv_mass = 1.0 / plant[0, 0]
-    damping = plant[0, 1]
-    stiffness = plant[0, 2]
-    qs = np.empty(n_modes)
-    qds = np.empty(n_modes)
-    scratch = np.zeros((4, n_modes))
-    x = 0.0
-    v = 0.0
-    for j in range(n_modes):
-        qs[j] = state[j]
-        qds[j] = state[n_modes + j]
-        x += qs[j]
-        v += qds[j]
+    qs, qds, scratch, x, v, inv_mass, damping, stiffness = load_plant(plant, state)
     h = dt / substeps
     i = counters[0]
     p = counters[1]
