@@ -83,7 +83,7 @@ def test_beam_labels_agree_with_floquet(beam_run):
     phase is single-valued along a single mode's FRC); only a point at a fold itself may differ."""
     _, _, curve = beam_run
     cfg = shipped("beam-cubic-arclength")
-    ref = frc(Model.from_config(cfg), 1.0, (76.0, 90.0))
+    ref = frc(Model.from_config(cfg), 1.0, (76.0, 90.0), stability="sparse")  # Floquet on every 8th point, bisected at changes
     near = np.array([np.argmin(np.abs(ref.phase_lag_deg - p)) for p in curve.phase_lag_deg])
     differ = np.nonzero(curve.stable != ref.stable[near])[0]
     folds = curve.folds["frequency_hz"]

@@ -91,7 +91,7 @@ def test_beam_frc_labels_agree_with_floquet(frc_run):
     """Fold-crossing labels against the model's Floquet stability at the same lag; only points
     next to a fold may differ."""
     _, _, curve = frc_run
-    ref = frc(Model.from_config(shipped("beam-cubic-pll")), 1.0, (76.0, 90.0))
+    ref = frc(Model.from_config(shipped("beam-cubic-pll")), 1.0, (76.0, 90.0), stability="sparse")  # Floquet, bisected
     near = np.array([np.argmin(np.abs(ref.phase_lag_deg - p)) for p in curve.phase_lag_deg])
     assert np.sum(curve.stable != ref.stable[near]) <= 2
 

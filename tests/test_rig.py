@@ -176,7 +176,8 @@ def six_mode_sweeps():
     from cbc_cli.reference.sweeps import sweeps_up_down
 
     cfg = six_mode_config()
-    return sweeps_up_down(cfg, 1.0, span=(76.0, 91.0)), frc(Model.from_config(cfg), 1.0, (76.0, 91.0), harmonics=7)
+    return sweeps_up_down(cfg, 1.0, span=(76.0, 91.0)), frc(Model.from_config(cfg), 1.0, (76.0, 91.0), harmonics=7,
+                                                            stability=False)   # the branches by the turns only
 
 
 def test_six_mode_sweeps_jump_at_the_six_mode_folds(six_mode_sweeps):

@@ -60,7 +60,7 @@ def hsh_swept():
     cfg = parse_config(data)
     curves = [tasks.run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
     fr = cfg.experiment.frequency_list
-    ref = frc(Model.from_config(cfg), 0.6, (min(fr), max(fr)), harmonics=9)
+    ref = frc(Model.from_config(cfg), 0.6, (min(fr), max(fr)), harmonics=9, stability=False)  # the peak only
     return curves, ref
 
 
@@ -115,7 +115,7 @@ def test_correction_holds_for_six_modes():
     data.pop("output", None)
     cfg = parse_config(data)
     curves = [tasks.run_scurve(cfg, i) for i in range(16)]
-    peak = frc(Model.from_config(cfg), 0.6, (76.0, 91.0), harmonics=7).response_amplitude.max()
+    peak = frc(Model.from_config(cfg), 0.6, (76.0, 91.0), harmonics=7, stability=False).response_amplitude.max()
     man = fit_scurves(curves)
     raw = man.as_recorded_.frc(0.6).response_amplitude.max() / peak - 1
     fixed = man.frc(0.6).response_amplitude.max() / peak - 1

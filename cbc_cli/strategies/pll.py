@@ -26,8 +26,13 @@ therefore boosted: for BOOST_PERIODS periods (T) the drive's in-phase part F sin
 that this first-order response reaches the new point's amplitude at T exactly,
     F_b sin(phi_b) - F_1 sin(phi_1) = (F_2 sin(phi_2) - F_1 sin(phi_1)) / (1 - exp(-delta_s T)),
 by the force (backbone; at 90 deg the drive is insensitive to the lag's error) or, with the force
-held, by the lag (pll, where the boosted lag exists on the same side of 90 deg); then the new
-point's settings hold and the steady-state test decides.
+held, by the lag (pll, where the boosted lag exists on the same side of 90 deg); the frequency
+the last two points extrapolate to is fed forward into the PI law's integral over the boost (the
+hardening backbone moves by up to 0.8 Hz per step, faster than the lock would follow); then the
+new point's settings hold and the steady-state test decides. The decay rate and the PI gains come
+from the config's linear modal damping at the start frequency (the linear test a PLL test starts
+from). Measured on the beam (tests/test_pll.py): a backbone point in 26 periods with mu = 0.02,
+where plain steps took 60-126 periods at mu = 5e-3.
 
 Stability (pll): from the folds of the measured FRC (the frequency turning back), as arclength.
 The lock is lost when the frequency leaves [f/2, 2 f] of the start frequency f, when no lock
