@@ -23,27 +23,36 @@ def _save(fig, out) -> Path:
 
 STRATEGY_COLORS = {"uncorrected": "tab:red", "offline": "tab:blue", "stepped": "tab:green",
                    "swept": "tab:orange", "imported": "tab:purple"}
+MODEL_COLOR = "0.35"  # the harmonic-balance model: thin, grey, dashed where unstable
+SWEEP_COLORS = {"up": "tab:cyan", "down": "tab:purple"}
+FRC_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:brown", "tab:olive")   # manifold FRCs, one per force
+RAW_SWEPT_COLOR = "tab:pink"   # swept CBC as recorded (no sweep correction)
 
 
 def plot_scurves(ax, scurves, config=None, reference=True, label_strategy=False):
     """F_f [N] against X_f [mm] for each S-curve; the harmonic-balance model dashed (Fig. 11)."""
     cmap = plt.get_cmap("viridis")
     n = max(len(scurves), 1)
+    freqs = [s.frequency_hz for s in scurves.values()] or [0.0]
+    norm = plt.Normalize(min(freqs), max(freqs) if max(freqs) > min(freqs) else min(freqs) + 1.0)
     drawn_reference = set()
     for j, (i, s) in enumerate(sorted(scurves.items())):
         if not s.points:
             continue
-        color = STRATEGY_COLORS.get(s.strategy, "k") if label_strategy else cmap(j / max(n - 1, 1))
+        color = STRATEGY_COLORS.get(s.strategy, "tab:blue") if label_strategy or n == 1 else cmap(norm(s.frequency_hz))
         label = f"{s.strategy} {s.frequency_hz:.4g} Hz" if label_strategy else f"{s.frequency_hz:.4g} Hz"
-        ax.plot(s.response_amplitude * 1e3, s.force_amplitude, ".-", ms=3, lw=1, color=color, label=label)
+        ax.plot(s.response_amplitude * 1e3, s.force_amplitude, ".-", ms=3, lw=1, color=color, label=label, zorder=3)
         if reference and config is not None and s.frequency_hz not in drawn_reference:
             from .reference.api import reference_scurve
 
             drawn_reference.add(s.frequency_hz)
             amps = np.linspace(s.response_amplitude.min(), s.response_amplitude.max(), 200)
             ref = reference_scurve(config, s.frequency_hz, amps, harmonics=max(7, config.experiment.harmonics))
-            ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color="k", lw=0.8,
+            ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color=MODEL_COLOR, lw=0.8, zorder=2,
                     label="harmonic balance" if len(drawn_reference) == 1 else None)
+    if not label_strategy and n > 1:   # the frequency of each S-curve, by its colour
+        mappable = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+        ax.figure.colorbar(mappable, ax=ax, label="frequency [Hz]", pad=0.01)
     ax.set_xlabel("response amplitude $X_f$ [mm]")
     ax.set_ylabel("force amplitude $F_f$ [N]")
     ax.grid(alpha=0.3)
@@ -102,13 +111,13 @@ def _runs(mask):
     return [(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def plot_frc(ax, frequency, amplitude, stable, color, label=None, lw=1.6):
+def plot_frc(ax, frequency, amplitude, stable, color, label=None, lw=1.6, zorder=None):
     """Stable parts solid, unstable parts dashed (runs joined so the curve stays continuous)."""
     first = True
     for a, b in _runs(np.asarray(stable, dtype=bool)):
         sl = slice(max(a - 1, 0), b)
         ax.plot(frequency[sl], amplitude[sl] * 1e3, "-" if stable[a] else "--", color=color, lw=lw,
-                label=label if first else None)
+                label=label if first else None, zorder=zorder)
         first = False
 
 
@@ -135,27 +144,28 @@ def plot_manifold(results, report, out: Path, sweeps=None) -> Path:
     ax3.view_init(elev=28, azim=-125)
 
     ax = fig.add_subplot(1, 2, 2)
-    colors = plt.get_cmap("tab10")
+    # the model thin and grey beneath, the sweeps next, the measured FRCs on top; no colour twice
     for j, c in enumerate(report.frcs):
-        color = colors(j % 10)
-        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, label=f"CBC manifold, {c.force_amplitude:g} N")
-        lower, upper = man.band(c.force_amplitude)
-        for k, piece in enumerate(lower + upper):
-            ax.plot(piece[:, 0], piece[:, 1] * 1e3, color=color, lw=0.5, alpha=0.45,
-                    label=r"$\pm 2\sigma$" if (k == 0 and j == 0) else None)
-        ff, fx = c.folds()
-        ax.plot(ff, fx * 1e3, "o", mfc="none", color=color, ms=6, label="folds" if j == 0 else None)
         ref = report.reference.get(c.force_amplitude)
         if ref is not None:
-            plot_frc(ax, ref.frequency_hz, ref.response_amplitude, ref.stable, "k",
-                     label="harmonic balance (model)" if j == 0 else None, lw=0.9)
-    for direction, style in (("up", "-"), ("down", "-")):
+            plot_frc(ax, ref.frequency_hz, ref.response_amplitude, ref.stable, MODEL_COLOR,
+                     label="harmonic balance (model)" if j == 0 else None, lw=0.8, zorder=1)
+    for direction in ("up", "down"):
         sw = (sweeps or {}).get(direction)
         if sw:
             d = sw["datasets"]
-            ax.plot(d["frequency_hz"], d["response_amplitude"] * 1e3, style, lw=0.8,
-                    color="tab:orange" if direction == "up" else "tab:purple",
+            ax.plot(d["frequency_hz"], d["response_amplitude"] * 1e3, lw=0.7, color=SWEEP_COLORS[direction], zorder=2,
                     label=f"open-loop sweep {direction}, {float(sw['attrs'].get('force_amplitude', np.nan)):g} N")
+    for j, c in enumerate(report.frcs):
+        color = FRC_COLORS[j % len(FRC_COLORS)]
+        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, label=f"CBC manifold, {c.force_amplitude:g} N",
+                 zorder=3)
+        lower, upper = man.band(c.force_amplitude)
+        for k, piece in enumerate(lower + upper):
+            ax.plot(piece[:, 0], piece[:, 1] * 1e3, color=color, lw=0.5, alpha=0.45, zorder=3,
+                    label=rf"$\pm 2\sigma$, {c.force_amplitude:g} N" if k == 0 else None)
+        ff, fx = c.folds()
+        ax.plot(ff, fx * 1e3, "o", mfc="none", color=color, ms=6, zorder=4, label=f"folds, {c.force_amplitude:g} N")
     ax.set_xlabel("excitation frequency [Hz]")
     ax.set_ylabel("response amplitude $X_f$ [mm]")
     ax.set_title("FRCs: stable solid, unstable dashed")
@@ -241,21 +251,21 @@ def paper_manifold(results, grid, out) -> Path:
 def paper_frc(system, title, levels, strategies, model, out) -> Path:
     """Figs. 14-18: FRCs of offline, stepped, swept against the model and open-loop sweeps."""
     fig, ax = plt.subplots(figsize=(8, 5))
-    for direction, color in (("up", "tab:cyan"), ("down", "tab:purple")):
+    for direction, color in SWEEP_COLORS.items():
         f, x = model["sweeps"][direction]
-        ax.plot(f, x * 1e3, lw=0.7, color=color, label=f"open-loop sweep {direction} ({levels[0]:g} N)")
+        ax.plot(f, x * 1e3, lw=0.7, color=color, zorder=2, label=f"open-loop sweep {direction} ({levels[0]:g} N)")
     for k, level in enumerate(levels):
         f, x, stable = model["frc"][level]
-        plot_frc(ax, f, x, stable, "k", label="model (harmonic balance)" if k == 0 else None, lw=1.0)
+        plot_frc(ax, f, x, stable, MODEL_COLOR, label="model (harmonic balance)" if k == 0 else None, lw=0.9, zorder=1)
         for st, res in strategies.items():
             got = res["frcs"][level]
             if isinstance(got, str):
                 continue
             f, x, stable, (ff, fx) = got
-            plot_frc(ax, f, x, stable, STRATEGY_COLORS[st], label=f"{st} CBC" if k == 0 else None, lw=1.4)
+            plot_frc(ax, f, x, stable, STRATEGY_COLORS[st], label=f"{st} CBC" if k == 0 else None, lw=1.4, zorder=3)
             raw = (res.get("frcs_raw") or {}).get(level)
             if raw is not None and not isinstance(raw, str):  # swept without the sweep correction
-                ax.plot(raw[0], raw[1] * 1e3, ":", color=STRATEGY_COLORS[st], lw=1.0,
+                ax.plot(raw[0], raw[1] * 1e3, ":", color=RAW_SWEPT_COLOR, lw=1.0, zorder=3,
                         label=f"{st} CBC as recorded (no sweep correction)" if k == 0 else None)
         ax.annotate(f"{level:g} N", xy=(model["frc"][level][0][np.argmax(model["frc"][level][1])],
                                          model["frc"][level][1].max() * 1e3),
@@ -385,7 +395,6 @@ def plot_tune(report, out, grid: int = 9) -> Path:
 # ----------------------------------------------------------------------------- curves measured directly
 
 CURVE_COLORS = {"arclength": "tab:red", "pll": "tab:blue", "backbone": "tab:green", "manifold": "tab:olive"}
-MODEL_COLOR = "0.35"  # the harmonic-balance model: thin, grey, dashed where unstable
 
 
 def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs=()) -> Path:
@@ -411,8 +420,8 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
             axp.plot(ref.frequency_hz, ref.phase_lag_deg, color=MODEL_COLOR, lw=0.9, label="model")
             from .reference.sweeps import sweeps_up_down
 
-            for sweep, style in zip(sweeps_up_down(config, c.set_force, span=(lo - pad, hi + pad)), ("tab:cyan", "tab:purple")):
-                ax.plot(sweep.frequency_hz, sweep.response_amplitude * 1e3, lw=0.7, color=style,
+            for sweep in sweeps_up_down(config, c.set_force, span=(lo - pad, hi + pad)):
+                ax.plot(sweep.frequency_hz, sweep.response_amplitude * 1e3, lw=0.7, color=SWEEP_COLORS[sweep.direction],
                         label=f"open-loop sweep {sweep.direction} ({sweep.rate_hz_per_s:g} Hz/s)")
         plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, lw=1.4,
                  label=f"{c.strategy}: {c.points} points, {int(np.sum(~c.stable))} unstable")
