@@ -14,6 +14,7 @@ import argparse
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -201,15 +202,27 @@ def slowest(times: dict) -> dict:
     return {sy: max(STRATEGIES, key=lambda st: times[sy][st]) for sy in SYSTEMS}
 
 
-def build(configs: Path, out: Path, workers: int = 2) -> Path:
-    from . import plots
-    from .analysis.steady_state import coefficient_std, noise_for_wait
-    from .config import load_config
-    from .reference.harmonic_balance import turning_points
-    from .store import read_results
+@dataclass
+class _Study:
+    """What the report's sections share: the inputs, the runs' results, and what one section
+    measures for a later one (the calibration rows, the loop's decay, Table 4's S-curves)."""
 
-    start = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
+    configs: Path
+    out: Path
+    workers: int
+    results: dict
+    eq24: tuple
+    cfg: object = None
+    decay: float = 0.0
+    rows: list = field(default_factory=list)
+    cubic: dict = field(default_factory=dict)
+
+
+def _run_jobs(configs: Path, out: Path, workers: int):
+    """The manifolds of every system and strategy and the model's FRCs, in parallel:
+    (results by (system, strategy or "model"), (eq. 24 manifold, eq. 24 model))."""
+    from .config import load_config
+
     results = {}
     jobs = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -227,9 +240,17 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             results[key] = fut.result()
         eq24 = (eq24_job.result(), eq24_model.result())
 
+    return results, eq24
+
+
+def _intro(st: _Study) -> list[str]:
+    """The title and what was done."""
+    from .config import load_config
+
+    configs = st.configs
     lines = []
     add = lines.append
-    cfg = load_config(configs / "cubic-stepped.yaml")
+    cfg = st.cfg = load_config(configs / "cubic-stepped.yaml")
     hw = cfg.rig
     add("# The paper's study on the simulated rig")
     add("")
@@ -241,8 +262,17 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         f"displacement channel ({hw.displacement_drift * 1e6:.2g} um, {hw.drift_time:g} s), calibrated on two "
         "numbers of Table 4 (next section). Every number below was measured in this run.")
     add("")
+    return lines
 
-    # ---- the rig's waits
+
+def _waits(st: _Study) -> list[str]:
+    """The rig's waits: white noise cannot be it, the drift's calibration."""
+    from .analysis.steady_state import coefficient_std, noise_for_wait
+
+    configs, cfg = st.configs, st.cfg
+    hw = cfg.rig
+    lines = []
+    add = lines.append
     decay = 2 * cfg.system.mass / (cfg.system.linear_damping + cfg.controller.kd)
     ideal_waits = periods_per_point(cfg, "stepped", rig={"displacement_drift": 0.0})
     white = noise_for_wait(TARGET_PERIODS_PER_POINT, cfg.strategy.tol_convergence, TABLE4_FREQUENCY,
@@ -299,8 +329,17 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         "drift; any disturbance that holds the indicator near tol_conv between periods without reaching the "
         "harmonics acts the same on the timings.")
     add("")
+    st.decay, st.rows = decay, rows
+    return lines
 
-    # ---- Table 4
+
+def _table4(st: _Study) -> list[str]:
+    """Table 4: the S-curve at 83.25 Hz and the manifold, cubic stiffness."""
+    from .store import read_results
+
+    out, cfg = st.out, st.cfg
+    lines = []
+    add = lines.append
     add("## Table 4: time to identify the S-curve at 83.25 Hz and the manifold (cubic stiffness)")
     add("")
     add("| algorithm | S-curve (ours) | periods/point (ours) | S-curve (paper) | manifold (ours) | manifold (paper) |")
@@ -322,8 +361,15 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         f"{PAPER_TABLE4['offline'][0] * TABLE4_FREQUENCY / RIG_POINTS:.0f}). Swept's time is the ramp, "
         f"(X*_stop - X*_start)/eta = {ramp:.1f} s, whatever the rig.")
     add("")
+    st.cubic = cubic
+    return lines
 
-    # ---- Table 5
+
+def _table5(st: _Study) -> list[str]:
+    """Table 5: the manifold's time for all five systems, and at the drift grid's ends."""
+    configs, results, workers, rows = st.configs, st.results, st.workers, st.rows
+    lines = []
+    add = lines.append
     add("## Table 5: time to identify the manifold, all five systems")
     add("")
     lines += systems_header("algorithm")
@@ -357,8 +403,14 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             + ", ".join(f"{sy} {mmss(te[sy]['swept'])}/{mmss(te[sy]['stepped'])}/{mmss(te[sy]['offline'])}" for sy in SYSTEMS)
             + ").")
         add("")
+    return lines
 
-    # ---- the model alone
+
+def _model_alone(st: _Study) -> list[str]:
+    """Table 5 without the drift: the model alone."""
+    configs, workers, decay = st.configs, st.workers, st.decay
+    lines = []
+    add = lines.append
     nodrift = manifold_times(configs, without_drift, workers)
     t0 = nodrift["times"]
     add("### Without the drift: the model alone")
@@ -376,8 +428,16 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         "so stepped and offline take about a third of the rig's time while swept's ramp is unchanged: swept becomes "
         "the slowest. Offline/stepped, set by the corrections, is as on the rig either way.")
     add("")
+    return lines
 
-    # Table 5 again on the realistic rig: each system's nonlinearity on the six-mode beam
+
+def _six_mode(st: _Study) -> list[str]:
+    """Table 5 on the six-mode rig."""
+    from .config import load_config
+
+    configs, workers = st.configs, st.workers
+    lines = []
+    add = lines.append
     rig_cfg_path = configs.parent / "beam-six-modes-rig.yaml"
     if rig_cfg_path.exists():
         import yaml
@@ -400,8 +460,16 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             "of 5): the other modes slow the corrections where the harmonics are large (cubic, eq. 28, friction), "
             "but without a disturbance every stepped point still passes at its first chance.")
         add("")
+    return lines
 
-    # ---- accuracy tables
+
+def _accuracy(st: _Study) -> list[str]:
+    """FRC peak and fold errors against the model; why swept reads low as recorded."""
+    from .reference.harmonic_balance import turning_points
+
+    results, cfg = st.results, st.cfg
+    lines = []
+    add = lines.append
     add("## FRC accuracy against the model")
     add("")
     add("Peak amplitude of each strategy's FRC (manifold slice) against the harmonic-balance FRC, and the folds. "
@@ -463,6 +531,14 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
         f"Main-level peak errors as recorded {min(raw_main):+.1%} to {max(raw_main):+.1%}, corrected "
         f"{min(cor_main):+.2%} to {max(cor_main):+.2%} (tests/test_sweep_correction.py).")
     add("")
+    return lines
+
+
+def _invasiveness(st: _Study) -> list[str]:
+    """Invasiveness over each manifold's S-curves."""
+    results = st.results
+    lines = []
+    add = lines.append
     add("Invasiveness max|F_nf| over each manifold's S-curves [N], median / max:")
     add("")
     add("| system | offline | stepped | swept |")
@@ -472,8 +548,17 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             f"{results[(system, st)]['invasiveness_median']:.3g} / {results[(system, st)]['invasiveness_max']:.3g}"
             for st in STRATEGIES) + " |")
     add("")
+    return lines
 
-    # ---- figures
+
+def _figures(st: _Study) -> list[str]:
+    """Figs. 11-18."""
+    from . import plots
+    from .store import read_results
+
+    out, cfg, cubic, results = st.out, st.cfg, st.cubic, st.results
+    lines = []
+    add = lines.append
     add("## Figures")
     add("")
     fig11 = plots.paper_scurves(cubic, out / "fig11-scurves.png", cfg)
@@ -502,8 +587,14 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             "(solid stable, dashed unstable). A CBC FRC ends where it leaves the measured S-curves "
             "(X_f below amplitude_start = 0.01 mm); the model's continues.")
         add("")
+    return lines
 
-    # ---- eq. 24
+
+def _eq24(st: _Study) -> list[str]:
+    """The beam's own nonlinearity (eq. 24)."""
+    eq24, results = st.eq24, st.results
+    lines = []
+    add = lines.append
     got, model = eq24
     base = results[("cubic", "stepped")]["frcs"][1.0]
     with_eq24 = got["frcs"][1.0]
@@ -520,6 +611,20 @@ def build(configs: Path, out: Path, workers: int = 2) -> Path:
             "backbone slightly and the negative quadratic damping raises the peak: a percent-level effect, which "
             "is why the paper could leave it out of the artificial-nonlinearity tests.")
     add("")
+    return lines
+
+
+SECTIONS = (_intro, _waits, _table4, _table5, _model_alone, _six_mode, _accuracy, _invasiveness, _figures, _eq24)
+
+
+def build(configs: Path, out: Path, workers: int = 2) -> Path:
+    """Run the study and write ``out``/REPORT.md: each section of SECTIONS in turn."""
+    start = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    st = _Study(configs, out, workers, *_run_jobs(configs, out, workers))
+    lines = [line for section in SECTIONS for line in section(st)]
+    add = lines.append
+    results = st.results
     statuses = [s for key, r in results.items() if key[1] != "model" for s in r["status"]]
     add(f"All {len(statuses)} S-curves: {statuses.count('complete')} complete, "
         f"{len(statuses) - statuses.count('complete')} not. Report built in {time.perf_counter() - start:.0f} s.")
