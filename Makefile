@@ -7,7 +7,7 @@ CBC    := $(BIN)/cbc
 
 CONFIGS ?= configs/beam-cubic-manifold.yaml
 
-.PHONY: install test run bench paper batch clean
+.PHONY: install test run bench paper batch docs gallery clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,6 +16,20 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+DOCS_STAMP := $(VENV)/.installed-docs
+$(DOCS_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+# the documentation site, built strictly (a warning is an error) from docs/ into site/
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
+	@echo "site: site/index.html"
+
+# the gallery's figures (docs/gallery/*.png), each made by the command docs/gallery.md gives
+gallery: $(STAMP)
+	$(BIN)/python tools/gallery.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -48,4 +62,4 @@ paper: $(STAMP)
 	@echo "report: results/paper/REPORT.md"
 
 clean:
-	rm -rf $(VENV) results .pytest_cache
+	rm -rf $(VENV) results site .pytest_cache

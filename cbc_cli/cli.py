@@ -229,6 +229,34 @@ def check(
         raise typer.Exit(code)
 
 
+# ----------------------------------------------------------------------------- schema
+
+
+@app.command()
+@clean_errors
+def schema(
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write the schema to this file (JSON) instead of printing it."),
+):
+    """Print the JSON Schema of a config file, generated from the models that validate it.
+
+    Editors with a YAML language server validate and complete configs as they are typed: write the
+    schema once (cbc schema -o cbc-config.schema.json) and start a config with the line
+    "# yaml-language-server: $schema=cbc-config.schema.json"."""
+    import json
+
+    from .config import config_schema
+
+    text = json.dumps(config_schema(), indent=2) + "\n"
+    if output is None:
+        typer.echo(text, nl=False)
+        return
+    from .store import check_writable
+
+    check_writable(output)
+    output.write_text(text)
+    typer.echo(f"wrote {output}")
+
+
 # ----------------------------------------------------------------------------- tune
 
 

@@ -53,8 +53,8 @@ class _Model(BaseModel):
 class Mode(_Model):
     """One mode seen at the drive point: x_drive = sum of the modal displacements."""
 
-    natural_frequency: float = Field(gt=0.0, description="[Hz]")
-    damping_ratio: float = Field(ge=0.0, description="[-]")
+    natural_frequency: float = Field(gt=0.0, description="natural frequency [Hz]")
+    damping_ratio: float = Field(ge=0.0, description="damping ratio [-]")
     modal_mass: float = Field(gt=0.0, description="modal mass seen at the drive point [kg]")
 
 
@@ -67,12 +67,12 @@ def _mck(mass, natural_frequency, stiffness, damping_ratio, damping):
 
 class System(_Model):
     mass: Optional[float] = Field(None, gt=0.0, description="modal mass [kg]")
-    natural_frequency: Optional[float] = Field(None, gt=0.0, description="[Hz]")
-    stiffness: Optional[float] = Field(None, gt=0.0, description="[N/m]")
-    damping_ratio: Optional[float] = Field(None, ge=0.0, description="[-]")
-    damping: Optional[float] = Field(None, ge=0.0, description="[N s/m]")
+    natural_frequency: Optional[float] = Field(None, gt=0.0, description="natural frequency [Hz] (or stiffness)")
+    stiffness: Optional[float] = Field(None, gt=0.0, description="linear stiffness [N/m] (or natural_frequency)")
+    damping_ratio: Optional[float] = Field(None, ge=0.0, description="damping ratio [-] (or damping)")
+    damping: Optional[float] = Field(None, ge=0.0, description="viscous damping [N s/m] (or damping_ratio)")
     modes: Optional[list[Mode]] = Field(None, min_length=1, description="alternative: several modes at the drive point")
-    nonlinearity: list[AnyTerm] = Field(default_factory=list)
+    nonlinearity: list[AnyTerm] = Field(default_factory=list, description="terms acting at the drive point, summed (their types below)")
 
     @model_validator(mode="after")
     def _one_of_each(self):
@@ -132,34 +132,35 @@ class Controller(_Model):
 
 
 class Strategy(_Model):
-    type: Literal["offline", "stepped", "swept", "uncorrected", "pll", "backbone", "arclength"] = "stepped"
+    type: Literal["offline", "stepped", "swept", "uncorrected", "pll", "backbone", "arclength"] = Field(
+        "stepped", description="offline, stepped, swept, uncorrected: S-curves (the paper); arclength: the FRC at constant force by CBC; pll: a phase-controlled FRC; backbone: phase resonance")
     amplitude_start: Optional[float] = Field(None, gt=0.0, description="reference X*_f at the first point [m] (S-curve strategies)")
     amplitude_stop: Optional[float] = Field(None, gt=0.0, description="reference X*_f at the last point [m] (S-curve strategies)")
-    amplitude_step: float = Field(1.0e-5, gt=0.0, description="[m]")
-    sweep_rate: float = Field(4.0e-5, gt=0.0, description="[m/s]")
-    interval_periods: int = Field(10, ge=1)
-    buffer_periods: int = Field(5, ge=2)
+    amplitude_step: float = Field(1.0e-5, gt=0.0, description="step h of X*1s between points [m]")
+    sweep_rate: float = Field(4.0e-5, gt=0.0, description="eta, the rate the reference X*1s is swept at (swept) [m/s]")
+    interval_periods: int = Field(10, ge=1, description="the steady-state test runs every this many periods (Fig. 10) [periods]")
+    buffer_periods: int = Field(5, ge=2, description="... over the last this many periods, whose mean is the point [periods]")
     tol_convergence: Union[float, Literal["auto"]] = Field(
         2.0e-7, description="[m]; 'auto': 3x the steady-state indicator's noise floor, measured at the first point")
-    tol_invasiveness_abs: float = Field(0.01, gt=0.0, description="[N]")
-    tol_invasiveness_rel: float = Field(0.01, gt=0.0, description="[-]")
-    max_corrections: int = Field(20, ge=0)
+    tol_invasiveness_abs: float = Field(0.01, gt=0.0, description="offline: stop correcting when max|F_nf| < this [N] ...")
+    tol_invasiveness_rel: float = Field(0.01, gt=0.0, description="... or max|F_nf| / F_f < this [-]")
+    max_corrections: int = Field(20, ge=0, description="offline: corrections per point at most")
     lms_step: Optional[float] = Field(None, gt=0.0, description="LMS mu [-]; default 10/sample_rate")
     # pll and arclength: the force held; pll: the phase lag stepped; backbone: the force stepped at 90 deg
     force_amplitude: Optional[float] = Field(None, gt=0.0, description="excitation force held [N] (pll, arclength)")
     phase_start: Optional[float] = Field(None, description="phase lag of the response behind the force at the first point [deg] (pll)")
-    phase_stop: Optional[float] = Field(None, description="[deg] (pll)")
+    phase_stop: Optional[float] = Field(None, description="phase lag of the last point [deg] (pll)")
     phase_step: float = Field(2.0, description="[deg] (pll); its sign must lead from phase_start to phase_stop")
     force_start: Optional[float] = Field(None, gt=0.0, description="force of the first backbone point [N] (backbone)")
-    force_stop: Optional[float] = Field(None, gt=0.0, description="[N] (backbone)")
+    force_stop: Optional[float] = Field(None, gt=0.0, description="force of the last backbone point [N] (backbone)")
     force_step: float = Field(0.05, description="[N] (backbone); its sign must lead from force_start to force_stop")
     phase_tolerance: float = Field(1.0, gt=0.0, description="a PLL point is taken when the phase error stays within this [deg]")
     pll_kp: Optional[float] = Field(None, ge=0.0, description="PI gain of the phase-locked loop [rad/s per rad]; default: the closed-form design")
-    pll_ki: Optional[float] = Field(None, ge=0.0, description="[rad/s^2 per rad]; default: the closed-form design")
+    pll_ki: Optional[float] = Field(None, ge=0.0, description="integral gain of the phase-locked loop [rad/s^2 per rad]; default: the closed-form design")
     # arclength: pseudo-arclength in (frequency / half-power bandwidth, X* / linear resonant amplitude)
     arclength_step: float = Field(0.5, gt=0.0, description="first step along the curve [scaled units] (arclength)")
     arclength_step_min: float = Field(0.01, gt=0.0, description="step floor: below it the run ends as diverged [scaled]")
-    arclength_step_max: float = Field(1.0, gt=0.0, description="[scaled]")
+    arclength_step_max: float = Field(1.0, gt=0.0, description="largest step along the curve [scaled]")
     max_points: int = Field(400, ge=2, description="point budget of a pll, backbone or arclength run")
     corrector_iterations: int = Field(6, ge=1, description="corrector evaluations before a step is retried at half the step")
     corrector_tolerance: float = Field(0.004, gt=0.0, description="|F_f / force_amplitude - 1| accepted by the corrector [-]")
@@ -211,9 +212,9 @@ def _steps_reach(name, start, stop, step, unit):
 
 
 class FrequencyRange(_Model):
-    start: float = Field(gt=0.0, description="[Hz]")
-    stop: float = Field(gt=0.0, description="[Hz]")
-    num: int = Field(ge=1)
+    start: float = Field(gt=0.0, description="first frequency [Hz]")
+    stop: float = Field(gt=0.0, description="last frequency [Hz]")
+    num: int = Field(ge=1, description="number of frequencies, evenly spaced from start to stop")
 
     @model_validator(mode="after")
     def _order(self):
@@ -223,11 +224,11 @@ class FrequencyRange(_Model):
 
 
 class Experiment(_Model):
-    frequencies: Union[list[float], FrequencyRange]
-    sample_rate: float = Field(10000.0, gt=0.0, description="[Hz]")
-    harmonics: int = Field(5, ge=1, le=50)
+    frequencies: Union[list[float], FrequencyRange] = Field(description="[Hz]: one S-curve per frequency; pll/backbone: [f] where the lock starts; arclength: [f_start, f_end]")
+    sample_rate: float = Field(10000.0, gt=0.0, description="controller and measurement rate [Hz]")
+    harmonics: int = Field(5, ge=1, le=50, description="H: harmonics estimated and cancelled")
     measurement_noise: float = Field(0.0, ge=0.0, description="displacement noise std [m]")
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, description="seed of the noise; S-curve i uses a stream derived from (seed, i)")
 
     @model_validator(mode="after")
     def _positive(self):
@@ -277,13 +278,13 @@ class Hardware(_Model):
 
 
 class Config(_Model):
-    name: Optional[str] = Field(None, min_length=1)
-    system: System
-    controller: Controller = Field(default_factory=Controller)
-    strategy: Strategy
-    experiment: Experiment
-    rig: Hardware = Field(default_factory=Hardware)
-    output: Optional[str] = Field(None, min_length=1)
+    name: Optional[str] = Field(None, min_length=1, description="run name; default the file name")
+    system: System = Field(description="the structure: one mode or several, and its nonlinearity")
+    controller: Controller = Field(default_factory=Controller, description="the CBC controller's PD gains (eq. 5)")
+    strategy: Strategy = Field(description="how the test proceeds: the strategy and its settings")
+    experiment: Experiment = Field(description="frequencies, sampling, harmonics, noise")
+    rig: Hardware = Field(default_factory=Hardware, description="the rig's hardware beyond the paper's ideal one (an extension of DESIGN.md's schema; omitted: ideal)")
+    output: Optional[str] = Field(None, min_length=1, description="results file; default results/<name>.h5")
 
     @model_validator(mode="after")
     def _cross(self):
@@ -519,3 +520,10 @@ def load_config(path) -> Config:
         return parse_config(data, name=path.stem)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+
+
+def config_schema() -> dict:
+    """The JSON Schema of a config file (``cbc schema``): the models' own, titled, with the
+    schema dialect named so that YAML language servers take it."""
+    schema = Config.model_json_schema()
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema, "title": "cbc_cli config"}

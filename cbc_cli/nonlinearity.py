@@ -36,8 +36,8 @@ class Term(BaseModel):
 class PolynomialStiffness(Term):
     """sum_n k_n |x|^n sgn(x) [N]; exponents n >= 1 (integers or not), k_n in N/m^n."""
 
-    type: Literal["polynomial_stiffness"]
-    coefficients: dict[float, float] = Field(min_length=1)
+    type: Literal["polynomial_stiffness"] = Field(description="the term: sum_n k_n |x|^n sgn(x) [N] (eq. 25)")
+    coefficients: dict[float, float] = Field(min_length=1, description="{n: k_n}: exponent n >= 1 (integer or not) to k_n [N/m^n]")
 
     @field_validator("coefficients", mode="before")
     @classmethod
@@ -73,10 +73,10 @@ class PolynomialStiffness(Term):
 class PiecewiseLinear(Term):
     """Dead-zone spring (eq. 27): k (|x| - clearance) sgn(x) outside the clearance, else 0 [N]."""
 
-    type: Literal["piecewise_linear"]
+    type: Literal["piecewise_linear"] = Field(description="the term: k (|x| - x_lim) sgn(x) outside the clearance, 0 inside (eq. 27)")
     smooth: ClassVar[bool] = False  # continuous, but its kink needs more harmonic-balance samples
-    stiffness: float
-    clearance: float = Field(ge=0.0)
+    stiffness: float = Field(description="k, the spring engaged beyond the clearance [N/m]")
+    clearance: float = Field(ge=0.0, description="x_lim, half the dead zone [m]")
 
     def evaluate(self, x, v):
         ax = np.abs(x)
@@ -93,8 +93,8 @@ class PiecewiseLinear(Term):
 class QuadraticDamping(Term):
     """c |x'| x' [N] (eq. 28), c in N s^2/m^2."""
 
-    type: Literal["quadratic_damping"]
-    coefficient: float
+    type: Literal["quadratic_damping"] = Field(description="the term: c |v| v (eq. 28)")
+    coefficient: float = Field(description="c [N s^2/m^2]")
 
     def evaluate(self, x, v):
         return self.coefficient * np.abs(v) * v
@@ -109,8 +109,8 @@ class QuadraticDamping(Term):
 class CoulombFriction(Term):
     """F sgn(x') [N] (eq. 29), zero at x' = 0."""
 
-    type: Literal["coulomb_friction"]
-    force: float = Field(ge=0.0)
+    type: Literal["coulomb_friction"] = Field(description="the term: F sgn(v), 0 at v = 0 (eq. 29)")
+    force: float = Field(ge=0.0, description="F, the friction force [N]")
     smooth: ClassVar[bool] = False
 
     def evaluate(self, x, v):

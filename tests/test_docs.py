@@ -1,0 +1,107 @@
+"""The documentation (issue 18): generated pages against the code they are generated from, the
+site built strictly, the README's size, the config schema, and the package's import graph."""
+
+import importlib.util
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from cbc_cli import docgen
+from cbc_cli.cli import app
+
+ROOT = Path(__file__).resolve().parent.parent
+runner = CliRunner()
+
+
+def test_every_command_has_its_page_with_every_option():
+    """One page per command of the Typer app, listing every argument and option flag; the
+    index links them all."""
+    pages = docgen.command_pages()
+    names = docgen.command_names()
+    assert {"run", "tune", "check", "schema", "reference", "plot", "compare"} <= set(names)
+    for name in names:
+        page = pages[f"commands/{name}.md"]
+        for flag in docgen.parameter_names(name):
+            shown = flag.upper() if not flag.startswith("-") else flag
+            assert f"`{shown}`" in page, (name, flag)
+        assert f"({name}.md)" in pages["commands/index.md"]
+    # and the page says what --help says, option for option
+    help_text = runner.invoke(app, ["reference", "--help"], terminal_width=200).output
+    assert "--backbone" in help_text and "`--backbone`" in pages["commands/reference.md"]
+
+
+def test_every_config_key_is_on_the_config_page_with_its_meaning():
+    page = docgen.config_page()
+    count = 0
+    for section, model in docgen.config_models():
+        assert f"## {section} " in page
+        for key, info in model.model_fields.items():
+            assert re.search(rf"^\| `{re.escape(key)}` \|", page, re.M), (section, key)
+            assert info.description, f"{section}.{key} has no description for the reference page"
+            count += 1
+    assert count >= 60
+
+
+def test_schema_covers_every_key_and_rejects_unknown_ones(tmp_path):
+    out = tmp_path / "schema.json"
+    res = runner.invoke(app, ["schema", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    schema = json.loads(out.read_text())
+    defs = schema["$defs"]
+    assert schema["additionalProperties"] is False and set(schema["properties"]) == {
+        "name", "system", "controller", "strategy", "experiment", "rig", "output"}
+    for _, model in docgen.config_models():
+        d = schema if model.__name__ == "Config" else defs[model.__name__]
+        assert set(d["properties"]) == set(model.model_fields), model.__name__
+        assert d.get("additionalProperties") is False, model.__name__
+    # every shipped config uses only keys the schema knows (a walk of the YAML against it)
+    for path in sorted((ROOT / "configs").rglob("*.yaml")):
+        data = yaml.safe_load(path.read_text())
+        for section, value in data.items():
+            assert section in schema["properties"], (path, section)
+            if isinstance(value, dict):
+                ref = schema["properties"][section].get("$ref") or schema["properties"][section]["allOf"][0]["$ref"]
+                known = defs[ref.rsplit("/", 1)[1]]["properties"]
+                assert set(value) <= set(known), (path, section, set(value) - set(known))
+    printed = runner.invoke(app, ["schema"]).output
+    assert json.loads(printed) == schema
+
+
+def test_readme_is_short_and_gives_the_two_commands():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.encode()) <= 15_000
+    assert "make run" in text and "make test" in text
+
+
+def test_package_import_graph_has_no_cycle():
+    spec = importlib.util.spec_from_file_location("import_graph", ROOT / "tools" / "import_graph.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    edges = mod.graph()
+    assert "cbc_cli.batch" in edges and "cbc_cli.distributed" in edges["cbc_cli.batch"]
+    assert "cbc_cli.batch" not in edges["cbc_cli.distributed"]
+    assert mod.cycles(edges) == []
+    # the detector itself finds a planted circle
+    planted = {**edges, "cbc_cli.distributed": edges["cbc_cli.distributed"] | {"cbc_cli.batch"}}
+    assert ["cbc_cli.batch", "cbc_cli.distributed"] in mod.cycles(planted)
+
+
+@pytest.mark.skipif(shutil.which("mkdocs", path=str(Path(sys.executable).parent)) is None,
+                    reason="mkdocs not installed (make docs installs it; .ci/run builds the site)")
+def test_site_builds_strictly(tmp_path):
+    """mkdocs build --strict: a broken internal link, a missing image or anchor, a page not
+    generated is an error."""
+    mkdocs = Path(sys.executable).parent / "mkdocs"
+    res = subprocess.run([str(mkdocs), "build", "--strict", "-q", "-d", str(tmp_path / "site")], cwd=ROOT,
+                         capture_output=True, text=True, env={"NO_MKDOCS_2_WARNING": "1", "PATH": "/usr/bin:/bin"})
+    assert res.returncode == 0, res.stderr[-3000:]
+    for name in docgen.command_names():
+        assert (tmp_path / "site" / "commands" / name / "index.html").exists()
+    assert "read_results" in (tmp_path / "site" / "api" / "index.html").read_text()

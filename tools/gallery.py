@@ -1,0 +1,43 @@
+"""The figures of the documentation's gallery, each made by the command the gallery page gives.
+
+    python tools/gallery.py          (make gallery)
+
+Runs the shipped configs into a scratch folder and draws into docs/gallery/; about a minute.
+"""
+
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "docs" / "gallery"
+CBC = [sys.executable, "-m", "cbc_cli.cli"]
+
+
+def cbc(*args):
+    print("cbc", " ".join(str(a) for a in args), flush=True)
+    subprocess.run([*CBC, *map(str, args)], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+
+
+def main():
+    OUT.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        cbc("run", "configs/beam-cubic-stepped.yaml", "-o", tmp / "stepped.h5", "--quiet")
+        cbc("plot", tmp / "stepped.h5", "-o", OUT / "scurve-stepped.png")
+        man = tmp / "manifold.h5"
+        cbc("run", "configs/beam-cubic-manifold.yaml", "-o", man, "--quiet")
+        cbc("sweep", "configs/beam-cubic-manifold.yaml", "--force", "1.0", "-o", man)
+        cbc("manifold", man, "--force", "1.0", "--force", "0.5", "--reference", "--plot", OUT / "manifold-frc.png")
+        cbc("plot", man, "-o", OUT / "manifold-scurves.png")
+        for name in ("arclength", "pll", "backbone"):
+            out = tmp / f"{name}.h5"
+            cbc("run", f"configs/beam-cubic-{name}.yaml", "-o", out, "--quiet")
+            cbc("plot", out, "-o", OUT / f"{name}.png")
+        cbc("tune", "configs/beam-cubic-stepped.yaml", "--plot", OUT / "tune-plane.png")
+        cbc("reference", "configs/beam-six-modes-stepped.yaml", "-o", tmp / "six.h5", "--frf", OUT / "six-mode-frf.png")
+
+
+if __name__ == "__main__":
+    main()
