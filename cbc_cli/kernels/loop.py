@@ -142,18 +142,14 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
     steady-state indicator against tol. Always at most ``max_periods`` periods.
     Returns (status, periods written).
     """
-    harmonics = options[O_HARMONICS]
-    substeps = options[O_SUBSTEPS]
+    harmonics, substeps, interval, buffer, max_periods, delay = schedule(options)
+    noise, qx, range_x, gain, vlimit = channels(settings)
     mode = options[O_MODE]
-    interval = options[O_INTERVAL]
-    buffer = options[O_BUFFER]
-    max_periods = options[O_MAX_PERIODS]
     kp = settings[S_KP]
     kd = settings[S_KD]
     omega = settings[S_OMEGA]
     dt = settings[S_DT]
     mu = settings[S_MU]
-    noise = settings[S_NOISE]
     limit = settings[S_RUNAWAY]
     ramp = settings[S_RAMP]
     stop_amplitude = settings[S_STOP_AMPLITUDE]
@@ -161,14 +157,9 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
 
     nb = 2 * harmonics + 1
     n_modes = plant.shape[0]
-    delay = options[O_DELAY]
     vnoise = settings[S_VELOCITY_NOISE]
-    qx = settings[S_QUANT_X]
     qv = settings[S_QUANT_V]
-    range_x = settings[S_RANGE_X]
     range_v = settings[S_RANGE_V]
-    gain = settings[S_GAIN]
-    vlimit = settings[S_VOLTAGE_LIMIT]
     use_drift, a_drift, b_drift = drift_setup(settings, dt)
     du = drift[0]
     dd = drift[1]
@@ -283,6 +274,19 @@ def advance(plant, poly, terms, settings, options, state, counters, reference,
                 break
     _save(state, qs, qds, x, v, drift, du, dd, counters, i, p, reference, x1s)
     return status, written
+
+
+@njit(cache=True, inline="always")
+def schedule(options):
+    """(harmonics, RK4 substeps per sample, interval, buffer, max periods, delay samples) of a call."""
+    return (options[O_HARMONICS], options[O_SUBSTEPS], options[O_INTERVAL], options[O_BUFFER],
+            options[O_MAX_PERIODS], options[O_DELAY])
+
+
+@njit(cache=True, inline="always")
+def channels(settings):
+    """(displacement noise std, ADC step and full scale of x, amplifier gain and voltage limit)."""
+    return settings[S_NOISE], settings[S_QUANT_X], settings[S_RANGE_X], settings[S_GAIN], settings[S_VOLTAGE_LIMIT]
 
 
 @njit(cache=True, inline="always")

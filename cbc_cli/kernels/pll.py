@@ -29,9 +29,8 @@ from numba import njit
 from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
 
 from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
-from .loop import (FAST, O_BUFFER, O_DELAY, O_HARMONICS, O_INTERVAL, O_MAX_PERIODS, O_SUBSTEPS, S_DT, S_GAIN,
-                   S_MU, S_NOISE, S_QUANT_X, S_RANGE_X, S_RUNAWAY, S_TOL, S_VOLTAGE_LIMIT, actuate, drift_setup,
-                   load_plant, measure_displacement, save_plant, steady_state_indicator)
+from .loop import (FAST, S_DT, S_MU, S_RUNAWAY, S_TOL, actuate, channels, drift_setup, load_plant,
+                   measure_displacement, save_plant, schedule, steady_state_indicator)
 from .plant import rk4_hold, rk4_modal
 from .status import LOCK_LOST, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 
@@ -65,30 +64,19 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     ``max_periods`` periods). LOCK_LOST when the frequency leaves its bounds.
     Returns (status, periods written).
     """
-    harmonics = options[O_HARMONICS]
-    substeps = options[O_SUBSTEPS]
-    interval = options[O_INTERVAL]
-    buffer = options[O_BUFFER]
-    max_periods = options[O_MAX_PERIODS]
-    delay = options[O_DELAY]
+    harmonics, substeps, interval, buffer, max_periods, delay = schedule(options)
+    noise, qx, range_x, gain, vlimit = channels(settings)
     dt = settings[S_DT]
     mu = settings[S_MU]
-    noise = settings[S_NOISE]
     limit = settings[S_RUNAWAY]
     tol = settings[S_TOL]
-    qx = settings[S_QUANT_X]
-    range_x = settings[S_RANGE_X]
-    gain = settings[S_GAIN]
-    vlimit = settings[S_VOLTAGE_LIMIT]
     use_drift, a_drift, b_drift = drift_setup(settings, dt)
     du = drift[0]
     dd = drift[1]
     force = pll[P_FORCE]
     target = pll[P_TARGET]
-    kp = pll[P_KP]
-    ki = pll[P_KI]
-    w_min = pll[P_OMEGA_MIN]
-    w_max = pll[P_OMEGA_MAX]
+    kp, ki = pll[P_KP], pll[P_KI]
+    w_min, w_max = pll[P_OMEGA_MIN], pll[P_OMEGA_MAX]   # the lock's bounds [rad/s]
     phase_tol = pll[P_PHASE_TOL]
     theta = pll[P_THETA]
     w_int = pll[P_OMEGA_I]

@@ -47,6 +47,7 @@ import math
 import numpy as np
 
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
+from ..kernels import loop
 from ..kernels import pll as kernel
 from ..kernels import status as codes
 from .base import Rig
@@ -70,6 +71,22 @@ def pi_gains(decay_rate: float, mu: float, dt: float) -> tuple[float, float]:
     d = decay_rate / w_lp
     lam = -(1.0 + d) / 3.0
     return (3.0 * lam * lam - d) * w_lp, -lam ** 3 * w_lp * w_lp
+
+
+def pll_design(config) -> dict:
+    """The lock's design figures for a pll or backbone config (``cbc tune``): the mode's decay
+    rate, the LMS low-pass, the closed-form PI gains and their pole, the step boost."""
+    f0 = config.experiment.frequency_list[0]
+    m, c, k = config.system.mode_at(f0)
+    dt = 1.0 / config.experiment.sample_rate
+    mu = config.lms_step
+    decay = c / (2.0 * m)
+    kp, ki = pi_gains(decay, mu, dt)
+    w_lp = mu / (2.0 * dt)
+    return {"frequency_hz": f0, "decay_rate": decay, "amplitude_time_constant_periods": f0 / decay,
+            "lms_step": mu, "w_lp": w_lp, "pole": -(w_lp + decay) / 3.0, "kp": kp, "ki": ki,
+            "configured": config.strategy.pll_kp is not None or config.strategy.pll_ki is not None,
+            "boost_periods": BOOST_PERIODS, "boost_factor": boost_factor(decay, BOOST_PERIODS / f0)}
 
 
 def boost_factor(decay_rate: float, duration: float) -> float:
@@ -105,7 +122,7 @@ class PllRig(Rig):
         self.pll[kernel.P_OMEGA_MAX] = w0 * FREQUENCY_BOUND
         self.pll[kernel.P_OMEGA_I] = w0
         self.pll[kernel.P_PHASE_TOL] = math.radians(config.strategy.phase_tolerance)
-        self.tolerance = self.settings[kernel.S_TOL]
+        self.tolerance = self.settings[loop.S_TOL]
         self.errors = np.empty(0)
         self.frequencies = np.empty(0)
 
@@ -123,8 +140,8 @@ class PllRig(Rig):
         nb = 2 * self.harmonics + 1
         out_x, out_f = np.empty((periods, nb)), np.empty((periods, nb))
         out_t, out_w, out_e = np.empty(periods), np.empty(periods), np.empty(periods)
-        self.settings[kernel.S_TOL] = self.tolerance if steady else 0.0
-        self.options[kernel.O_MAX_PERIODS] = periods
+        self.settings[loop.S_TOL] = self.tolerance if steady else 0.0
+        self.options[loop.O_MAX_PERIODS] = periods
         code, n = kernel.advance(self.plant, self.poly, self.terms, self.settings, self.options, self.pll,
                                  self.state, self.counters, self.delay_line, self.drift, self.wx, self.wf,
                                  out_x, out_f, out_t, out_w, out_e, self._lowest)
