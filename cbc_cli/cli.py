@@ -64,7 +64,16 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
     typer.echo(f"# {config}: valid")
     typer.echo(cfg.to_yaml().rstrip())
     freqs = cfg.experiment.frequency_list
-    typer.echo(f"# {len(freqs)} S-curve(s), {cfg.strategy.type} CBC, output {cfg.output_path()}")
+    s = cfg.strategy
+    if s.type == "arclength":
+        what = f"arclength CBC: the FRC at {s.force_amplitude:g} N across {freqs[0]:g}-{freqs[-1]:g} Hz"
+    elif s.type == "pll":
+        what = f"phase-locked loop: the FRC at {s.force_amplitude:g} N from {s.phase_start:g} to {s.phase_stop:g} deg"
+    elif s.type == "backbone":
+        what = f"phase-locked loop: the backbone from {s.force_start:g} to {s.force_stop:g} N"
+    else:
+        what = f"{len(freqs)} S-curve(s), {s.type} CBC"
+    typer.echo(f"# {what}, output {cfg.output_path()}")
     for warning in _warnings(cfg):
         typer.echo(f"# warning: {warning}")
 
@@ -229,6 +238,37 @@ def check(
         raise typer.Exit(code)
 
 
+def _tune_pll(cfg, json_out, output, plot_path):
+    """cbc tune for a PLL config: there is no CBC controller; the PI law's closed-form design."""
+    from .strategies.pll import pll_design
+
+    if plot_path is not None:
+        _fail("--plot: the (kd, mu) plane is CBC's; a pll or backbone config has no CBC controller")
+    d = pll_design(cfg)
+    if json_out:
+        import json
+
+        typer.echo(json.dumps({"pll": d}, indent=1))
+    else:
+        typer.echo(f"phase-locked loop at {d['frequency_hz']:g} Hz (no CBC controller: kd, kp and the unfolding do "
+                   "not apply)")
+        typer.echo(f"  plant: decay rate delta_s = c/2m = {d['decay_rate']:.4g} 1/s "
+                   f"({d['amplitude_time_constant_periods']:.0f} periods: the amplitude's time constant)")
+        typer.echo(f"  LMS phase detector: mu = {d['lms_step']:g}, low-pass w_LP = mu/(2 dt) = {d['w_lp']:.4g} rad/s")
+        typer.echo(f"  PI gains (triple root at {d['pole']:.4g} 1/s): kp = {d['kp']:.4g} rad/s per rad, "
+                   f"ki = {d['ki']:.4g} rad/s^2 per rad" + (" (configured: pll_kp/pll_ki override)"
+                                                           if d["configured"] else ""))
+        typer.echo(f"  step boost: {d['boost_periods']} periods at {d['boost_factor']:.3g}x the drive's step")
+    if output is not None:
+        import yaml
+
+        data = cfg.resolved()
+        data["strategy"].update(pll_kp=d["kp"], pll_ki=d["ki"])
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(yaml.safe_dump(data, sort_keys=False))
+        typer.echo(f"wrote {output}")
+
+
 # ----------------------------------------------------------------------------- schema
 
 
@@ -275,6 +315,8 @@ def tune(
     """Design the CBC controller and the adaptive filter before the test: unfolding and stability bounds of kd,
     the largest stable LMS step, its time constants, predicted waits and accuracy, and a recommendation."""
     cfg = _load(config)
+    if cfg.strategy.type in ("pll", "backbone"):
+        return _tune_pll(cfg, json_out, output, plot_path)
     for name, value in (("--target-median", target_median), ("--target-max", target_max),
                         ("--target-invasiveness", target_invasiveness)):
         if value is not None and not value > 0:

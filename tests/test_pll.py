@@ -237,3 +237,22 @@ def test_compare_row_pll_against_the_manifold_route(tmp_path):
     assert pll["experiment_time_s"] < man["experiment_time_s"]
     table = out.with_suffix(".md").read_text()
     assert "| pll | complete |" in table and "| manifold | complete |" in table
+
+
+def test_tune_gives_the_lock_design_and_writes_it(tmp_path):
+    """cbc tune on a PLL config: no CBC controller to design, the closed-form PI gains (the same
+    as the run uses) and the amplitude's time constant 1/delta_s = 2m/c in periods."""
+    import json
+
+    res = runner.invoke(app, ["tune", str(CONFIGS / "beam-cubic-pll.yaml"), "--json"])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.output)["pll"]
+    delta = 0.0035 * 2 * math.pi * 78.3
+    assert (d["kp"], d["ki"]) == pytest.approx(pi_gains(delta, 0.02, 1e-4), rel=1e-12)
+    assert d["amplitude_time_constant_periods"] == pytest.approx(77.0 / delta, rel=1e-9)
+    out = tmp_path / "tuned.yaml"
+    assert runner.invoke(app, ["tune", str(CONFIGS / "beam-cubic-pll.yaml"), "-o", str(out)]).exit_code == 0
+    tuned = load_config(out)
+    assert tuned.strategy.pll_kp == pytest.approx(d["kp"]) and tuned.strategy.pll_ki == pytest.approx(d["ki"])
+    bad = runner.invoke(app, ["tune", str(CONFIGS / "beam-cubic-pll.yaml"), "--plot", str(tmp_path / "p.png")])
+    assert bad.exit_code == 2 and "no CBC controller" in bad.output and not (tmp_path / "p.png").exists()
