@@ -182,22 +182,22 @@ def paper_scurves(cubic, out, config) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.8))
     for strategy, (s, _, _) in cubic.items():
         ax.plot(s.response_amplitude * 1e3, s.force_amplitude, "-", lw=1.2 if strategy != "swept" else 0.9,
-                marker="." if strategy != "swept" else None, ms=3, color=STRATEGY_COLORS[strategy],
+                marker="." if strategy != "swept" else None, ms=3, color=STRATEGY_COLORS[strategy], zorder=3,
                 label="no corrections" if strategy == "uncorrected" else strategy)
     s = cubic["stepped"][0]
     from .reference.api import reference_scurve
 
     amps = np.linspace(s.response_amplitude.min(), s.response_amplitude.max(), 300)
     ref = reference_scurve(config, s.frequency_hz, amps, harmonics=9)
-    ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color="k", lw=1.0, label="model")
+    ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color=MODEL_COLOR, lw=1.0, zorder=2, label="model")
     # inset: the resonance, where invasiveness shows (the S-curve's minimum of F_f)
     j = int(np.argmin(np.where(ref.response_amplitude > 0.3 * ref.response_amplitude.max(), ref.force_amplitude, np.inf)))
     x0, f0 = ref.response_amplitude[j] * 1e3, ref.force_amplitude[j]
     ins = ax.inset_axes([0.08, 0.45, 0.38, 0.38])
     for strategy, (sc, _, _) in cubic.items():
         ins.plot(sc.response_amplitude * 1e3, sc.force_amplitude, "-", marker="." if strategy != "swept" else None,
-                 ms=3, lw=0.9, color=STRATEGY_COLORS[strategy])
-    ins.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color="k", lw=0.9)
+                 ms=3, lw=0.9, color=STRATEGY_COLORS[strategy], zorder=3)
+    ins.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color=MODEL_COLOR, lw=0.9, zorder=2)
     ins.set_xlim(x0 - 0.04, x0 + 0.04)
     ins.set_ylim(max(0.0, f0 - 0.6), f0 + 1.0)
     ins.tick_params(labelsize=7)
