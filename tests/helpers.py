@@ -62,3 +62,22 @@ def shared_checker_output(path):
         pytest.skip(f"the shared layout checker is not beside this clone ({SHARED_CHECKER})")
     out = subprocess.run([sys.executable, str(SHARED_CHECKER), str(path)], capture_output=True, text=True)
     return out.returncode, out.stdout + out.stderr
+
+
+# the beam cubic under stepped CBC at 83.25 Hz, Table 3 (a config as a user writes it)
+BEAM_STEPPED = """\
+system:
+  mass: 1.0
+  natural_frequency: 78.3
+  damping_ratio: 0.0035
+  nonlinearity:
+    - {type: polynomial_stiffness, coefficients: {3: 3.0e11}}
+controller: {kp: 0.0, kd: 400.0}
+strategy:
+  type: stepped
+  amplitude_start: 1.0e-5
+  amplitude_stop: 1.0e-4
+  amplitude_step: 1.0e-5
+experiment:
+  frequencies: [83.25]
+"""

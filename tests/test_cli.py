@@ -11,26 +11,11 @@ from typer.testing import CliRunner
 from cbc_cli.cli import app
 from cbc_cli.store import read_results
 
-from .helpers import assert_layout, CONFIGS
+from .helpers import BEAM_STEPPED, CONFIGS, assert_layout
 
 runner = CliRunner()
 
-GOOD = """\
-system:
-  mass: 1.0
-  natural_frequency: 78.3
-  damping_ratio: 0.0035
-  nonlinearity:
-    - {type: polynomial_stiffness, coefficients: {3: 3.0e11}}
-controller: {kp: 0.0, kd: 400.0}
-strategy:
-  type: stepped
-  amplitude_start: 1.0e-5
-  amplitude_stop: 1.0e-4
-  amplitude_step: 1.0e-5
-experiment:
-  frequencies: [83.25]
-"""
+GOOD = BEAM_STEPPED
 
 
 def write(tmp_path, text, name="c.yaml"):

@@ -14,7 +14,7 @@ from cbc_cli.design.tune import (Target, context, kd_min_one_to_one, model_scurv
                                  time_constants, tune)
 from cbc_cli.strategies import get
 
-from .helpers import BEAM_SYSTEM, beam_config, shipped
+from .helpers import BEAM_STEPPED, BEAM_SYSTEM, beam_config, shipped
 
 runner = CliRunner()
 LINEAR = {k: v for k, v in BEAM_SYSTEM.items() if k != "nonlinearity"}
@@ -264,25 +264,9 @@ def test_predicted_experiment_time_within_ten_percent(name, strategy):
 
 # ----------------------------------------------------------------------------- the recommendation
 
-NEAR_RESONANCE = """\
-name: near-resonance
-system:
-  mass: 1.0
-  natural_frequency: 78.3
-  damping_ratio: 0.0035
-  nonlinearity:
-    - {type: polynomial_stiffness, coefficients: {3: 3.0e11}}
-controller: {kp: 0.0, kd: 400.0}
-strategy:
-  type: stepped
-  amplitude_start: 1.0e-5
-  amplitude_stop: 6.0e-4
-  amplitude_step: 1.0e-5
-experiment:
-  frequencies: [83.25, 86.0]
-rig:
-  delay_samples: 1
-"""
+# the beam cubic near resonance with one sample of delay, up to 6e-4 m
+NEAR_RESONANCE = ("name: near-resonance\n" + BEAM_STEPPED.replace("amplitude_stop: 1.0e-4", "amplitude_stop: 6.0e-4")
+                  .replace("[83.25]", "[83.25, 86.0]") + "rig:\n  delay_samples: 1\n")
 
 
 @pytest.fixture(scope="module")
