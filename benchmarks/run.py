@@ -395,6 +395,30 @@ def main():
             "spawned worker also pays ~1 s of imports and kernel loading.")
         add("")
 
+    add("## Curve strategies (one curve per run, in-process, kernels warm, best of 3)")
+    add("")
+    add("The shipped beam configs: arclength CBC's FRC at 1 N across 76-90 Hz, the PLL's FRC at 1 N from 10 to "
+        "170 deg, the PLL backbone from 0.05 to 1.5 N.")
+    add("")
+    add("| config | points | rig time [s] | wall [ms] | real-time factor | rig time per point [periods] |")
+    add("|---|---|---|---|---|---|")
+    from cbc_cli.config import load_config
+    from cbc_cli.strategies import get_curve
+
+    for name in ("arclength", "pll", "backbone"):
+        cfg = load_config(ROOT / "configs" / f"beam-cubic-{name}.yaml")
+        get_curve(cfg.strategy.type).run(cfg)   # loads the kernels
+        best = None
+        for _ in range(3):
+            t0 = time.perf_counter()
+            curve = get_curve(cfg.strategy.type).run(cfg)
+            wall = time.perf_counter() - t0
+            best = wall if best is None else min(best, wall)
+        per = np.mean(np.diff(np.r_[0.0, curve.time]) * curve.frequency_hz)
+        add(f"| beam-cubic-{name} | {curve.points} | {curve.experiment_time_s:.1f} | {best * 1e3:.0f} | "
+            f"{curve.experiment_time_s / best:.0f} | {per:.0f} |")
+    add("")
+
     add("## Accuracy is not traded for speed")
     add("")
     add("The plant integrator is classical RK4 at <= 0.1 rad per step (one step per sample for the beam preset). "
