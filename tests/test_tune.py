@@ -355,3 +355,27 @@ def test_tune_says_which_bound_and_still_prints_the_figures(tmp_path):
     assert d.kd_stable[1] == pytest.approx(9981.56, rel=1e-4) and d.kd_min_one_to_one == pytest.approx(31.47, rel=1e-3)
     assert d.predicted == {} and d.lms_step_max == 0.0  # an unstable loop: no S-curve to predict
     assert report.recommended is not None and report.recommended.settings.kd < 0.5 * d.kd_stable[1]
+
+
+def test_run_warnings_check_a_long_campaign_at_a_few_frequencies(monkeypatch):
+    """cbc run/validate check the unfolding (harmonic balance) at no more than CHECK_FREQUENCIES of
+    a campaign's frequencies, its ends included (a 400-frequency campaign spent 13 s there), and
+    still name the folding ones: kd = 10 N s/m folds the beam's S-curves above ~81 Hz."""
+    import cbc_cli.design.tune as tune_mod
+    from cbc_cli.reference.harmonic_balance import HarmonicBalance
+
+    seen = set()
+    original = HarmonicBalance.solve_point
+
+    def counting(self, amplitude, omega, guess=None):
+        seen.add(round(omega, 9))
+        return original(self, amplitude, omega, guess)
+
+    monkeypatch.setattr(HarmonicBalance, "solve_point", counting)
+    d = beam_config("stepped", frequencies=list(np.linspace(76.0, 91.0, 50))).resolved()
+    d["controller"]["kd"] = 10.0
+    cfg = parse_config(d)
+    warnings = tune_mod.configured_warnings(cfg)
+    assert 2 <= len(seen) <= tune_mod.CHECK_FREQUENCIES
+    assert round(2 * math.pi * 91.0, 9) in seen and round(2 * math.pi * 76.0, 9) in seen
+    assert any(w.startswith("91 Hz: controller.kd 10 N s/m does not unfold") for w in warnings), warnings

@@ -963,6 +963,7 @@ def tune(config, target: Target = Target(), verify: bool = False, progress=None)
 
 # ----------------------------------------------------------------------------- checks before a run
 
+CHECK_FREQUENCIES = 6   # configured_warnings: the costly checks at most at this many frequencies
 CHECK_POINTS = 40     # harmonic-balance points per frequency for the unfolding check of validate/run
 CHECK_HARMONICS = 3   # enough for the fundamental forcing of the paper's terms (README convergence table)
 CHECK_PERIODS = 4     # the LMS check's monodromy spans at most this many periods
@@ -971,8 +972,9 @@ CHECK_PERIODS = 4     # the LMS check's monodromy spans at most this many period
 def configured_warnings(config, lms: bool = False) -> list[str]:
     """The configured gains checked the way ``cbc tune`` checks them, cheaply (``cbc validate``
     and ``cbc run`` print these before simulating): the linear loop's stability in kd and kp,
-    the unfolding of each frequency's S-curve, Re S at the harmonics the LMS follows and, with
-    ``lms`` (needs the compiled kernels), the LMS step against its small-amplitude bound."""
+    Re S at the harmonics the LMS follows at every frequency and, at up to CHECK_FREQUENCIES of
+    them spread over the list (its ends included), the unfolding of the S-curve and, with ``lms``
+    (needs the compiled kernels), the LMS step against its small-amplitude bound."""
     from ..reference.harmonic_balance import HarmonicBalance, HarmonicBalanceError, Model
 
     out = []
@@ -998,11 +1000,17 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
     # arclength: the controller and the LMS at the span's ends (the S-curve folding is no concern:
     # the corrector solves for the reference, it does not sweep it)
     lms_strategy = s.type in ("stepped", "swept") or (s.type == "arclength" and s.harmonic_cancellation == "lms")
-    for f in config.experiment.frequency_list:
+    freqs = config.experiment.frequency_list
+    # the costly checks (the model's S-curve, the LMS's Floquet multipliers) at most at
+    # CHECK_FREQUENCIES of them, the ends included: a campaign of 400 frequencies would otherwise
+    # spend 30 ms each before the run starts; Re S, in closed form, at every one
+    step = max(1, math.ceil((len(freqs) - 1) / max(CHECK_FREQUENCIES - 1, 1)))
+    costly = set(range(0, len(freqs), step)) | {len(freqs) - 1}
+    for i, f in enumerate(freqs):
         omega = 2.0 * math.pi * f
         forces, guess, amps = [], None, []
         try:
-            for j, a in enumerate(grid if not s.continuation else ()):
+            for j, a in enumerate(grid if not s.continuation and i in costly else ()):
                 x = hb.solve_point(a, omega, None if guess is None else guess * (a / grid[j - 1]))
                 guess = x
                 r = hb.residual(x, omega)
@@ -1023,7 +1031,7 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
             if bad:
                 out.append(f"{f:g} Hz: Re S <= 0 at harmonic(s) {', '.join(map(str, bad))}: the LMS diverges there "
                            "whatever strategy.lms_step (a delay near a mode?)")
-            else:
+            elif i in costly:
                 from .sampled import _Periodic
 
                 periodic = _Periodic(loop, f, max_periods=CHECK_PERIODS)
