@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .analysis.bisect import log_bisect
 from .progress import mmss
 from .reference.harmonic_balance import Model, scurve
 
@@ -139,12 +140,7 @@ def match_sweep_rate(config, stepped_curve, start_rate: float, statistic: str = 
             if trial(lo):
                 break
             hi = lo
-    for _ in range(bisections):
-        mid = math.sqrt(lo * hi)
-        if trial(mid):
-            lo = mid
-        else:
-            hi = mid
+    lo, _ = log_bisect(trial, lo, hi, steps=bisections)
     e, t = seen[lo]
     return SweepRateFinding(statistic, target, lo, e, t, stepped_curve.experiment_time_s)
 

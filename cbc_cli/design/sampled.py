@@ -24,6 +24,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..analysis.bisect import log_bisect
+
 # a period of fs/f samples is taken as p/q periods' worth of whole samples with q at most this
 MAX_PERIODS_PER_MONODROMY = 20
 
@@ -318,13 +320,7 @@ def largest_stable_step(loop: Loop, frequency_hz: float, orbit=None, rel: float 
             hi = b if not stable(b) else hi
         else:
             hi = a
-    while hi - lo > rel * lo:
-        mid = math.sqrt(lo * hi)
-        if stable(mid):
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    return log_bisect(stable, lo, hi, rel=rel)[0]
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..analysis.bisect import log_bisect
+
 from .sampled import Loop, Orbit, largest_stable_step, monodromy, stable_interval
 
 # the accuracy targets of the recommendation: offline CBC's (force error against the model)
@@ -168,13 +170,7 @@ def kd_min_one_to_one(scm: ModelScurve, kp: float, kd_max: float = 1e9) -> float
         return 0.0
     if not one_to_one(hi):
         return math.inf
-    while hi / lo > 1.0 + 1e-6:
-        mid = math.sqrt(lo * hi)
-        if one_to_one(mid):
-            hi = mid
-        else:
-            lo = mid
-    return hi
+    return log_bisect(lambda kd: not one_to_one(kd), lo, hi, rel=1e-6)[1]
 
 
 def orbits(scm: ModelScurve, kp: float, kd: float, count: int = ORBIT_POINTS):
