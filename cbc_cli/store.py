@@ -108,7 +108,7 @@ def read_curves(path) -> dict:
                 g = f["frc"][name]
                 if "strategy" in g.attrs:
                     curve = out[f"frc/{name}"] = read_curve(g, "frc")
-                    if curve.strategy in ("arclength", "pll") and "folds" in f:
+                    if "folds" in f:   # a measured FRC's folds (ResultsWriter.commit_curve)
                         curve.folds = {k: f["folds"][k][()] for k in f["folds"]}
         if "backbone" in f:
             out["backbone"] = read_curve(f["backbone"], "backbone")

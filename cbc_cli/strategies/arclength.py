@@ -58,11 +58,10 @@ from scipy.optimize import root
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..kernels import loop
 from .base import Rig, failed
-from .curves import CurveStrategy, Diverged, FoldTracker, register_curve
+from .curves import PHASE_UNIT, CurveStrategy, Diverged, FoldTracker, register_curve
 
 START_FRACTION = 0.05     # the first evaluation's X*: this fraction of the linear resonant amplitude
 START_ITERATIONS = 12     # corrector evaluations at the first two frequencies
-PHASE_UNIT = math.radians(15.0)      # the phase coordinate's unit [rad]
 PHASE_MIN, PHASE_MAX = 0.5, 179.5    # [deg]: a single mode's FRC lies between
 HOLD_FREQUENCY = 0.95     # the frequency is held where the tangent's component along it is >= this
 MAX_CORRECTION = 0.75     # a corrected point farther than this many steps from its prediction is a jump

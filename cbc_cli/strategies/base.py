@@ -400,8 +400,13 @@ def calibrate_tolerance(rig: Rig, recorder: Recorder) -> float:
 def step_amplitudes(config: Config) -> np.ndarray:
     """Reference amplitudes X*_f of a stepped continuation: start, start + h, ..., <= stop [m]."""
     s = config.strategy
-    n = int(math.floor((s.amplitude_stop - s.amplitude_start) / s.amplitude_step + 1e-9)) + 1
-    return s.amplitude_start + s.amplitude_step * np.arange(n)
+    return stepped_values(s.amplitude_start, s.amplitude_stop, s.amplitude_step)
+
+
+def stepped_values(start: float, stop: float, step: float) -> np.ndarray:
+    """start, start + step, ... as far as stop (not beyond; a step of either sign)."""
+    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    return start + step * np.arange(n)
 
 
 def diverged_message(rig: Rig, seg: Segment) -> str:

@@ -15,6 +15,7 @@ from ..results import Curve
 
 ProgressCallback = Callable[[int, int], None]
 CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points
+PHASE_UNIT = math.radians(15.0)   # the phase lag's unit in a curve's scaled coordinates [rad]
 
 
 class CurvePoints:

@@ -46,12 +46,13 @@ import math
 
 import numpy as np
 
+from ..analysis.harmonics import phase_lag_deg
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..kernels import loop
 from ..kernels import pll as kernel
 from ..kernels import status as codes
-from .base import Rig
-from .curves import CurveStrategy, Diverged, FoldTracker, register_curve
+from .base import Rig, stepped_values
+from .curves import PHASE_UNIT, CurveStrategy, Diverged, FoldTracker, register_curve
 
 BOOST_PERIODS = 12        # periods of a step's boosted drive
 FIRST_BUDGET = 5          # the first point (from rest: the amplitude builds at delta_s) waits this many budgets
@@ -60,7 +61,6 @@ CALIBRATION_DECAYS = 8.0  # ... and this many amplitude time constants, the nois
 START_LMS_SETTLE = 4.0    # the PI law starts after this many LMS time constants (2/mu samples)
 FREQUENCY_BOUND = 2.0     # the lock is lost outside [f / this, f * this] of the start frequency
 FOLD_MOVE = 0.1           # [frequency in half-power bandwidths]: as arclength
-PHASE_UNIT = math.radians(15.0)
 
 
 def pi_gains(decay_rate: float, mu: float, dt: float) -> tuple[float, float]:
@@ -100,10 +100,8 @@ class _Point:
 
     def __init__(self, x, f, frequency_hz, w_scale, x_scale):
         self.x, self.f, self.frequency_hz = x, f, frequency_hz
-        lag = math.atan2(f[2], f[1]) - math.atan2(x[2], x[1])
-        self.lag = (lag + math.pi) % (2 * math.pi) - math.pi
         self.at = np.array([2 * math.pi * frequency_hz / w_scale, math.hypot(x[1], x[2]) / x_scale,
-                            self.lag / PHASE_UNIT])
+                            math.radians(float(phase_lag_deg(x, f))) / PHASE_UNIT])
 
 
 class PllRig(Rig):
@@ -261,8 +259,9 @@ def _what(kind, lag, force):
 
 
 def _steps(start, stop, step):
-    n = int(math.floor((stop - start) / step + 1e-9)) + 1
-    return [start + i * step for i in range(n)] + ([stop] if abs(start + (n - 1) * step - stop) > 1e-9 else [])
+    """start, start + step, ... up to stop, and stop itself where the steps miss it."""
+    values = list(stepped_values(start, stop, step))
+    return values + ([stop] if abs(values[-1] - stop) > 1e-9 else [])
 
 
 @register_curve
