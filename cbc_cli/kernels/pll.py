@@ -8,7 +8,7 @@ Per sample i (dt = 1 / sample rate):
   measure   xm = x + noise + drift (then ADC), as the CBC rig (loop.measure_displacement)
   LMS       e_x = xm - w_x.q, w_x += mu q e_x; the same for the force f: the paper's Fourier-basis
             filter (eq. 23) at the excitation phase, q = [1, sin theta, cos theta, ..., cos H theta]
-  phase     lag = arg(W_f1) - arg(W_x1) - w dt / 2, W_1 = w_1c + i w_1s (the force held over a
+  phase     lag = arg(W_f1 conj(W_x1)) - w dt / 2, W_1 = w_1c + i w_1s (the force held over a
             sample acts half a sample after its samples); error e = target - lag (wrapped)
   PI        w = w_I + kp e, w_I += (ki e + r) dt (rad/s): the lag grows with the frequency through
             a single mode's resonance, so a lag short of the target raises the frequency; r is a
@@ -127,7 +127,9 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
                 bf[b] += qb * f
             # the lag of the response's fundamental behind the force's, against the target; the force
             # held over the sample interval (zero-order hold) acts half a sample after its samples
-            lag = math.atan2(wf[2], wf[1]) - math.atan2(wx[2], wx[1]) - 0.5 * (w_int + kp * err) * dt
+            # arg(W_f) - arg(W_x) = arg(W_f conj(W_x)): one arctangent per sample
+            lag = math.atan2(wf[2] * wx[1] - wf[1] * wx[2], wf[1] * wx[1] + wf[2] * wx[2]) \
+                - 0.5 * (w_int + kp * err) * dt
             err = target - lag
             err -= two_pi * math.floor((err + math.pi) / two_pi)
             if abs(err) > worst:
