@@ -148,8 +148,11 @@ def _default(info) -> str:
         return "`[]`" if value == [] else "defaults"
     if info.default is None:
         return "—"
-    return f"`{info.default!r}`" if isinstance(info.default, str) else f"`{info.default:g}`" \
-        if isinstance(info.default, float) else f"`{info.default}`"
+    if isinstance(info.default, str):
+        return f"`{info.default!r}`"
+    if isinstance(info.default, float):
+        return f"`{info.default:g}`"
+    return f"`{info.default}`"
 
 
 def config_models() -> list[tuple[str, type[BaseModel]]]:

@@ -81,3 +81,16 @@ strategy:
 experiment:
   frequencies: [83.25]
 """
+
+
+def run_config(tmp_path, data, name="out"):
+    """`cbc run` of a config given as a dict (written to tmp_path/NAME.yaml), output NAME.h5:
+    (the CliRunner result, the output path)."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    path, out = tmp_path / f"{name}.yaml", tmp_path / f"{name}.h5"
+    path.write_text(yaml.safe_dump(data))
+    return CliRunner().invoke(app, ["run", str(path), "-o", str(out)]), out

@@ -12,7 +12,6 @@ import math
 import h5py
 import numpy as np
 import pytest
-import yaml
 from typer.testing import CliRunner
 
 from cbc_cli.cli import app
@@ -22,7 +21,7 @@ from cbc_cli.report import SYSTEMS
 from cbc_cli.store import read_curves
 from cbc_cli.strategies import get_curve
 
-from .helpers import CONFIGS, assert_layout, shared_checker_output, shipped
+from .helpers import CONFIGS, assert_layout, run_config, shared_checker_output, shipped
 
 runner = CliRunner()
 
@@ -185,10 +184,7 @@ def test_span_the_curve_leaves(tmp_path):
     """Down from 87 Hz: the lower branch turns back at the lower fold (80.1 Hz) and climbs the
     unstable branch past 87 Hz again: the run stops there, says so, and keeps its points."""
     cfg = arclength_config(shipped("beam-cubic-arclength"), 1.0, (87.0, 76.0))
-    path = tmp_path / "c.yaml"
-    path.write_text(cfg.to_yaml())
-    out = tmp_path / "left.h5"
-    res = runner.invoke(app, ["run", str(path), "-o", str(out)])
+    res, out = run_config(tmp_path, cfg.resolved(), "left")
     assert res.exit_code == 1, res.output
     assert "left the span [76, 87] Hz" in res.output and "Traceback" not in res.output
     curve = read_curves(out)["frc/0"]
@@ -202,10 +198,7 @@ def test_no_orbit_at_the_first_frequency(tmp_path):
     clear line, exit 1, and a readable file with no points."""
     d = shipped("beam-cubic-arclength").resolved()
     d["rig"] = {"amplifier_gain": 160.0, "voltage_limit": 0.001}
-    path = tmp_path / "c.yaml"
-    path.write_text(yaml.safe_dump(d))
-    out = tmp_path / "none.h5"
-    res = runner.invoke(app, ["run", str(path), "-o", str(out)])
+    res, out = run_config(tmp_path, d, "none")
     assert res.exit_code == 1, res.output
     assert "no orbit with forcing 1 N found at 76 Hz" in res.output and "Traceback" not in res.output
     curve = read_curves(out)["frc/0"]

@@ -12,7 +12,6 @@ import math
 import h5py
 import numpy as np
 import pytest
-import yaml
 from typer.testing import CliRunner
 
 from cbc_cli.cli import app
@@ -24,7 +23,7 @@ from cbc_cli.store import read_curves
 from cbc_cli.strategies import get_curve
 from cbc_cli.strategies.pll import pi_gains
 
-from .helpers import CONFIGS, assert_layout, shared_checker_output, shipped
+from .helpers import CONFIGS, assert_layout, run_config, shared_checker_output, shipped
 
 runner = CliRunner()
 
@@ -96,7 +95,7 @@ def test_beam_frc_labels_agree_with_floquet(frc_run):
     assert np.sum(curve.stable != ref.stable[near]) <= 2
 
 
-def test_frc_file_layout_plot_and_shared_checker(frc_run, tmp_path):
+def test_frc_file_layout_and_plot(frc_run, tmp_path):
     _, out, curve = frc_run
     assert_layout(out)
     with h5py.File(out, "r") as f:
@@ -106,6 +105,11 @@ def test_frc_file_layout_plot_and_shared_checker(frc_run, tmp_path):
     png = tmp_path / "pll.png"
     assert runner.invoke(app, ["plot", str(out), "-o", str(png)]).exit_code == 0
     assert png.stat().st_size > 10_000
+
+
+def test_frc_file_passes_the_shared_checker(frc_run):
+    """DESIGN.md's checker from outside the repository, where it is beside this clone."""
+    _, out, _ = frc_run
     code, text = shared_checker_output(out)
     assert code == 0, text
 
@@ -197,11 +201,9 @@ def test_six_mode_rig_with_vibrometer_noise():
 def test_bad_phase_range_is_one_line(tmp_path, key, value, message):
     d = shipped("beam-cubic-pll").resolved()
     d["strategy"][key] = value
-    path = tmp_path / "bad.yaml"
-    path.write_text(yaml.safe_dump(d))
-    res = runner.invoke(app, ["run", str(path), "-o", str(tmp_path / "x.h5")])
+    res, out = run_config(tmp_path, d, "bad")
     assert res.exit_code != 0 and message in res.output and "Traceback" not in res.output
-    assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "x.h5").exists()
+    assert len(res.output.strip().splitlines()) == 1 and not out.exists()
 
 
 def test_lost_lock_ends_as_diverged_with_the_points_kept(tmp_path):
@@ -210,10 +212,7 @@ def test_lost_lock_ends_as_diverged_with_the_points_kept(tmp_path):
     d = shipped("beam-cubic-pll").resolved()
     kp, ki = pi_gains(2 * math.pi * 78.3 * 0.0035, 0.02, 1e-4)
     d["strategy"].update(pll_kp=400 * kp)
-    path = tmp_path / "lost.yaml"
-    path.write_text(yaml.safe_dump(d))
-    out = tmp_path / "lost.h5"
-    res = runner.invoke(app, ["run", str(path), "-o", str(out)])
+    res, out = run_config(tmp_path, d, "lost")
     assert res.exit_code == 1, res.output
     assert "point 1 (10 deg): the lock was lost" in res.output and "Traceback" not in res.output
     curve = read_curves(out)["frc/0"]

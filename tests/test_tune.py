@@ -82,10 +82,16 @@ def bound_from_polynomials(num, den, delay):
     def radius(kd):
         return np.max(np.abs(np.roots(np.polyadd(np.polymul(den, [1.0] + [0.0] * delay), kd * np.asarray(num)))))
 
+    return largest_stable_gain(radius, 200)
+
+
+def largest_stable_gain(radius, bisections):
+    """The largest gain >= 1 with radius(gain) < 1: doubled until unstable, then bisected (plain
+    arithmetic bisection, independent of the tool's own search)."""
     lo, hi = 1.0, 2.0
     while radius(hi) < 1.0:
         lo, hi = hi, 2 * hi
-    for _ in range(200):
+    for _ in range(bisections):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
     return lo
@@ -128,12 +134,7 @@ def test_six_mode_kd_bound_against_scipy_discretisation(delay):
             m = np.block([[ad, bd], [-kd * loop.cv[None, :], np.zeros((1, 1))]])
         return np.max(np.abs(eigvals(m)))
 
-    lo, hi = 1.0, 2.0
-    while radius(hi) < 1.0:
-        lo, hi = hi, 2 * hi
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+    lo = largest_stable_gain(radius, 100)
     bound = stable_interval(loop, "kd")[1]
     m_eff = 1.0 / sum(1.0 / row[0] for row in cfg.system.modal)
     print(f"six modes, delay {delay}: kd bound {bound:.6g}, scipy's {lo:.6g}; 2 m_eff/dt = {2 * m_eff / loop.dt:.6g}")
