@@ -229,3 +229,22 @@ def test_numba_cache_is_keyed_by_every_kernel_source(tmp_path):
     out = subprocess.run([sys.executable, "-c", "import cbc_cli.kernels.loop; from numba.core import config; print(config.CACHE_DIR)"],
                          capture_output=True, text=True, env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "nc")})
     assert out.stdout.strip() == str(tmp_path / "nc" / f"kernels-{kernels.sources_hash()}")
+
+
+def test_kernel_point_is_the_mean_of_the_last_buffer_periods():
+    # the kernel's identified point (period_means) against numpy's mean of the same history
+    # rows: a sum of n terms in another order differs by at most (n - 1) eps sum|terms| / n
+    from cbc_cli.kernels import loop, status
+
+    cfg = beam_config("stepped")
+    rig = Rig(cfg, 83.25)
+    buffer = cfg.strategy.buffer_periods
+    for amplitude in (1e-4, 2e-4, 3e-4):
+        rig.reference[0] = amplitude
+        seg = rig.wait_steady(loop.MODE_LMS)
+        assert seg.status == status.STEADY and seg.periods >= buffer
+        x, f, reference = seg.point(buffer)
+        for got, rows in ((x, seg.x[-buffer:]), (f, seg.f[-buffer:]), (np.array([reference]), seg.reference[-buffer:, None])):
+            bound = (buffer - 1) * np.finfo(float).eps * np.abs(rows).sum(axis=0) / buffer
+            assert np.all(np.abs(got - rows.mean(axis=0)) <= bound)
+    assert seg.clipped == 0 and seg.saturated.sum() == 0

@@ -49,6 +49,41 @@ def test_one_mode_modal_config_is_the_single_mode_bit_for_bit():
             assert np.array_equal(x, y), name
 
 
+@pytest.mark.parametrize("strategy", ["stepped", "offline", "swept", "uncorrected"])
+def test_ideal_rig_kernel_is_the_general_kernel_bit_for_bit(strategy, monkeypatch):
+    # the ideal one-mode rig runs a kernel compiled without the hardware's branches and the
+    # modal integrator: the same arithmetic in the same order, so every dataset to the bit
+    from cbc_cli.kernels import loop
+    from cbc_cli.strategies.base import Rig
+
+    cfg = beam_config(strategy, sweep_rate=3e-5) if strategy == "swept" else beam_config(strategy)
+    assert Rig(cfg, F)._advance is loop.advance_ideal
+    fast = get(strategy).run(cfg, F)
+    monkeypatch.setattr(loop, "is_ideal", lambda *args: False)
+    assert Rig(cfg, F)._advance is loop.advance
+    general = get(strategy).run(cfg, F)
+    assert fast.points > 10 and fast.status == "complete"
+    for name in SCurve.dataset_names():
+        x, y = getattr(fast, name), getattr(general, name)
+        if x is not None:
+            assert np.array_equal(x, y, equal_nan=True), name
+    assert np.array_equal(fast.history.response_amplitude, general.history.response_amplitude)
+
+
+def test_hardware_or_modes_select_the_general_kernel():
+    from cbc_cli.kernels import loop
+    from cbc_cli.strategies.base import Rig
+
+    ideal = beam_config("stepped")
+    cases = {"six modes": six_mode_config(), "noise": beam_config("stepped", experiment={"measurement_noise": 1e-8}),
+             "delay": ideal.model_copy(update={"rig": ideal.rig.model_copy(update={"delay_samples": 1})}),
+             "amplifier": ideal.model_copy(update={"rig": ideal.rig.model_copy(
+                 update={"amplifier_gain": 10.0, "voltage_limit": 5.0})})}
+    assert Rig(ideal, F)._advance is loop.advance_ideal
+    for what, cfg in cases.items():
+        assert Rig(cfg, F)._advance is loop.advance, what
+
+
 @pytest.fixture(scope="module")
 def six_mode_run():
     cfg = six_mode_config()

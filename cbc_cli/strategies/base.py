@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from typing import Callable, ClassVar, Optional
 
 import numpy as np
@@ -49,17 +48,52 @@ def integration_substeps(config: Config) -> int:
     return max(1, int(math.ceil(dt * max(rates) / MAX_PHASE_PER_STEP)))
 
 
-@dataclass
 class Segment:
-    """Periods produced by one kernel call: views into the rig's history (no copies)."""
+    """Periods produced by one kernel call. Its per-period arrays are views into the rig's
+    history, taken when asked for (a stepped point asks for none of them: its point and its
+    clipped samples come from the kernel)."""
 
-    status: int
-    x: np.ndarray          # (p, 2H+1) response coefficients per period
-    f: np.ndarray          # (p, 2H+1) force coefficients per period
-    time: np.ndarray       # (p,) [s]
-    reference: np.ndarray  # (p,) X*_f [m]
-    saturated: np.ndarray  # (p,) samples clipped by the amplifier in each period
-    lowest_indicator: float = math.inf  # lowest Fig. 10 indicator of the call's checks [m]
+    __slots__ = ("status", "periods", "lowest_indicator", "clipped", "_history", "_start", "_point", "_buffer")
+
+    def __init__(self, status: int, history: "_History", start: int, periods: int,
+                 lowest_indicator: float = math.inf, clipped: int = 0,
+                 point: Optional[np.ndarray] = None, buffer: int = 0):
+        self.status = status
+        self.periods = periods                    # periods written by the call
+        self.lowest_indicator = lowest_indicator  # lowest Fig. 10 indicator of the call's checks [m]
+        self.clipped = clipped                    # samples the amplifier clipped in the call
+        self._history = history
+        self._start = start
+        self._point = point                       # the kernel's period_means over ``buffer`` periods
+        self._buffer = buffer
+
+    def _rows(self, name: str) -> np.ndarray:
+        return getattr(self._history, name)[self._start:self._start + self.periods]
+
+    @property
+    def x(self) -> np.ndarray:
+        """(p, 2H+1) response coefficients per period [m]."""
+        return self._rows("x")
+
+    @property
+    def f(self) -> np.ndarray:
+        """(p, 2H+1) force coefficients per period [N]."""
+        return self._rows("f")
+
+    @property
+    def time(self) -> np.ndarray:
+        """(p,) end time of each period [s]."""
+        return self._rows("time")
+
+    @property
+    def reference(self) -> np.ndarray:
+        """(p,) X*_f of each period [m]."""
+        return self._rows("reference")
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """(p,) samples clipped by the amplifier in each period."""
+        return self._rows("saturated")
 
     @property
     def diverged(self) -> bool:
@@ -67,13 +101,16 @@ class Segment:
 
     def point(self, buffer: int):
         """The identified point: means of the last ``buffer`` periods (x, f coefficients, X*_f)."""
-        n = min(buffer, len(self.time))
+        if self._point is not None and buffer == self._buffer and self.periods:
+            nb = (self._point.size - 1) // 2
+            return self._point[:nb], self._point[nb:2 * nb], float(self._point[2 * nb])
+        n = min(buffer, self.periods)
         return (np.add.reduce(self.x[-n:]) / n, np.add.reduce(self.f[-n:]) / n,
                 float(np.add.reduce(self.reference[-n:])) / n)
 
     def not_periodic(self, buffer: int) -> bool:
         """No steady state, and the per-period coefficients scatter by > 10 % of X_f."""
-        if self.status != status.NOT_CONVERGED or len(self.time) < buffer:
+        if self.status != status.NOT_CONVERGED or self.periods < buffer:
             return False
         last = self.x[-buffer:]
         scatter = float(np.max(last.std(axis=0)))
@@ -157,7 +194,10 @@ class Rig:
         self.reference_nf = np.zeros(nb)
         self.weights = np.zeros(nb)
         self.history = _History(nb)
-        self._lowest = np.zeros(1)
+        self._stats = np.zeros(2)
+        self._point = np.zeros(2 * nb + 1)
+        # the kernel compiled for this rig: the ideal one-mode rig's without the hardware's branches
+        self._advance = loop.advance_ideal if loop.is_ideal(self.plant, self.settings, self.options) else loop.advance
 
     @property
     def time(self) -> float:
@@ -178,14 +218,15 @@ class Rig:
         self.settings[loop.S_RAMP] = ramp
         self.options[loop.O_MODE] = mode
         self.options[loop.O_MAX_PERIODS] = max_periods
-        code, written = loop.advance(
+        code, written = self._advance(
             self.plant, self.poly, self.terms, self.settings, self.options, self.state,
             self.counters, self.reference, self.reference_nf, self.weights, self.delay_line, self.drift,
-            out_x, out_f, out_t, out_r, out_s, self._lowest,
+            out_x, out_f, out_t, out_r, out_s, self._stats, self._point,
         )
+        start = self.history.n
         self.history.n += written
-        return Segment(int(code), out_x[:written], out_f[:written], out_t[:written], out_r[:written],
-                       out_s[:written], float(self._lowest[0]))
+        return Segment(int(code), self.history, start, written, float(self._stats[0]), int(self._stats[1]),
+                       self._point.copy(), int(self.options[loop.O_BUFFER]))
 
     def retune(self, frequency_hz: float) -> None:
         """Change the excitation frequency between two calls with the phase continuous: the next
@@ -254,8 +295,7 @@ class Recorder:
 
     def add_segment(self, seg: Segment) -> None:
         """A wait (or ramp) on the way to the next point: its clipped samples and lowest check."""
-        if seg.saturated.any():
-            self._saturated += int(seg.saturated.sum())
+        self._saturated += seg.clipped
         if seg.lowest_indicator < self._indicator:
             self._indicator = seg.lowest_indicator
 

@@ -142,7 +142,7 @@ class PllRig(Rig):
         self.options[loop.O_MAX_PERIODS] = periods
         code, n = kernel.advance(self.plant, self.poly, self.terms, self.settings, self.options, self.pll,
                                  self.state, self.counters, self.delay_line, self.drift, self.wx, self.wf,
-                                 out_x, out_f, out_t, out_w, out_e, self._lowest)
+                                 out_x, out_f, out_t, out_w, out_e, self._stats)
         return int(code), out_x[:n], out_f[:n], out_w[:n], out_e[:n]
 
     @property
