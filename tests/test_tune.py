@@ -1,5 +1,6 @@
 """cbc tune against independent computations (closed forms, scipy's discretisation) and the simulated rig."""
 
+import dataclasses
 import json
 import math
 
@@ -380,3 +381,55 @@ def test_run_warnings_check_a_long_campaign_at_a_few_frequencies(monkeypatch):
     assert 2 <= len(seen) <= tune_mod.CHECK_FREQUENCIES
     assert round(2 * math.pi * 91.0, 9) in seen and round(2 * math.pi * 76.0, 9) in seen
     assert any(w.startswith("91 Hz: controller.kd 10 N s/m does not unfold") for w in warnings), warnings
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_transfer_is_the_simulated_linear_loops_steady_state(delay):
+    """T(W), batched over frequencies, against the sampled linear loop iterated to steady state
+    under the reference x* = e^{iWt} (exact zero-order-hold plant from scipy's expm): the
+    transient decays as rho^k, below 1e-12 after the samples taken."""
+    from scipy.linalg import expm as scipy_expm
+
+    cfg = shipped("beam-six-modes-stepped")
+    loop = dataclasses.replace(Loop.from_config(cfg).with_gains(kd=400.0), delay=delay)
+    a, b = loop.continuous()
+    n = a.shape[0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n], aug[:n, n] = a, b
+    e = scipy_expm(aug * loop.dt)
+    phi, gamma = e[:n, :n], e[:n, n]
+    rho = loop.spectral_radius()
+    samples = int(math.ceil(math.log(1e-12) / math.log(rho)))
+    omegas = 2 * math.pi * np.array([[80.0, 160.0], [87.0, 174.0]])
+    t = loop.transfer(omegas)
+    assert t.shape == omegas.shape
+    for w, expected in zip(omegas.ravel(), t.ravel()):
+        s = np.zeros(n, dtype=complex)
+        line = [0j] * delay
+        for k in range(samples):
+            ref = np.exp(1j * w * k * loop.dt)
+            u = loop.kp * (ref - s[:n // 2].sum()) + loop.kd * (1j * w * ref - s[n // 2:].sum())
+            line.append(u)
+            s = phi @ s + gamma * line.pop(0)
+        x = s[:n // 2].sum() / np.exp(1j * w * samples * loop.dt)
+        assert abs(x - expected) < 1e-9 * max(1.0, abs(expected))
+
+
+def test_run_warns_where_the_lms_cannot_follow_a_harmonic(tmp_path):
+    """Two samples of delay on the six-mode beam put Re S(2W) below 0 near 86-88 Hz (the second
+    harmonic near mode 4): `cbc validate` names those frequencies, checked at every one."""
+    from cbc_cli.design.tune import sensitivity_real_parts
+
+    d = shipped("beam-six-modes-stepped").resolved()
+    d["rig"] = {"delay_samples": 2}
+    d["experiment"]["frequencies"] = [float(f) for f in np.linspace(70.0, 95.0, 26)]
+    cfg = parse_config(d)
+    re = sensitivity_real_parts(Loop.from_config(cfg), cfg.experiment.frequency_list)
+    bad = [f for f, row in zip(cfg.experiment.frequency_list, re) if (np.delete(row, 1) <= 0).any()]
+    assert bad and len(bad) < 10
+    path = tmp_path / "delay.yaml"
+    path.write_text(cfg.to_yaml())
+    res = runner.invoke(app, ["validate", str(path)])
+    assert res.exit_code == 0
+    for f in bad:
+        assert f"{f:g} Hz: Re S <= 0 at harmonic(s)" in res.output, res.output

@@ -131,17 +131,18 @@ class Loop:
 
     def transfer(self, omega) -> np.ndarray:
         """T(W): measured x over reference x* at the sample instants, steady state, for x* =
-        Im(e^{i W t}) and its derivative fed to the PD law (the reference's own x*')."""
+        Im(e^{i W t}) and its derivative fed to the PD law (the reference's own x*'); any shape
+        of W [rad/s], one batched solve."""
         phi, gamma = self.plant()
-        cx, kvec = self.cx, self.kvec
-        out = []
-        for w in np.atleast_1d(omega):
-            z = complex(math.cos(w * self.dt), math.sin(w * self.dt))
-            delay = z ** (-self.delay)
-            lhs = z * np.eye(phi.shape[0]) - phi + delay * np.outer(gamma, kvec)
-            s = np.linalg.solve(lhs, delay * gamma * complex(self.kp, w * self.kd))
-            out.append(complex(cx @ s))
-        return np.array(out)
+        w = np.asarray(omega, dtype=float)
+        flat = w.reshape(-1)
+        z = np.cos(flat * self.dt) + 1j * np.sin(flat * self.dt)
+        delay = z ** (-self.delay)
+        eye = np.eye(phi.shape[0])
+        lhs = z[:, None, None] * eye - phi + delay[:, None, None] * np.outer(gamma, self.kvec)
+        rhs = (delay * (self.kp + 1j * flat * self.kd))[:, None] * gamma
+        s = np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
+        return (s @ self.cx).reshape(w.shape)
 
 
 def stable_interval(loop: Loop, gain: str = "kd", start: Optional[float] = None, rel: float = 1e-9):

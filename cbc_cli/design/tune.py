@@ -628,12 +628,18 @@ class FrequencyDesign:
         }
 
 
+def sensitivity_real_parts(loop: Loop, frequencies_hz) -> np.ndarray:
+    """Re S(k w) = Re(1 - T(k w)) for k = 0..H at each frequency [Hz], (n, H+1), in one batched
+    solve: the LMS follows harmonic k >= 2 (and the mean) only where it is > 0."""
+    ks = np.arange(loop.harmonics + 1)
+    return (1.0 - loop.transfer(np.outer(np.atleast_1d(frequencies_hz), ks) * 2.0 * math.pi)).real
+
+
 def time_constants(loop: Loop, frequency_hz: float, lms_step: float):
     """(Re S(k w) for k = 0..H, averaged e-folding times of each harmonic's LMS weights [periods])."""
     ks = np.arange(loop.harmonics + 1)
-    s = 1.0 - loop.transfer(ks * 2.0 * math.pi * frequency_hz)
+    re = sensitivity_real_parts(loop, frequency_hz)[0]
     samples_per_period = 1.0 / (loop.dt * frequency_hz)
-    re = s.real
     tau = np.empty(ks.size)
     tau[0] = 1.0 / (lms_step * re[0]) if re[0] > 0 else math.inf
     tau[1] = 2.0 / lms_step
@@ -1002,6 +1008,7 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
     # spend 30 ms each before the run starts; Re S, in closed form, at every one
     step = max(1, math.ceil((len(freqs) - 1) / max(CHECK_FREQUENCIES - 1, 1)))
     costly = set(range(0, len(freqs), step)) | {len(freqs) - 1}
+    re_s = sensitivity_real_parts(loop, freqs) if lms_strategy else None
     for i, f in enumerate(freqs):
         omega = 2.0 * math.pi * f
         forces, guess, amps = [], None, []
@@ -1022,8 +1029,7 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
                            f"{need:.4g} N s/m, {need / kd:.2g}x): X*_f folds back and the continuation jumps across the "
                            "fold (cbc tune)")
         if lms_strategy:
-            re, _ = time_constants(loop, f, config.lms_step)
-            bad = [k for k, v in enumerate(re) if v <= 0]
+            bad = [k for k, v in enumerate(re_s[i]) if v <= 0 and k != 1]
             if bad:
                 out.append(f"{f:g} Hz: Re S <= 0 at harmonic(s) {', '.join(map(str, bad))}: the LMS diverges there "
                            "whatever strategy.lms_step (a delay near a mode?)")

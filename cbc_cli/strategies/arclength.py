@@ -53,7 +53,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import root
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..kernels import loop
@@ -247,6 +246,8 @@ class Arclength(CurveStrategy):
             D = model.D(v[0], v[1])
             held_value = (v[0], v[1], math.atan2(D.imag, D.real) / PHASE_UNIT)[held]
             return [abs(D) * v[1] * x_scale / force - 1.0, held_value - target[held]]
+
+        from scipy.optimize import root  # here: a campaign of other strategies does not pay its import
 
         sol = root(equations, np.array([target[0], target[1]]), method="hybr")
         w, amplitude = sol.x
