@@ -185,6 +185,16 @@ def campaign(tmp: Path, n: int, workers: int):
             "other": (wall * workers - sim) / n, "per_core": exp / (wall * workers)}
 
 
+REPEATS = 3  # campaigns and the summary line's figure: best of this many whole-process runs
+
+
+def best_campaign(tmp: Path, n: int, workers: int):
+    """:func:`campaign` REPEATS times: the fastest run, with every run's wall under "walls"."""
+    runs = [campaign(tmp, n, workers) for _ in range(REPEATS)]
+    best = min(runs, key=lambda r: r["wall"])
+    return {**best, "walls": [r["wall"] for r in runs]}
+
+
 def summary_factor(tmp: Path, workers):
     """The real-time factor per core that `cbc run`'s summary line prints, for the 16-frequency
     stepped beam study (make run's job): from the S-curves' own experiment and wall times, by the
@@ -331,18 +341,20 @@ def main():
         add("## Campaigns as users see them (whole process, default workers)")
         add("")
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        runs = [campaign(tmp, n, workers) for n in (100, 400)]
+        runs = [best_campaign(tmp, n, workers) for n in (100, 400)]
         add(f"Swept CBC on the beam cubic, 76-91 Hz, Table 3 parameters; `cbc run CONFIG --quiet` with the default "
-            f"{workers} workers, timed and its process tree's memory sampled from outside. Non-simulation time = "
+            f"{workers} workers, timed and its process tree's memory sampled from outside, best of {REPEATS} runs "
+            "(the walls of all are listed: this shared host's speed varies from run to run). Non-simulation time = "
             "(wall x workers - the S-curves' own wall_time_s) / S-curves: start-up, commits, merge, summary, idle "
             "cores. Targets: at 400 at most 1.2x the 100's, peak memory at most 1.5x, >= 500x real time per core.")
         add("")
         add("| S-curves | rig time [s] | wall [s] | simulating [s] | non-simulation per S-curve [ms] | "
-            "peak memory [MiB] | file [MB] | real time per core, whole process |")
-        add("|---|---|---|---|---|---|---|---|")
+            "peak memory [MiB] | file [MB] | real time per core, whole process | walls of the runs [s] |")
+        add("|---|---|---|---|---|---|---|---|---|")
         for r in runs:
             add(f"| {r['n']} | {r['exp']:.0f} | {r['wall']:.2f} | {r['sim']:.2f} | {r['other'] * 1e3:.1f} | "
-                f"{r['peak']:.0f} | {r['size']:.0f} | {r['per_core']:.0f}x |")
+                f"{r['peak']:.0f} | {r['size']:.0f} | {r['per_core']:.0f}x | "
+                + ", ".join(f"{w:.2f}" for w in r["walls"]) + " |")
         add("")
         a, b = runs
         add(f"400 against 100: non-simulation time per S-curve **{b['other'] / a['other']:.2f}x** (target <= 1.2), "
@@ -359,11 +371,17 @@ def main():
 
         add("## The summary line's figure (16-frequency stepped beam study, `make run`'s job)")
         add("")
-        f_default = summary_factor(tmp, 0)
-        f_one = summary_factor(tmp, 1)
+        factors = {0: [], 1: []}
+        for _ in range(REPEATS):  # interleaved, so that both see the host's same moods
+            for w in factors:
+                factors[w].append(summary_factor(tmp, w))
+        f_default, f_one = max(factors[0]), max(factors[1])
         add(f"Real-time factor per core that `cbc run` prints (experiment time over the S-curves' own wall_time_s, "
-            f"the same function): default workers ({workers}) **{f_default:.0f}x**, `--workers 1` **{f_one:.0f}x**: "
-            f"{f_default / f_one:.0%} of the one-worker figure (targets >= 1000x and >= 80 %).")
+            f"the same function), best of {REPEATS} interleaved runs: default workers ({workers}) "
+            f"**{f_default:.0f}x**, `--workers 1` **{f_one:.0f}x**: {f_default / f_one:.0%} of the one-worker "
+            "figure (targets >= 1000x and >= 80 %). All runs: default "
+            + ", ".join(f"{v:.0f}x" for v in factors[0]) + "; one worker " + ", ".join(f"{v:.0f}x" for v in factors[1])
+            + ".")
         add("")
 
         add("## Parallel batch (2 workers against 1)")

@@ -445,7 +445,7 @@ def _describe(err, data) -> str:
         return f"{where}: required key missing"
     if kind == "union_tag_invalid":
         tag = err.get("ctx", {}).get("tag", "?")
-        return f"{where}.type: unknown term type '{tag}' (known: {', '.join(REGISTRY)})"
+        return f"{where}.type: unknown term type {tag!r} (known: {', '.join(REGISTRY)})"
     if kind == "union_tag_not_found":
         return f"{where}: term needs a 'type' (one of {', '.join(REGISTRY)})"
     if kind == "literal_error" and loc == ("strategy", "type"):

@@ -119,6 +119,26 @@ def test_kernel_nonlinearity_matches_numpy_formula(name):
     assert np.allclose(got, expected, rtol=1e-12, atol=1e-15 * np.max(np.abs(expected)))
 
 
+@pytest.mark.parametrize("coefficients", [{3: 3e11}, {1: 5e3, 5: 1e17}, {2: 1e8, 7: -1e22, 1.5: 2e6}, {4: 0.0}])
+def test_packed_polynomial_matches_numpy_formula(coefficients):
+    # the packed Horner runs over the exponents lo..hi present only (x |x|^(lo-1) times it):
+    # against the numpy sum of k_n |x|^n sgn(x) with every term, gaps and a zero included
+    cfg = parse_config({
+        "system": {"mass": 1.0, "stiffness": 1.0, "damping": 0.1,
+                   "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": coefficients}]},
+        "strategy": {"amplitude_start": 1e-5, "amplitude_stop": 1e-3},
+        "experiment": {"frequencies": [80.0]},
+    })
+    terms = cfg.system.nonlinearity
+    x = np.random.default_rng(7).uniform(-1e-3, 1e-3, 2000)
+    x[:2] = [0.0, -0.0]
+    poly, rows = pack(terms)
+    expected = total_force(terms, x, np.zeros_like(x))
+    got = nonlinear_force_array(x, np.zeros_like(x), poly, rows)
+    assert np.allclose(got, expected, rtol=1e-12, atol=1e-15 * max(np.max(np.abs(expected)), 1e-300))
+    assert got[0] == 0.0
+
+
 def exact_zoh_linear(mass, damping, stiffness, dt):
     """Exact discretisation of the linear plant under a zero-order-hold force."""
     a = np.array([[0.0, 1.0], [-stiffness / mass, -damping / mass]])

@@ -49,25 +49,40 @@ def test_one_mode_modal_config_is_the_single_mode_bit_for_bit():
             assert np.array_equal(x, y), name
 
 
-@pytest.mark.parametrize("strategy", ["stepped", "offline", "swept", "uncorrected"])
-def test_ideal_rig_kernel_is_the_general_kernel_bit_for_bit(strategy, monkeypatch):
+@pytest.mark.parametrize("strategy, system", [("stepped", "cubic"), ("offline", "cubic"), ("swept", "cubic"),
+                                              ("uncorrected", "cubic"), ("stepped", "quadratic-cubic")])
+def test_ideal_rig_kernels_are_the_general_kernel(strategy, system, monkeypatch):
     # the ideal one-mode rig runs a kernel compiled without the hardware's branches and the
-    # modal integrator: the same arithmetic in the same order, so every dataset to the bit
+    # modal integrator: the same arithmetic in the same order as the general kernel, so every
+    # dataset to the bit. A lone k3 x^3 is evaluated without the polynomial's loop, which lets the
+    # compiler group the fast-math sums differently: the same orbits to rounding (the loop is
+    # attracting, so a last-bit difference stays one: 1e-12 of the largest response [m] or force
+    # [N], whichever the dataset is made of; the Fig. 10 indicator and max|F_nf| are small
+    # differences of those, so their rounding is that of the coefficients)
     from cbc_cli.kernels import loop
     from cbc_cli.strategies.base import Rig
 
-    cfg = beam_config(strategy, sweep_rate=3e-5) if strategy == "swept" else beam_config(strategy)
-    assert Rig(cfg, F)._advance is loop.advance_ideal
+    sys_ = BEAM_SYSTEM if system == "cubic" else {
+        **BEAM_SYSTEM, "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {2: 2e7, 3: 3.0e11}}]}
+    cfg = beam_config(strategy, system=sys_, **({"sweep_rate": 3e-5} if strategy == "swept" else {}))
+    fast_kernel = loop.advance_ideal_cubic if system == "cubic" else loop.advance_ideal
+    assert Rig(cfg, F)._advance is fast_kernel
     fast = get(strategy).run(cfg, F)
     monkeypatch.setattr(loop, "is_ideal", lambda *args: False)
     assert Rig(cfg, F)._advance is loop.advance
     general = get(strategy).run(cfg, F)
     assert fast.points > 10 and fast.status == "complete"
-    for name in SCurve.dataset_names():
-        x, y = getattr(fast, name), getattr(general, name)
-        if x is not None:
+    pairs = [(getattr(fast, n), getattr(general, n), n) for n in SCurve.dataset_names()]
+    pairs.append((fast.history.response_amplitude, general.history.response_amplitude, "history"))
+    for x, y, name in pairs:
+        if x is None:
+            continue
+        if system == "cubic":
+            scale = fast.force_amplitude.max() if name.startswith(("force", "invasiveness")) else (
+                fast.response_amplitude.max())
+            assert np.allclose(x, y, rtol=1e-12, atol=1e-12 * scale, equal_nan=True), name
+        else:
             assert np.array_equal(x, y, equal_nan=True), name
-    assert np.array_equal(fast.history.response_amplitude, general.history.response_amplitude)
 
 
 def test_hardware_or_modes_select_the_general_kernel():
@@ -79,7 +94,7 @@ def test_hardware_or_modes_select_the_general_kernel():
              "delay": ideal.model_copy(update={"rig": ideal.rig.model_copy(update={"delay_samples": 1})}),
              "amplifier": ideal.model_copy(update={"rig": ideal.rig.model_copy(
                  update={"amplifier_gain": 10.0, "voltage_limit": 5.0})})}
-    assert Rig(ideal, F)._advance is loop.advance_ideal
+    assert Rig(ideal, F)._advance is loop.advance_ideal_cubic
     for what, cfg in cases.items():
         assert Rig(cfg, F)._advance is loop.advance, what
 

@@ -22,7 +22,7 @@ from numba import njit
 from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
 
 from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
-from .plant import rk4_hold, rk4_modal
+from .plant import lone_cubic, rk4_hold, rk4_modal
 from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 
 # reassociation and contraction only: sums may be reordered (the 11-term LMS prediction is on
@@ -116,28 +116,41 @@ def steady_state_indicator(history, end, buffer):
     return worst
 
 
+# Three compiled entry points of one loop (closed_loop), chosen per rig by :func:`kernel_for`;
+# the flags are compile-time constants, so each compiles only its own branches.
+
 @njit(cache=True, fastmath=FAST)
-def advance(plant, poly, terms, settings, options, state, counters, reference,
-            reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated,
-            out_stats, out_point):
-    """Run the closed loop period by period until the stop rule fires (any rig: every sensor,
-    actuator and plant option of the settings honoured; see :func:`closed_loop`)."""
-    return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf,
-                       weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated,
-                       out_stats, out_point, True)
+def advance(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights, delay_line,
+            drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats, out_point):
+    """Run the closed loop period by period until the stop rule fires: any rig, every sensor,
+    actuator, plant and nonlinearity option honoured (see :func:`closed_loop`)."""
+    return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
+                       delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
+                       out_point, True, False)
 
 
 @njit(cache=True, fastmath=FAST)
-def advance_ideal(plant, poly, terms, settings, options, state, counters, reference,
-                  reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference,
-                  out_saturated, out_stats, out_point):
-    """:func:`advance` compiled for the ideal one-mode rig (:func:`is_ideal`): exact sensors, no
-    delay, an ideal actuator. The same arithmetic in the same order, so the same results to the
-    bit, with the hardware's branches and the modal integrator compiled out (the loop-carried
-    values then stay in registers: ~1.6x faster per sample)."""
-    return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf,
-                       weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated,
-                       out_stats, out_point, False)
+def advance_ideal(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
+                  delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats, out_point):
+    """:func:`advance` for the ideal one-mode rig (:func:`is_ideal`): exact sensors, no delay, an
+    ideal actuator, the hardware's branches and the modal integrator compiled out (the
+    loop-carried values then stay in registers). The same arithmetic in the same order: the
+    same results to the bit."""
+    return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
+                       delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
+                       out_point, False, False)
+
+
+@njit(cache=True, fastmath=FAST)
+def advance_ideal_cubic(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
+                        delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
+                        out_point):
+    """:func:`advance_ideal` for a nonlinearity that is k3 x^3 alone (plant.lone_cubic: the
+    paper's beam and Duffing systems), evaluated with no loop and no load, rounded as the general
+    evaluation rounds it: the same results to the bit."""
+    return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
+                       delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
+                       out_point, False, True)
 
 
 def is_ideal(plant, settings, options) -> bool:
@@ -148,10 +161,18 @@ def is_ideal(plant, settings, options) -> bool:
             and settings[S_QUANT_V] == 0.0 and settings[S_GAIN] == 0.0 and settings[S_DRIFT] == 0.0)
 
 
+def kernel_for(plant, poly, terms, settings, options):
+    """The fastest entry point that runs this rig exactly (advance, advance_ideal or
+    advance_ideal_cubic)."""
+    if not is_ideal(plant, settings, options):
+        return advance
+    return advance_ideal_cubic if lone_cubic(poly, terms) != 0.0 else advance_ideal
+
+
 @njit(cache=True, inline="always", fastmath=FAST)
 def closed_loop(plant, poly, terms, settings, options, state, counters, reference,
                 reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated,
-                out_stats, out_point, general):
+                out_stats, out_point, general, cubic):
     """Run the closed loop period by period until the stop rule fires.
 
     plant: (n, 3) rows [modal mass kg, damping N s/m, stiffness N/m] of the modes seen at the
@@ -176,7 +197,8 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
     not written when the call diverges).
     Stop rule: ramp > 0 -> until X*1s >= stop amplitude; else every ``interval`` periods the
     steady-state indicator against tol. Always at most ``max_periods`` periods.
-    general: False compiles the hardware and the modal plant out (:func:`advance_ideal`).
+    general: False compiles the hardware and the modal plant out (:func:`advance_ideal`);
+    cubic: the nonlinearity is k3 x^3 alone (:func:`advance_ideal_cubic`).
     Returns (status, periods written).
     """
     harmonics, substeps, interval, buffer, max_periods, delay = schedule(options)
@@ -201,6 +223,7 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
     du = drift[0]
     dd = drift[1]
     qs, qds, scratch, x, v, inv_mass, damping, stiffness = load_plant(plant, state)
+    k3 = lone_cubic(poly, terms)
     h = dt / substeps
     delta = omega * dt
     samples_per_period = 2.0 * math.pi / delta
@@ -280,7 +303,7 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
                     bf[b] += q[b] * f
             ref_sum += x1s
             if n_modes == 1 or not general:
-                x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms)
+                x, v = rk4_hold(x, v, f, h, substeps, inv_mass, damping, stiffness, poly, terms, k3, cubic)
             else:
                 x, v = rk4_modal(qs, qds, f, h, substeps, plant, poly, terms, scratch)
             i += 1

@@ -22,11 +22,11 @@ from .codes import TERM_PIECEWISE, TERM_POWER, TERM_QUADRATIC_DAMPING
 @njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
 def nonlinear_force(x, v, poly, terms):
     """f_nl(x, v) [N] of the packed term list (DESIGN.md Physics; paper eqs. 24-29)."""
-    # sum_n k_n |x|^n sgn(x) = x sum_n k_n |x|^(n-1) for n >= 1 (poly[0] is always 0):
-    # one Horner step fewer and no sign branch on the RK4 stages' critical path
+    # sum_n k_n |x|^n sgn(x) = x sum_n k_n |x|^(n-1) for n >= 1 (poly[0] is always 0): Horner
+    # from the highest coefficient, and no sign branch, on the RK4 stages' critical path
     ax = abs(x)
-    s = 0.0
-    for n in range(poly.size - 1, 0, -1):
+    s = poly[poly.size - 1]
+    for n in range(poly.size - 2, 0, -1):
         s = s * ax + poly[n]
     f = x * s
     for j in range(terms.shape[0]):
@@ -53,38 +53,62 @@ def nonlinear_force(x, v, poly, terms):
     return f
 
 
-@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
-def acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms):
-    """x'' = (f - c x' - k x - f_nl(x, x')) / m  [m/s^2]."""
-    return (force - damping * v - stiffness * x - nonlinear_force(x, v, poly, terms)) * inv_mass
+@njit(cache=True)
+def lone_cubic(poly, terms) -> float:
+    """k_3 when the packed nonlinearity is k_3 |x|^3 sgn(x) = k_3 x^3 alone (the paper's beam and
+    Duffing systems), else 0 (see :func:`acceleration`'s ``cubic``)."""
+    if poly.size == 4 and poly[1] == 0.0 and poly[2] == 0.0 and terms.shape[0] == 0:
+        return poly[3]
+    return 0.0
+
+
+@njit(cache=True)
+def cubic_force(x, k3):
+    """k3 |x|^3 sgn(x) = x ((k3 |x|) |x|) [N], compiled without fast-math so that it rounds as
+    :func:`nonlinear_force`'s Horner rounds a lone cubic term (one product at a time)."""
+    ax = abs(x)
+    return x * ((k3 * ax) * ax)
 
 
 @njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
-def rk4_step(x, v, f_start, f_mid, f_end, h, inv_mass, damping, stiffness, poly, terms):
+def acceleration(x, v, force, inv_mass, damping, stiffness, poly, terms, k3=0.0, cubic=False):
+    """x'' = (f - c x' - k x - f_nl(x, x')) / m  [m/s^2]. ``cubic`` (a compile-time constant of
+    the caller): the nonlinearity is k3 x^3 alone (:func:`lone_cubic`), evaluated by
+    :func:`cubic_force` with no loop and no load."""
+    if cubic:
+        fnl = cubic_force(x, k3)
+    else:
+        fnl = nonlinear_force(x, v, poly, terms)
+    return (force - damping * v - stiffness * x - fnl) * inv_mass
+
+
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
+def rk4_step(x, v, f_start, f_mid, f_end, h, inv_mass, damping, stiffness, poly, terms, k3=0.0, cubic=False):
     """One classical RK4 step of h [s] with the external force at the step's start, middle
-    and end [N] (equal for a held force, samples of f(t) for continuous forcing)."""
-    a1 = acceleration(x, v, f_start, inv_mass, damping, stiffness, poly, terms)
+    and end [N] (equal for a held force, samples of f(t) for continuous forcing); k3 as in
+    :func:`acceleration`."""
+    a1 = acceleration(x, v, f_start, inv_mass, damping, stiffness, poly, terms, k3, cubic)
     x2 = x + 0.5 * h * v
     v2 = v + 0.5 * h * a1
-    a2 = acceleration(x2, v2, f_mid, inv_mass, damping, stiffness, poly, terms)
+    a2 = acceleration(x2, v2, f_mid, inv_mass, damping, stiffness, poly, terms, k3, cubic)
     x3 = x + 0.5 * h * v2
     v3 = v + 0.5 * h * a2
-    a3 = acceleration(x3, v3, f_mid, inv_mass, damping, stiffness, poly, terms)
+    a3 = acceleration(x3, v3, f_mid, inv_mass, damping, stiffness, poly, terms, k3, cubic)
     x4 = x + h * v3
     v4 = v + h * a3
-    a4 = acceleration(x4, v4, f_end, inv_mass, damping, stiffness, poly, terms)
+    a4 = acceleration(x4, v4, f_end, inv_mass, damping, stiffness, poly, terms, k3, cubic)
     return x + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4), v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
 
 
 @njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
-def rk4_hold(x, v, force, h, substeps, inv_mass, damping, stiffness, poly, terms):
+def rk4_hold(x, v, force, h, substeps, inv_mass, damping, stiffness, poly, terms, k3=0.0, cubic=False):
     """Advance (x, v) by ``substeps`` classical RK4 steps of ``h`` [s] with the force held constant.
 
     The force is the zero-order-hold output of the controller, constant over the sample,
     so the ODE is smooth within a sample and RK4 keeps its fourth order there.
     """
     for _ in range(substeps):
-        x, v = rk4_step(x, v, force, force, force, h, inv_mass, damping, stiffness, poly, terms)
+        x, v = rk4_step(x, v, force, force, force, h, inv_mass, damping, stiffness, poly, terms, k3, cubic)
     return x, v
 
 

@@ -196,8 +196,7 @@ class Rig:
         self.history = _History(nb)
         self._stats = np.zeros(2)
         self._point = np.zeros(2 * nb + 1)
-        # the kernel compiled for this rig: the ideal one-mode rig's without the hardware's branches
-        self._advance = loop.advance_ideal if loop.is_ideal(self.plant, self.settings, self.options) else loop.advance
+        self._advance = loop.kernel_for(self.plant, self.poly, self.terms, self.settings, self.options)
 
     @property
     def time(self) -> float:
