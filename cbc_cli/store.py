@@ -203,6 +203,7 @@ def write_results(path, results: Results) -> None:
 
 
 JOURNAL_SUFFIX = ".journal"
+MERGE_SUFFIX = ".merge.tmp"       # <results>.merge.tmp: the merged file being built (ResultsWriter.finish)
 JOURNAL_ATTR = "journal_token"   # root attribute of a results file still being written
 
 
@@ -249,10 +250,12 @@ class ResultsWriter:
     S-curve's journal file (temporary, renamed) and then rewrites the results file — attributes
     and links, about a hundred bytes per S-curve — as a temporary renamed over it. A kill at any
     moment therefore leaves a results file that any HDF5 reader opens with every committed
-    S-curve (the links resolve against the file's own folder). :meth:`finish` merges: it copies
-    every S-curve into a new file (HDF5 object copy, group by group, flat memory), renames it
-    over the linked one and only then removes the journal. A kill during the merge leaves the
-    linked file with its journal, and a temporary that the next writer removes.
+    S-curve (the links resolve against the file's own folder). Each linked S-curve is also
+    copied into the merge, ``<results>.merge.tmp`` (HDF5 object copy, flat memory), as it comes,
+    while the workers simulate; :meth:`finish` adds what is left (root attributes, curves, S-curves
+    adopted on resume), renames the merge over the linked file and only then removes the journal.
+    A kill before that rename leaves the linked file with its journal, and a temporary that the
+    next writer removes.
 
     ``resume=True`` continues an existing file: its links are kept where their journal files
     open (a missing or unreadable one is dropped, so that S-curve runs again, and said in
@@ -265,6 +268,7 @@ class ResultsWriter:
         self.path = Path(path)
         self.notes: list[str] = []
         self._links: dict[str, tuple[str, str]] = {}   # top-level path -> (file, object)
+        self._merged: Optional[h5py.File] = None       # the merge, filled as S-curves are linked
         self._remove_stale_temporary()
         if resume and self.path.exists():
             self._adopt()
@@ -300,8 +304,22 @@ class ResultsWriter:
             self._link("folds", (self.journal.link_name(target.name), "/folds"))
 
     def link(self, index: int) -> None:
-        """Link S-curve ``index``, already written to the journal (by a worker), from the results file."""
+        """Link S-curve ``index``, already written to the journal (by a worker), from the results
+        file; then copy it into the merge (see :meth:`finish`)."""
         self._link(f"scurves/{index}", (self.journal.link_name(self.journal.file(index).name), "/scurve"))
+        if self._merged is None:
+            self._merged = h5py.File(self.merge_path, "w")
+            self._merged.create_group("scurves")
+        grp = self._merged["scurves"]
+        if str(index) in grp:
+            del grp[str(index)]
+        with h5py.File(self.journal.file(index), "r") as src:
+            src.copy(src["scurve"], grp, name=str(index))
+
+    @property
+    def merge_path(self) -> Path:
+        """The merge's temporary, renamed over the results file by :meth:`finish`."""
+        return self.path.with_name(self.path.name + MERGE_SUFFIX)
 
     def _link(self, name: str, target: tuple) -> None:
         """A copy of the (small) results file with one link more, renamed over it."""
@@ -330,10 +348,14 @@ class ResultsWriter:
         os.replace(tmp, self.path)
 
     def finish(self) -> None:
-        """Merge into one self-contained file, then remove the journal."""
-        tmp = self.path.with_name(self.path.name + ".tmp")
+        """Merge into one self-contained file, then remove the journal. The S-curves linked by
+        this writer are in the merge already (copied as they came, while the workers ran): what
+        is left is the root attributes, the other groups, and S-curves adopted from an earlier run."""
+        tmp = self.merge_path
+        dst = self._merged if self._merged is not None else h5py.File(tmp, "w")
+        self._merged = None
         try:
-            with h5py.File(self.path, "r") as src, h5py.File(tmp, "w") as dst:
+            with h5py.File(self.path, "r") as src:
                 for key, value in src.attrs.items():
                     if key != JOURNAL_ATTR:
                         dst.attrs[key] = value
@@ -349,21 +371,24 @@ class ResultsWriter:
                             src.copy(src[name][member], grp, name=member)
                     else:
                         src.copy(src[name], dst, name=name)
-                grp = dst.create_group("scurves")
+                grp = dst.require_group("scurves")
                 for name in sorted(src["scurves"], key=_natural):
-                    src.copy(src["scurves"][name], grp, name=name)
+                    if name not in grp:
+                        src.copy(src["scurves"][name], grp, name=name)
+            dst.close()
             os.replace(tmp, self.path)
         finally:
+            dst.close()
             if tmp.exists():
                 tmp.unlink()
         shutil.rmtree(self.journal.directory, ignore_errors=True)
 
     # -- resuming and cleaning -----------------------------------------------------------
     def _remove_stale_temporary(self) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        if tmp.exists():
-            tmp.unlink()
-            self.notes.append(f"removed {tmp.name}, a temporary left by an interrupted write")
+        for tmp in (self.path.with_name(self.path.name + ".tmp"), self.merge_path):
+            if tmp.exists():
+                tmp.unlink()
+                self.notes.append(f"removed {tmp.name}, a temporary left by an interrupted write")
 
     def _adopt(self) -> None:
         directory = journal_directory(self.path)

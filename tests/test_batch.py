@@ -157,13 +157,14 @@ def test_sigkill_leaves_readable_file_and_resume_completes(tmp_path, serial, com
 
 
 SLOW_MERGE = """
-import sys, time, h5py
-copy = h5py.Group.copy
-def slow_copy(self, *args, **kwargs):  # the merge copies group by group: make it last
+import sys, time
+from cbc_cli.store import ResultsWriter
+finish = ResultsWriter.finish
+def slow_finish(self):  # the final pass of the merge (every S-curve copied already): make it last
     open({marker!r}, "w").close()
-    time.sleep(0.3)
-    return copy(self, *args, **kwargs)
-h5py.Group.copy = slow_copy
+    time.sleep(3.0)
+    return finish(self)
+ResultsWriter.finish = slow_finish
 sys.argv = ["cbc", "run", {config!r}, "-o", {out!r}, "--workers", "1", "--quiet"]
 from cbc_cli.cli import app
 app()
@@ -179,16 +180,16 @@ def test_sigkill_during_the_final_merge_keeps_every_scurve_and_resume_merges(tmp
     deadline = time.time() + 120
     while not marker.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.01)
-    time.sleep(0.45)  # inside the second group's copy
+    time.sleep(0.3)  # every S-curve linked and copied into the merge, not yet renamed over
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert out.with_name("r.h5.tmp").exists()  # the half-written merge
+    assert out.with_name("r.h5.merge.tmp").exists()  # the merge, not renamed over
     assert_layout(out)  # still the linked file: every S-curve, through its journal
     assert_same_scurves(read_results(out).scurves, serial)
     res = subprocess.run([CBC, "run", str(cfg_path), "-o", str(out), "--resume", "--workers", "1", "--quiet"],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    assert "removed r.h5.tmp" in res.stderr
+    assert "removed r.h5.merge.tmp" in res.stderr
     assert_same_scurves(read_results(out).scurves, serial)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["merging", "r.h5", "slow.yaml"]
 

@@ -98,6 +98,9 @@ def test_commits_cost_the_scurve_not_the_file(tmp_path, written):
     print(f"results file {sizes[0]} -> {sizes[-1]} bytes over 12 commits; one S-curve's journal file {data} bytes")
     assert growth < 0.05 * data and growth < 1024
     assert set(links(path).values()) == {"ExternalLink"}
+    # the merge is built as the S-curves come (while workers would simulate), not at the end
+    assert sorted(writer._merged["scurves"], key=int) == [str(i) for i in range(12)]
+    assert writer.merge_path.exists()
     writer.finish()
     # merged: one self-contained file, no journal, no temporary
     assert [p.name for p in tmp_path.iterdir()] == ["a.h5"]

@@ -975,8 +975,9 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
     """The configured gains checked the way ``cbc tune`` checks them, cheaply (``cbc validate``
     and ``cbc run`` print these before simulating): the linear loop's stability in kd and kp,
     Re S at the harmonics the LMS follows at every frequency and, at up to CHECK_FREQUENCIES of
-    them spread over the list (its ends included), the unfolding of the S-curve and, with ``lms``
-    (needs the compiled kernels), the LMS step against its small-amplitude bound."""
+    them spread over the list (its ends included), the unfolding of the S-curve and the LMS step
+    against its small-amplitude bound (with ``lms``, which needs the compiled kernels, the bound's
+    value when the step exceeds it)."""
     from ..reference.harmonic_balance import HarmonicBalance, HarmonicBalanceError, Model
 
     out = []
@@ -1036,9 +1037,10 @@ def configured_warnings(config, lms: bool = False) -> list[str]:
             elif i in costly:
                 from .sampled import _Periodic
 
+                # numpy's monodromy (the jitted one agrees, tests/test_tune.py): a run then loads
+                # the design kernels only to give the bound of a step found unstable
                 periodic = _Periodic(loop, f, max_periods=CHECK_PERIODS)
-                radius = float(np.max(periodic.multipliers(config.lms_step) if lms
-                                      else periodic.multipliers_numpy(config.lms_step)))
+                radius = float(np.max(periodic.multipliers_numpy(config.lms_step)))
                 if radius >= 1.0:
                     bound = largest_stable_step(loop, f, rel=1e-2) if lms else None
                     by = f" {bound:.4g}, by {config.lms_step / bound - 1:.1%}" if bound else ""

@@ -48,6 +48,11 @@ def integration_substeps(config: Config) -> int:
     return max(1, int(math.ceil(dt * max(rates) / MAX_PHASE_PER_STEP)))
 
 
+def _period_rows(name: str, doc: str) -> property:
+    """A Segment's view of one per-period history array, taken when asked for."""
+    return property(lambda self: getattr(self._history, name)[self._start:self._start + self.periods], doc=doc)
+
+
 class Segment:
     """Periods produced by one kernel call. Its per-period arrays are views into the rig's
     history, taken when asked for (a stepped point asks for none of them: its point and its
@@ -67,33 +72,11 @@ class Segment:
         self._point = point                       # the kernel's period_means over ``buffer`` periods
         self._buffer = buffer
 
-    def _rows(self, name: str) -> np.ndarray:
-        return getattr(self._history, name)[self._start:self._start + self.periods]
-
-    @property
-    def x(self) -> np.ndarray:
-        """(p, 2H+1) response coefficients per period [m]."""
-        return self._rows("x")
-
-    @property
-    def f(self) -> np.ndarray:
-        """(p, 2H+1) force coefficients per period [N]."""
-        return self._rows("f")
-
-    @property
-    def time(self) -> np.ndarray:
-        """(p,) end time of each period [s]."""
-        return self._rows("time")
-
-    @property
-    def reference(self) -> np.ndarray:
-        """(p,) X*_f of each period [m]."""
-        return self._rows("reference")
-
-    @property
-    def saturated(self) -> np.ndarray:
-        """(p,) samples clipped by the amplifier in each period."""
-        return self._rows("saturated")
+    x = _period_rows("x", "(p, 2H+1) response coefficients per period [m]")
+    f = _period_rows("f", "(p, 2H+1) force coefficients per period [N]")
+    time = _period_rows("time", "(p,) end time of each period [s]")
+    reference = _period_rows("reference", "(p,) X*_f of each period [m]")
+    saturated = _period_rows("saturated", "(p,) samples clipped by the amplifier in each period")
 
     @property
     def diverged(self) -> bool:
