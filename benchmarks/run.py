@@ -364,9 +364,9 @@ def main():
         cc = commit_costs(tmp)
         add(f"Commit cost, {cc['n']} swept S-curves committed one after the other in this process: the previous "
             f"mechanism (copy the whole file, add the group, rename) {cc['old_first'] * 1e3:.1f} ms per commit at "
-            f"the start and {cc['old_last'] * 1e3:.1f} ms at the end; the journal {cc['new_first'] * 1e3:.1f} ms "
-            f"and {cc['new_last'] * 1e3:.1f} ms, then one merge of {cc['merge']:.2f} s for the {cc['size']:.0f} MB "
-            "file.")
+            f"the start and {cc['old_last'] * 1e3:.1f} ms at the end; the journal (write the S-curve's file, link it, "
+            f"copy it into the merge) {cc['new_first'] * 1e3:.1f} ms and {cc['new_last'] * 1e3:.1f} ms, then the "
+            f"merge's final pass {cc['merge']:.2f} s for the {cc['size']:.0f} MB file.")
         add("")
 
         add("## The summary line's figure (16-frequency stepped beam study, `make run`'s job)")
