@@ -51,6 +51,29 @@ def assert_layout(*paths):
     assert all(line.startswith("ok: ") for line in res.output.strip().splitlines()), res.output
 
 
+def assert_frc_file(path, strategy, curve):
+    """A results file of one measured FRC at 1 N: `cbc check` passes, /frc/0 is the curve's
+    (strategy, force, one phase lag per point) and /folds holds the fold pair."""
+    import h5py
+
+    assert_layout(path)
+    with h5py.File(path, "r") as f:
+        g = f["frc/0"]
+        assert g.attrs["strategy"] == strategy and g.attrs["force_amplitude"] == 1.0
+        assert g["phase_lag_deg"].shape == (curve.points,) and f["folds/frequency_hz"].shape == (2,)
+
+
+def assert_plots(results, png, *options):
+    """`cbc plot RESULTS -o PNG OPTIONS` exits 0 and writes a PNG of more than 10 kB."""
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    res = CliRunner().invoke(app, ["plot", str(results), "-o", str(png), *options])
+    assert res.exit_code == 0, res.output
+    assert png.stat().st_size > 10_000
+
+
 def shared_checker_output(path):
     """(returncode, stdout) of the shared layout checker on a file; skips the test without it."""
     import subprocess

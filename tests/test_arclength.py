@@ -21,7 +21,7 @@ from cbc_cli.report import SYSTEMS
 from cbc_cli.store import read_curves
 from cbc_cli.strategies import get_curve
 
-from .helpers import CONFIGS, assert_layout, run_config, shared_checker_output, shipped
+from .helpers import CONFIGS, assert_frc_file, assert_layout, assert_plots, run_config, shared_checker_output, shipped
 
 runner = CliRunner()
 
@@ -93,19 +93,14 @@ def test_beam_labels_agree_with_floquet(beam_run):
 
 def test_beam_results_layout_and_plot(beam_run, tmp_path):
     res, out, curve = beam_run
-    assert_layout(out)
+    assert_frc_file(out, "arclength", curve)
     with h5py.File(out, "r") as f:
         g = f["frc/0"]
-        assert g.attrs["strategy"] == "arclength" and g.attrs["force_amplitude"] == 1.0
-        for name in ("frequency_hz", "response_amplitude", "stable", "phase_lag_deg", "time"):
+        for name in ("frequency_hz", "response_amplitude", "stable", "time"):
             assert g[name].shape == (curve.points,)
         assert g["response_harmonics"].shape == (curve.points, 11)
-        assert f["folds/frequency_hz"].shape == (2,)
         assert "scurves" not in f or len(f["scurves"]) == 0
-    png = tmp_path / "arc.png"
-    plotted = runner.invoke(app, ["plot", str(out), "-o", str(png), "--no-reference"])
-    assert plotted.exit_code == 0, plotted.output
-    assert png.stat().st_size > 10_000
+    assert_plots(out, tmp_path / "arc.png", "--no-reference")
 
 
 def test_beam_results_pass_the_shared_checker(beam_run):

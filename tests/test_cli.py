@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from cbc_cli.cli import app
 from cbc_cli.store import read_results
 
-from .helpers import BEAM_STEPPED, CONFIGS, assert_layout
+from .helpers import BEAM_STEPPED, CONFIGS, assert_layout, assert_plots
 
 runner = CliRunner()
 
@@ -119,9 +119,7 @@ def test_plot_writes_png(tmp_path):
     cfg = write(tmp_path, GOOD)
     out = tmp_path / "r.h5"
     assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "--workers", "1"]).exit_code == 0
-    res = runner.invoke(app, ["plot", str(out), "-o", str(tmp_path / "p.png")])
-    assert res.exit_code == 0, res.output
-    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert_plots(out, tmp_path / "p.png")
 
 
 def test_console_script_and_shipped_configs_validate():

@@ -263,7 +263,7 @@ def test_kernel_point_is_the_mean_of_the_last_buffer_periods():
         rig.reference[0] = amplitude
         seg = rig.wait_steady(loop.MODE_LMS)
         assert seg.status == status.STEADY and seg.periods >= buffer
-        x, f, reference = seg.point(buffer)
+        x, f, reference = seg.point()
         for got, rows in ((x, seg.x[-buffer:]), (f, seg.f[-buffer:]), (np.array([reference]), seg.reference[-buffer:, None])):
             bound = (buffer - 1) * np.finfo(float).eps * np.abs(rows).sum(axis=0) / buffer
             assert np.all(np.abs(got - rows.mean(axis=0)) <= bound)

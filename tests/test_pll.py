@@ -23,7 +23,7 @@ from cbc_cli.store import read_curves
 from cbc_cli.strategies import get_curve
 from cbc_cli.strategies.pll import pi_gains
 
-from .helpers import CONFIGS, assert_layout, run_config, shared_checker_output, shipped
+from .helpers import CONFIGS, assert_frc_file, assert_layout, assert_plots, run_config, shared_checker_output, shipped
 
 runner = CliRunner()
 
@@ -97,14 +97,8 @@ def test_beam_frc_labels_agree_with_floquet(frc_run):
 
 def test_frc_file_layout_and_plot(frc_run, tmp_path):
     _, out, curve = frc_run
-    assert_layout(out)
-    with h5py.File(out, "r") as f:
-        g = f["frc/0"]
-        assert g.attrs["strategy"] == "pll" and g.attrs["force_amplitude"] == 1.0
-        assert g["phase_lag_deg"].shape == (curve.points,) and f["folds/frequency_hz"].shape == (2,)
-    png = tmp_path / "pll.png"
-    assert runner.invoke(app, ["plot", str(out), "-o", str(png)]).exit_code == 0
-    assert png.stat().st_size > 10_000
+    assert_frc_file(out, "pll", curve)
+    assert_plots(out, tmp_path / "pll.png")
 
 
 def test_frc_file_passes_the_shared_checker(frc_run):

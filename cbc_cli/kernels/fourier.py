@@ -138,6 +138,19 @@ def zoh_correct(coefficients, delta, harmonics):
         coefficients[2 * k - 1] = -ai
 
 
+@njit(cache=True, inline="always")
+def period_coefficients(theta0, delta, n, harmonics, gram, bx, bf, out_x, out_f):
+    """One period's x and force coefficients from its basis sums bx = Q^T x and bf = Q^T f over
+    the n samples at theta0 + j delta (the kernels' per-period solve): the least-squares fit
+    through the closed-form Gram matrix (scratch ``gram``), the force's corrected to the
+    zero-order-hold staircase that acts on the plant."""
+    gram_matrix(theta0, delta, n, harmonics, gram)
+    cholesky_inplace(gram)
+    cholesky_solve(gram, bx, out_x)
+    cholesky_solve(gram, bf, out_f)
+    zoh_correct(out_f, delta, harmonics)
+
+
 @njit(cache=True)
 def fourier_fit(samples, theta0, delta, harmonics):
     """Least-squares Fourier coefficients of samples taken at theta0 + j delta (j = 0..n-1).

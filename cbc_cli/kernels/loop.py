@@ -21,7 +21,7 @@ from numba import njit
 
 from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
 
-from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
+from .fourier import fill_basis, period_coefficients
 from .plant import lone_cubic, rk4_hold, rk4_modal
 from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 
@@ -316,11 +316,7 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
             s1 = sn
             x1s += ramp_step
         # period complete: exact least-squares Fourier coefficients of x and f
-        gram_matrix(theta0, delta, n, harmonics, gram)
-        cholesky_inplace(gram)
-        cholesky_solve(gram, bx, out_x[written])
-        cholesky_solve(gram, bf, out_f[written])
-        zoh_correct(out_f[written], delta, harmonics)
+        period_coefficients(theta0, delta, n, harmonics, gram, bx, bf, out_x[written], out_f[written])
         out_time[written] = i * dt
         out_reference[written] = math.hypot(ref_sum / n, x1c)
         out_saturated[written] = saturated

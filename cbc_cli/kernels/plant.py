@@ -64,8 +64,10 @@ def lone_cubic(poly, terms) -> float:
 
 @njit(cache=True)
 def cubic_force(x, k3):
-    """k3 |x|^3 sgn(x) = x ((k3 |x|) |x|) [N], compiled without fast-math so that it rounds as
-    :func:`nonlinear_force`'s Horner rounds a lone cubic term (one product at a time)."""
+    """k3 |x|^3 sgn(x) = x ((k3 |x|) |x|) [N], the products of :func:`nonlinear_force`'s Horner
+    for a lone cubic term, compiled without fast-math (one product at a time). The sums around
+    it may still be grouped otherwise than in the general kernel: the orbits agree to rounding
+    (tests/test_rig.py), not to the bit."""
     ax = abs(x)
     return x * ((k3 * ax) * ax)
 

@@ -28,7 +28,7 @@ from numba import njit
 
 from . import _cache  # noqa: F401  (numba's cache directory, before any @njit)
 
-from .fourier import cholesky_inplace, cholesky_solve, fill_basis, gram_matrix, zoh_correct
+from .fourier import fill_basis, period_coefficients
 from .loop import (FAST, S_DT, S_MU, S_RUNAWAY, S_TOL, actuate, channels, drift_setup, load_plant,
                    measure_displacement, save_plant, schedule, steady_state_indicator)
 from .plant import rk4_hold, rk4_modal
@@ -154,11 +154,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
                 theta -= two_pi
                 break
         delta = w_sum * dt / n
-        gram_matrix(theta0, delta, n, harmonics, gram)
-        cholesky_inplace(gram)
-        cholesky_solve(gram, bx, out_x[written])
-        cholesky_solve(gram, bf, out_f[written])
-        zoh_correct(out_f[written], delta, harmonics)
+        period_coefficients(theta0, delta, n, harmonics, gram, bx, bf, out_x[written], out_f[written])
         out_time[written] = i * dt
         out_frequency[written] = w_sum / n / two_pi
         out_error[written] = worst

@@ -187,7 +187,7 @@ class Arclength(CurveStrategy):
                 raise Diverged(f"the loop lost the orbit at {f:.4g} Hz, X* = {rig.reference[0]:.4g} m "
                                f"(status {seg.status})")
             seg = self._settle_force(seg)
-            x, fc, _ = seg.point(s.buffer_periods)
+            x, fc, _ = seg.point()
             if self.mode == loop.MODE_LMS:
                 break
             nf, ff = float(invasiveness(fc)), float(fundamental_amplitude(fc))

@@ -58,19 +58,17 @@ class Segment:
     history, taken when asked for (a stepped point asks for none of them: its point and its
     clipped samples come from the kernel)."""
 
-    __slots__ = ("status", "periods", "lowest_indicator", "clipped", "_history", "_start", "_point", "_buffer")
+    __slots__ = ("status", "periods", "lowest_indicator", "clipped", "_history", "_start", "_point")
 
     def __init__(self, status: int, history: "_History", start: int, periods: int,
-                 lowest_indicator: float = math.inf, clipped: int = 0,
-                 point: Optional[np.ndarray] = None, buffer: int = 0):
+                 lowest_indicator: float, clipped: int, point: np.ndarray):
         self.status = status
         self.periods = periods                    # periods written by the call
         self.lowest_indicator = lowest_indicator  # lowest Fig. 10 indicator of the call's checks [m]
         self.clipped = clipped                    # samples the amplifier clipped in the call
         self._history = history
         self._start = start
-        self._point = point                       # the kernel's period_means over ``buffer`` periods
-        self._buffer = buffer
+        self._point = point                       # the kernel's period_means (the rig's buffer)
 
     x = _period_rows("x", "(p, 2H+1) response coefficients per period [m]")
     f = _period_rows("f", "(p, 2H+1) force coefficients per period [N]")
@@ -82,14 +80,11 @@ class Segment:
     def diverged(self) -> bool:
         return self.status in status.DIVERGED
 
-    def point(self, buffer: int):
-        """The identified point: means of the last ``buffer`` periods (x, f coefficients, X*_f)."""
-        if self._point is not None and buffer == self._buffer and self.periods:
-            nb = (self._point.size - 1) // 2
-            return self._point[:nb], self._point[nb:2 * nb], float(self._point[2 * nb])
-        n = min(buffer, self.periods)
-        return (np.add.reduce(self.x[-n:]) / n, np.add.reduce(self.f[-n:]) / n,
-                float(np.add.reduce(self.reference[-n:])) / n)
+    def point(self):
+        """The identified point: means of the last buffer_periods periods (x, f coefficients,
+        X*_f), as the kernel computed them (kernels.loop.period_means)."""
+        nb = (self._point.size - 1) // 2
+        return self._point[:nb], self._point[nb:2 * nb], float(self._point[2 * nb])
 
     def not_periodic(self, buffer: int) -> bool:
         """No steady state, and the per-period coefficients scatter by > 10 % of X_f."""
@@ -208,7 +203,7 @@ class Rig:
         start = self.history.n
         self.history.n += written
         return Segment(int(code), self.history, start, written, float(self._stats[0]), int(self._stats[1]),
-                       self._point.copy(), int(self.options[loop.O_BUFFER]))
+                       self._point.copy())
 
     def retune(self, frequency_hz: float) -> None:
         """Change the excitation frequency between two calls with the phase continuous: the next
@@ -314,9 +309,9 @@ class Recorder:
         self._saturated = 0
         self._indicator = math.inf
 
-    def add_steady_point(self, seg: Segment, buffer: int, t: float, corrections=0) -> None:
-        """The point of a steady segment: mean of its last ``buffer`` periods."""
-        x, f, reference = seg.point(buffer)
+    def add_steady_point(self, seg: Segment, t: float, corrections=0) -> None:
+        """The point of a steady segment: the means of its last buffer_periods periods."""
+        x, f, reference = seg.point()
         self.add_point(x, f, reference, t, corrections, seg.status == status.STEADY)
 
     @staticmethod

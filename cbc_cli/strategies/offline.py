@@ -28,7 +28,7 @@ class Offline(_StepAtSteadyState):
             recorder.add_segment(seg)
             if failed(seg, s.buffer_periods):
                 return seg
-            x, f, reference = seg.point(s.buffer_periods)
+            x, f, reference = seg.point()
             nf = float(invasiveness(f))
             ff = float(fundamental_amplitude(f))
             met = nf < s.tol_invasiveness_abs or (ff > 0.0 and nf / ff < s.tol_invasiveness_rel)

@@ -14,7 +14,7 @@ class _StepAtSteadyState(ContinuationStrategy):
         seg = rig.wait_steady(self.mode)
         recorder.add_segment(seg)
         if not failed(seg, rig.config.strategy.buffer_periods):
-            recorder.add_steady_point(seg, rig.config.strategy.buffer_periods, rig.time)
+            recorder.add_steady_point(seg, rig.time)
         return seg
 
     def identify(self, rig, recorder, on_point):
