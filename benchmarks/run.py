@@ -83,13 +83,13 @@ def scipy_loop(seconds=1.0, frequency=83.25, amplitude=3e-4):
 def cbc_fixed_reference(seconds=1.0, frequency=83.25, amplitude=3e-4):
     """The same loop in cbc_cli (uncorrected reference, no steady-state stop)."""
     from cbc_cli.kernels import loop
-    from cbc_cli.strategies.base import Rig
+    from cbc_cli.rig import SimulatedRig
 
     cfg = beam("uncorrected", frequencies=(frequency,))
     periods = int(round(seconds * frequency))
 
     def once():
-        rig = Rig(cfg, frequency)
+        rig = SimulatedRig(cfg, frequency)
         rig.reference[0] = amplitude
         rig.settings[loop.S_TOL] = 0.0
         return rig.run(loop.MODE_UNCORRECTED, periods)

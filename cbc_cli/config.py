@@ -277,6 +277,36 @@ class Hardware(_Model):
         return self
 
 
+class Target(_Model):
+    """A real-time target to run the strategies on (``target:``); absent: the simulated rig."""
+
+    protocol: Literal["helic-v3"] = Field("helic-v3", description="the target's protocol: helic-daq v3")
+    host: str = Field("127.0.0.1", min_length=1, description="the target's address")
+    port: int = Field(2350, ge=1, le=65534, description="its control (TCP) port; the stream's is port + 1")
+    timeout_s: float = Field(2.0, gt=0.0, le=600.0, description="no answer or no stream for this long: the link is lost [s]")
+    trip_displacement: Optional[float] = Field(
+        None, gt=0.0, description="the target's latched trip on |x| [m]; default 4 x the largest amplitude of the run")
+    guard_displacement: Optional[float] = Field(
+        None, gt=0.0, description="the host's displacement guard, tighter than the trip [m]; default 3 x the largest amplitude")
+
+    def limits(self, largest_amplitude: float) -> tuple[float, float]:
+        """(host guard, target trip) [m] for a run whose largest amplitude is ``largest_amplitude``."""
+        trip = self.trip_displacement or TRIP_FACTOR * largest_amplitude
+        guard = self.guard_displacement or min(GUARD_FACTOR * largest_amplitude, 0.9 * trip)
+        return guard, trip
+
+    @model_validator(mode="after")
+    def _tighter(self):
+        if self.trip_displacement and self.guard_displacement and self.guard_displacement >= self.trip_displacement:
+            raise ValueError(f"target.guard_displacement: {self.guard_displacement:g} m must be tighter than "
+                             f"trip_displacement {self.trip_displacement:g} m")
+        return self
+
+
+TRIP_FACTOR = 4.0    # the target's trip, default: this many times the run's largest amplitude
+GUARD_FACTOR = 3.0   # the host's guard, default
+
+
 class Config(_Model):
     name: Optional[str] = Field(None, min_length=1, description="run name; default the file name")
     system: System = Field(description="the structure: one mode or several, and its nonlinearity")
@@ -284,6 +314,7 @@ class Config(_Model):
     strategy: Strategy = Field(description="how the test proceeds: the strategy and its settings")
     experiment: Experiment = Field(description="frequencies, sampling, harmonics, noise")
     rig: Hardware = Field(default_factory=Hardware, description="the rig's hardware beyond the paper's ideal one (an extension of DESIGN.md's schema; omitted: ideal)")
+    target: Optional[Target] = Field(None, description="a real-time target (helic-daq protocol v3) to run on; absent: the simulated rig, in-process")
     output: Optional[str] = Field(None, min_length=1, description="results file; default results/<name>.h5")
 
     @model_validator(mode="after")
@@ -360,6 +391,15 @@ class Config(_Model):
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.resolved(), sort_keys=False)
+
+    def with_target(self, address: str) -> "Config":
+        """A copy that runs on the target at ``address`` (HOST:PORT; ``cbc run --target``), the
+        config's other target settings kept."""
+        host, sep, port = address.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65534:
+            raise ConfigError(f"--target: {address!r} is not HOST:PORT (a port 1-65534)")
+        base = self.target.model_dump() if self.target is not None else {}
+        return self.model_copy(update={"target": Target(**{**base, "host": host, "port": int(port)})})
 
     def with_strategy(self, strategy_type: str, **changes) -> "Config":
         """A copy with another strategy type (``cbc compare``) and optional strategy changes."""

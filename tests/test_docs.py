@@ -56,7 +56,7 @@ def test_schema_covers_every_key_and_rejects_unknown_ones(tmp_path):
     schema = json.loads(out.read_text())
     defs = schema["$defs"]
     assert schema["additionalProperties"] is False and set(schema["properties"]) == {
-        "name", "system", "controller", "strategy", "experiment", "rig", "output"}
+        "name", "system", "controller", "strategy", "experiment", "rig", "target", "output"}
     for _, model in docgen.config_models():
         d = schema if model.__name__ == "Config" else defs[model.__name__]
         assert set(d["properties"]) == set(model.model_fields), model.__name__
@@ -91,6 +91,24 @@ def test_package_import_graph_has_no_cycle():
     # the detector itself finds a planted circle
     planted = {**edges, "cbc_cli.distributed": edges["cbc_cli.distributed"] | {"cbc_cli.batch"}}
     assert ["cbc_cli.batch", "cbc_cli.distributed"] in mod.cycles(planted)
+
+
+def test_strategies_drive_a_rig_and_never_a_kernel():
+    """The rig seam (DESIGN.md, third round): strategies/ import cbc_cli.rig, not cbc_cli.kernels;
+    kernels/ import no other part of cbc_cli; reference/ does not reach into strategies/."""
+    spec = importlib.util.spec_from_file_location("import_graph", ROOT / "tools" / "import_graph.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    edges = mod.graph()
+    strategies = [m for m in edges if m.startswith("cbc_cli.strategies")]
+    assert len(strategies) >= 7
+    for m in strategies:
+        assert not any(t.startswith("cbc_cli.kernels") for t in edges[m]), (m, edges[m])
+    assert any("cbc_cli.rig" in edges[m] for m in strategies)
+    for m in (m for m in edges if m.startswith("cbc_cli.kernels")):
+        assert all(t.startswith("cbc_cli.kernels") for t in edges[m]), (m, edges[m])
+    for m in (m for m in edges if m.startswith("cbc_cli.reference")):
+        assert not any(t.startswith("cbc_cli.strategies") for t in edges[m]), (m, edges[m])
 
 
 @pytest.mark.skipif(shutil.which("mkdocs", path=str(Path(sys.executable).parent)) is None,

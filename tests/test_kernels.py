@@ -13,7 +13,7 @@ from cbc_cli.kernels.fourier import fourier_fit, gram_matrix, lms_filter, zoh_co
 from cbc_cli.kernels.plant import nonlinear_force_array, simulate_open_loop
 from cbc_cli.nonlinearity import REGISTRY, pack, total_force
 from cbc_cli.strategies import get as get_strategy
-from cbc_cli.strategies.base import Rig
+from cbc_cli.rig import SimulatedRig
 
 from .helpers import beam_config, linear_beam_config
 
@@ -198,7 +198,7 @@ def test_linear_pd_loop_settles_to_sampled_data_steady_state(frequency):
     # test leaves a transient below tol_convergence / X ~ 1e-8 after the waits
     cfg = linear_beam_config(frequency)
     amplitude = 2e-4
-    rig = Rig(cfg, frequency)
+    rig = SimulatedRig(cfg, frequency)
     rig.reference[0] = amplitude
     seg = rig.run(0, 400)  # uncorrected
     x = seg.x[-1]
@@ -220,7 +220,7 @@ def test_plant_step_halving_leaves_scurve_unchanged():
     # the integrator is converged: halving the RK4 step changes the identified forces by
     # < 1e-4 relative, 100x below the 1 % identification tolerance
     cfg = beam_config("stepped", amplitude_stop=4.0e-4, amplitude_step=4e-5)
-    base = Rig(cfg, 83.25).substeps
+    base = SimulatedRig(cfg, 83.25).substeps
     a = get_strategy("stepped").run(cfg, 83.25, substeps=base)
     b = get_strategy("stepped").run(cfg, 83.25, substeps=2 * base)
     assert a.points == b.points
@@ -257,7 +257,7 @@ def test_kernel_point_is_the_mean_of_the_last_buffer_periods():
     from cbc_cli.kernels import loop, status
 
     cfg = beam_config("stepped")
-    rig = Rig(cfg, 83.25)
+    rig = SimulatedRig(cfg, 83.25)
     buffer = cfg.strategy.buffer_periods
     for amplitude in (1e-4, 2e-4, 3e-4):
         rig.reference[0] = amplitude

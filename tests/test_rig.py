@@ -60,16 +60,16 @@ def test_ideal_rig_kernels_are_the_general_kernel(strategy, system, monkeypatch)
     # [N], whichever the dataset is made of; the Fig. 10 indicator and max|F_nf| are small
     # differences of those, so their rounding is that of the coefficients)
     from cbc_cli.kernels import loop
-    from cbc_cli.strategies.base import Rig
+    from cbc_cli.rig import SimulatedRig
 
     sys_ = BEAM_SYSTEM if system == "cubic" else {
         **BEAM_SYSTEM, "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {2: 2e7, 3: 3.0e11}}]}
     cfg = beam_config(strategy, system=sys_, **({"sweep_rate": 3e-5} if strategy == "swept" else {}))
     fast_kernel = loop.advance_ideal_cubic if system == "cubic" else loop.advance_ideal
-    assert Rig(cfg, F)._advance is fast_kernel
+    assert SimulatedRig(cfg, F)._advance is fast_kernel
     fast = get(strategy).run(cfg, F)
     monkeypatch.setattr(loop, "is_ideal", lambda *args: False)
-    assert Rig(cfg, F)._advance is loop.advance
+    assert SimulatedRig(cfg, F)._advance is loop.advance
     general = get(strategy).run(cfg, F)
     assert fast.points > 10 and fast.status == "complete"
     pairs = [(getattr(fast, n), getattr(general, n), n) for n in SCurve.dataset_names()]
@@ -87,16 +87,16 @@ def test_ideal_rig_kernels_are_the_general_kernel(strategy, system, monkeypatch)
 
 def test_hardware_or_modes_select_the_general_kernel():
     from cbc_cli.kernels import loop
-    from cbc_cli.strategies.base import Rig
+    from cbc_cli.rig import SimulatedRig
 
     ideal = beam_config("stepped")
     cases = {"six modes": six_mode_config(), "noise": beam_config("stepped", experiment={"measurement_noise": 1e-8}),
              "delay": ideal.model_copy(update={"rig": ideal.rig.model_copy(update={"delay_samples": 1})}),
              "amplifier": ideal.model_copy(update={"rig": ideal.rig.model_copy(
                  update={"amplifier_gain": 10.0, "voltage_limit": 5.0})})}
-    assert Rig(ideal, F)._advance is loop.advance_ideal_cubic
+    assert SimulatedRig(ideal, F)._advance is loop.advance_ideal_cubic
     for what, cfg in cases.items():
-        assert Rig(cfg, F)._advance is loop.advance, what
+        assert SimulatedRig(cfg, F)._advance is loop.advance, what
 
 
 @pytest.fixture(scope="module")

@@ -211,9 +211,9 @@ def weight_decay_periods(cfg, frequency, harmonic, tau_guess):
     """e-folding time [periods] of harmonic's LMS weight error on the rig: settle, perturb that
     harmonic's weights, follow their distance from the settled ones period by period."""
     from cbc_cli.kernels import loop as kernel
-    from cbc_cli.strategies.base import Rig
+    from cbc_cli.rig import SimulatedRig
 
-    rig = Rig(cfg, frequency)
+    rig = SimulatedRig(cfg, frequency)
     rig.settings[kernel.S_TOL] = 0.0
     rig.reference[0] = 1e-4
     rig.run(kernel.MODE_LMS, int(15 * tau_guess))

@@ -11,7 +11,7 @@ from cbc_cli.config import ConfigError, load_config, parse_config
 from cbc_cli.kernels import loop
 from cbc_cli.reference.harmonic_balance import Model, scurve
 from cbc_cli.strategies import get
-from cbc_cli.strategies.base import Rig
+from cbc_cli.rig import SimulatedRig
 
 from .helpers import CONFIGS, linear_beam_config
 
@@ -26,7 +26,7 @@ def rig_at_rest(noise=0.0, drift=0.0, drift_time=None, seed=3):
     data["experiment"]["measurement_noise"] = noise
     if drift:
         data["rig"] = {"displacement_drift": drift, "drift_time": drift_time}
-    rig = Rig(parse_config(data), F)
+    rig = SimulatedRig(parse_config(data), F)
     rig.seed(seed)
     rig.settings[loop.S_TOL] = 0.0  # run the whole budget
     return rig

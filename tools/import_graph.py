@@ -38,7 +38,10 @@ def graph(top_level_only: bool = False) -> dict[str, set[str]]:
                     mod = ".".join(base + ([node.module] if node.module else []))
                 else:
                     mod = node.module or ""
-                targets = [mod] + [f"{mod}.{a.name}" for a in node.names]
+                # `from pkg import sub` imports the submodule; the package counts only when a
+                # name is taken from it (a parent package is imported for any submodule anyway)
+                subs = [f"{mod}.{a.name}" for a in node.names]
+                targets = subs + ([mod] if not all(t in modules for t in subs) else [])
             for t in targets:
                 if t in modules and t != name:
                     edges[name].add(t)

@@ -50,8 +50,8 @@ MU_MARGIN = 1.0 / 3.0
 SCURVE_POINTS = 200        # harmonic-balance points of each frequency's S-curve
 ORBIT_POINTS = 6           # orbits along the S-curve at which the Floquet and LMS bounds are taken
 MODEL_HARMONICS = 7        # at least; the config's H if larger
-CALIBRATION_PERIODS = 50   # tol_convergence 'auto' (strategies.base)
-WAIT_INTERVALS = 100       # a wait's budget, in intervals (strategies.base.MAX_INTERVALS_PER_WAIT)
+CALIBRATION_PERIODS = 50   # tol_convergence 'auto' (rig: strategies.base.calibrate_tolerance)
+from ..rig.base import MAX_INTERVALS_PER_WAIT as WAIT_INTERVALS  # a wait's budget, in intervals
 
 
 def phasors(coefficients, harmonics: int) -> np.ndarray:
@@ -370,9 +370,8 @@ def _linear_rig(ctx: Context, s: Settings, stiffness: float = 0.0):
     """The rig with the plant's linear part (ideal sensors, the config's delay), plus a linear
     spring ``stiffness`` [N/m] at the drive point: the nonlinearity's incremental stiffness."""
     from ..config import Hardware
-    from ..kernels import loop as kernel
     from ..nonlinearity import PolynomialStiffness
-    from ..strategies.base import Rig
+    from ..rig import SimulatedRig
 
     cfg = ctx.config
     terms = [PolynomialStiffness(type="polynomial_stiffness", coefficients={1.0: float(stiffness)})] if stiffness else []
@@ -382,9 +381,9 @@ def _linear_rig(ctx: Context, s: Settings, stiffness: float = 0.0):
     linear = cfg.model_copy(update={"system": system, "experiment": experiment, "strategy": strategy,
                                     "rig": Hardware(delay_samples=cfg.rig.delay_samples),
                                     "controller": cfg.controller.model_copy(update={"kd": s.kd, "kp": s.kp})})
-    rig = Rig(linear, ctx.scm.frequency_hz)
-    rig.settings[kernel.S_RUNAWAY] = math.inf
-    rig.settings[kernel.S_TOL] = 0.0
+    rig = SimulatedRig(linear, ctx.scm.frequency_hz)
+    rig.runaway_limit = math.inf
+    rig.tolerance = 0.0
     return rig
 
 
@@ -403,7 +402,7 @@ def harmonic_transients(ctx: Context, s: Settings, periods: int = 60) -> np.ndar
     """(H + 1, periods, 2H + 1): the linear loop's transient after a unit step of its (fixed,
     offline) reference at harmonic k — the fundamental X*1s for k = 1 — as the deviation of every
     coefficient of x from its settled value, per unit of the settled change of X_k."""
-    from ..kernels.loop import MODE_FIXED
+    from ..rig import MODE_FIXED
 
     h = ctx.harmonics
     out = np.zeros((h + 1, periods, 2 * h + 1))
@@ -468,7 +467,7 @@ def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
     forces = np.zeros((plan.points, plan.harmonics + 1), dtype=complex)
     previous = np.zeros(plan.harmonics + 1, dtype=complex)
     if strategy == "stepped":
-        from ..kernels.loop import MODE_LMS
+        from ..rig import MODE_LMS
 
         # the loop's transient after a step depends on where on the S-curve it is taken: the
         # nonlinearity's incremental stiffness there, averaged over the orbit, joins the plant of

@@ -29,9 +29,7 @@ from .status import DONE, NON_FINITE, NOT_CONVERGED, RUNAWAY, STEADY
 # the loop-carried path), but NaN and infinity keep their meaning for the divergence checks
 FAST = {"reassoc", "contract"}
 
-MODE_UNCORRECTED = 0
-MODE_LMS = 1
-MODE_FIXED = 2
+from .codes import MODE_FIXED, MODE_LMS, MODE_UNCORRECTED  # noqa: E402,F401  (the loop's modes)
 
 # indices into the ``settings`` float64 array
 S_KP = 0

@@ -31,7 +31,7 @@ def sine_sweep(config, force_amplitude: float, f_start: float, f_stop: float,
     Integration as in the rig: RK4 at the sample rate with the same substeps.
     """
     from ..kernels.openloop import sine_sweep as kernel
-    from ..strategies.base import integration_substeps
+    from ..rig.simulated import integration_substeps
 
     s = config.system
     plant = np.array(s.modal, dtype=np.float64).reshape(-1, 3)

@@ -55,8 +55,8 @@ import math
 import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
-from ..kernels import loop
-from .base import Rig, failed
+from ..rig import MODE_FIXED, MODE_LMS, open_rig
+from .base import failed
 from .curves import PHASE_UNIT, CurveStrategy, Diverged, FoldTracker, register_curve
 
 START_FRACTION = 0.05     # the first evaluation's X*: this fraction of the linear resonant amplitude
@@ -103,9 +103,9 @@ class Arclength(CurveStrategy):
         self.target = (m, c)
         self.controller = (config.controller.kp, config.controller.kd)
         self.config = config
-        self.rig = Rig(config, f_start)
+        self.rig = open_rig(config, f_start)
         self.rig.seed(seed)
-        self.mode = loop.MODE_LMS if s.harmonic_cancellation == "lms" else loop.MODE_FIXED
+        self.mode = MODE_LMS if s.harmonic_cancellation == "lms" else MODE_FIXED
         self.retries = []
         folds = FoldTracker(sense, FOLD_MOVE)
         self.extras = {"set_force": force, "folds": folds.folds}
@@ -175,7 +175,7 @@ class Arclength(CurveStrategy):
             rig.retune(f)
         rig.reference[0] = u[1] * self.x_scale
         if harmonics is not None:
-            if self.mode == loop.MODE_LMS:
+            if self.mode == MODE_LMS:
                 rig.weights[:] = harmonics
             else:
                 rig.reference_nf[:] = harmonics
@@ -188,7 +188,7 @@ class Arclength(CurveStrategy):
                                f"(status {seg.status})")
             seg = self._settle_force(seg)
             x, fc, _ = seg.point()
-            if self.mode == loop.MODE_LMS:
+            if self.mode == MODE_LMS:
                 break
             nf, ff = float(invasiveness(fc)), float(fundamental_amplitude(fc))
             if nf < s.tol_invasiveness_abs or nf < s.tol_invasiveness_rel * ff or corrections >= s.max_corrections:

@@ -1,4 +1,5 @@
-"""The simulated rig (config packed into kernel arrays) and the base of the continuation strategies."""
+"""The base of the S-curve strategies: the recorder of an S-curve's points, the run on a rig
+(:mod:`cbc_cli.rig`), the strategies' registry."""
 
 from __future__ import annotations
 
@@ -11,216 +12,10 @@ import numpy as np
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..config import Config
-from ..kernels import loop, status
-from ..nonlinearity import pack, total_derivatives
 from ..results import History, SCurve
-
-# RK4 phase advance per integration step [rad] at the fastest plant rate (convergence study
-# in tests/test_kernels.py: halving the step changes the identified force by < 1e-5)
-MAX_PHASE_PER_STEP = 0.1
-# a response this many times the largest reference amplitude is a runaway (diverged loop)
-RUNAWAY_FACTOR = 100.0
-# period budget of one wait for steady state, in intervals of interval_periods
-MAX_INTERVALS_PER_WAIT = 100
-# a wait that ends without steady state and with the Fig. 10 indicator above this fraction of
-# X_f is not a periodic orbit at all (the loop does not stabilise it): the S-curve has diverged.
-# Noise-limited waits sit far below (indicator ~ noise / sqrt(samples per period)).
-NOT_PERIODIC_FRACTION = 0.1
+from ..rig import MODE_LMS, MODE_UNCORRECTED, Rig, RigError, Segment, open_rig, status
 
 ProgressCallback = Callable[[int, int], None]
-
-
-def integration_substeps(config: Config) -> int:
-    """RK4 steps per sample so that the fastest rate of the loop moves <= MAX_PHASE_PER_STEP per step.
-
-    Rates considered: the stiffest linearisation up to amplitude_stop, (c + kd)/m, the drive.
-    """
-    sysc = config.system
-    amp = config.amplitude_range[1]
-    xs = np.linspace(-amp, amp, 201)
-    dfdx, dfdv = total_derivatives(sysc.nonlinearity, xs, np.zeros_like(xs))
-    extra = abs(config.controller.kp) + float(np.max(np.abs(dfdx)))
-    rates = [2.0 * math.pi * max(config.experiment.frequency_list)]
-    for m, c, k in sysc.modal:  # the drive-point force acts on every mode
-        rates.append(math.sqrt((k + extra) / m))
-        rates.append((c + abs(config.controller.kd)) / m)
-    dt = 1.0 / config.experiment.sample_rate
-    return max(1, int(math.ceil(dt * max(rates) / MAX_PHASE_PER_STEP)))
-
-
-def _period_rows(name: str, doc: str) -> property:
-    """A Segment's view of one per-period history array, taken when asked for."""
-    return property(lambda self: getattr(self._history, name)[self._start:self._start + self.periods], doc=doc)
-
-
-class Segment:
-    """Periods produced by one kernel call. Its per-period arrays are views into the rig's
-    history, taken when asked for (a stepped point asks for none of them: its point and its
-    clipped samples come from the kernel)."""
-
-    __slots__ = ("status", "periods", "lowest_indicator", "clipped", "_history", "_start", "_point")
-
-    def __init__(self, status: int, history: "_History", start: int, periods: int,
-                 lowest_indicator: float, clipped: int, point: np.ndarray):
-        self.status = status
-        self.periods = periods                    # periods written by the call
-        self.lowest_indicator = lowest_indicator  # lowest Fig. 10 indicator of the call's checks [m]
-        self.clipped = clipped                    # samples the amplifier clipped in the call
-        self._history = history
-        self._start = start
-        self._point = point                       # the kernel's period_means (the rig's buffer)
-
-    x = _period_rows("x", "(p, 2H+1) response coefficients per period [m]")
-    f = _period_rows("f", "(p, 2H+1) force coefficients per period [N]")
-    time = _period_rows("time", "(p,) end time of each period [s]")
-    reference = _period_rows("reference", "(p,) X*_f of each period [m]")
-    saturated = _period_rows("saturated", "(p,) samples clipped by the amplifier in each period")
-
-    @property
-    def diverged(self) -> bool:
-        return self.status in status.DIVERGED
-
-    def point(self):
-        """The identified point: means of the last buffer_periods periods (x, f coefficients,
-        X*_f), as the kernel computed them (kernels.loop.period_means)."""
-        nb = (self._point.size - 1) // 2
-        return self._point[:nb], self._point[nb:2 * nb], float(self._point[2 * nb])
-
-    def not_periodic(self, buffer: int) -> bool:
-        """No steady state, and the per-period coefficients scatter by > 10 % of X_f."""
-        if self.status != status.NOT_CONVERGED or self.periods < buffer:
-            return False
-        last = self.x[-buffer:]
-        scatter = float(np.max(last.std(axis=0)))
-        return scatter > NOT_PERIODIC_FRACTION * float(np.max(fundamental_amplitude(last)))
-
-
-class _History:
-    """Growing per-period arrays of one S-curve, written in place by the kernel (Fig. 12's data)."""
-
-    def __init__(self, nb: int, capacity: int = 4096):
-        self.n = 0
-        self.x = np.empty((capacity, nb))
-        self.f = np.empty((capacity, nb))
-        self.time = np.empty(capacity)
-        self.reference = np.empty(capacity)
-        self.saturated = np.empty(capacity, dtype=np.int64)
-
-    def room(self, periods: int):
-        """Views of the next ``periods`` rows (the arrays grow by doubling; old views stay valid)."""
-        need = self.n + periods
-        if need > self.time.size:
-            cap = max(need, 2 * self.time.size)
-            for name in ("x", "f", "time", "reference", "saturated"):
-                old = getattr(self, name)
-                new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
-                new[:self.n] = old[:self.n]
-                setattr(self, name, new)
-        sl = slice(self.n, need)
-        return self.x[sl], self.f[sl], self.time[sl], self.reference[sl], self.saturated[sl]
-
-
-class Rig:
-    """A simulated CBC rig at one excitation frequency: plant, controller, LMS, Fourier analysis."""
-
-    def __init__(self, config: Config, frequency_hz: float, substeps: Optional[int] = None):
-        self.config = config
-        self.frequency_hz = float(frequency_hz)
-        sysc = config.system
-        exp = config.experiment
-        strat = config.strategy
-        self.harmonics = exp.harmonics
-        self.dt = 1.0 / exp.sample_rate
-        self.plant = np.array(sysc.modal, dtype=np.float64).reshape(-1, 3)
-        self.poly, self.terms = pack(sysc.nonlinearity)
-        self.substeps = integration_substeps(config) if substeps is None else int(substeps)
-        nb = 2 * self.harmonics + 1
-        self.settings = np.zeros(loop.N_SETTINGS)
-        self.settings[loop.S_KP] = config.controller.kp
-        self.settings[loop.S_KD] = config.controller.kd
-        self.settings[loop.S_OMEGA] = 2.0 * math.pi * self.frequency_hz
-        self.settings[loop.S_DT] = self.dt
-        self.settings[loop.S_MU] = config.lms_step
-        self.settings[loop.S_NOISE] = exp.measurement_noise
-        self.settings[loop.S_RUNAWAY] = RUNAWAY_FACTOR * config.amplitude_range[1]
-        self.settings[loop.S_STOP_AMPLITUDE] = config.amplitude_range[1]
-        self.settings[loop.S_TOL] = strat.tol_convergence if strat.tol_convergence != "auto" else 0.0
-        hw = config.rig
-        self.settings[loop.S_VELOCITY_NOISE] = hw.velocity_noise
-        if hw.adc_bits is not None:
-            self.settings[loop.S_QUANT_X] = 2.0 * hw.displacement_range / 2**hw.adc_bits
-            self.settings[loop.S_QUANT_V] = 2.0 * hw.velocity_range / 2**hw.adc_bits
-            self.settings[loop.S_RANGE_X] = hw.displacement_range
-            self.settings[loop.S_RANGE_V] = hw.velocity_range
-        if hw.amplifier_gain is not None:
-            self.settings[loop.S_GAIN] = hw.amplifier_gain
-            self.settings[loop.S_VOLTAGE_LIMIT] = hw.voltage_limit
-        self.options = np.zeros(loop.N_OPTIONS, dtype=np.int64)
-        self.options[loop.O_HARMONICS] = self.harmonics
-        self.options[loop.O_SUBSTEPS] = self.substeps
-        self.options[loop.O_INTERVAL] = strat.interval_periods
-        self.options[loop.O_BUFFER] = strat.buffer_periods
-        self.options[loop.O_DELAY] = hw.delay_samples
-        self.delay_line = np.zeros(hw.delay_samples + 1)
-        self.settings[loop.S_DRIFT] = hw.displacement_drift
-        self.settings[loop.S_DRIFT_TIME] = hw.drift_time or 0.0
-        self.drift = np.zeros(2)
-        self.wait_budget = max(MAX_INTERVALS_PER_WAIT * strat.interval_periods, strat.buffer_periods)
-        self.state = np.zeros(2 * self.plant.shape[0])
-        self.counters = np.zeros(2, dtype=np.int64)
-        self.reference = np.zeros(2)
-        self.reference_nf = np.zeros(nb)
-        self.weights = np.zeros(nb)
-        self.history = _History(nb)
-        self._stats = np.zeros(2)
-        self._point = np.zeros(2 * nb + 1)
-        self._advance = loop.kernel_for(self.plant, self.poly, self.terms, self.settings, self.options)
-
-    @property
-    def time(self) -> float:
-        """Experiment time since the S-curve started [s]."""
-        return float(self.counters[0]) * self.dt
-
-    def seed(self, seed: int) -> None:
-        """Seed the noise generator; the drift starts from its stationary distribution."""
-        loop.seed_noise(int(seed))
-        if self.config.rig.displacement_drift > 0.0:
-            loop.init_drift(self.drift, *loop.drift_coefficients(
-                self.config.rig.displacement_drift, self.config.rig.drift_time, self.dt))
-
-    def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
-        """Advance the loop (see :func:`cbc_cli.kernels.loop.advance`) and return its periods,
-        appended to the S-curve's per-period history."""
-        out_x, out_f, out_t, out_r, out_s = self.history.room(max_periods)
-        self.settings[loop.S_RAMP] = ramp
-        self.options[loop.O_MODE] = mode
-        self.options[loop.O_MAX_PERIODS] = max_periods
-        code, written = self._advance(
-            self.plant, self.poly, self.terms, self.settings, self.options, self.state,
-            self.counters, self.reference, self.reference_nf, self.weights, self.delay_line, self.drift,
-            out_x, out_f, out_t, out_r, out_s, self._stats, self._point,
-        )
-        start = self.history.n
-        self.history.n += written
-        return Segment(int(code), self.history, start, written, float(self._stats[0]), int(self._stats[1]),
-                       self._point.copy())
-
-    def retune(self, frequency_hz: float) -> None:
-        """Change the excitation frequency between two calls with the phase continuous: the next
-        sample's phase w t stays what it was, and the period count restarts from it (the
-        plant's state, the reference, the LMS weights and the delay line carry over)."""
-        i = float(self.counters[0])
-        old = self.settings[loop.S_OMEGA] * self.dt
-        phase = ((i - self.settings[loop.S_PHASE_ORIGIN]) * old) % (2.0 * math.pi)
-        new = 2.0 * math.pi * float(frequency_hz) * self.dt
-        self.frequency_hz = float(frequency_hz)
-        self.settings[loop.S_OMEGA] = new / self.dt
-        self.settings[loop.S_PHASE_ORIGIN] = i - phase / new
-        self.counters[1] = 0
-
-    def wait_steady(self, mode: int) -> Segment:
-        """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""
-        return self.run(mode, self.wait_budget)
 
 
 class Interrupted(Exception):
@@ -349,6 +144,7 @@ class Recorder:
             steady_state_indicator=c["indicator"].array(float),
             history=self.history(rig),
             message=message,
+            **link_counters(rig),
         )
 
 
@@ -368,7 +164,7 @@ class ContinuationStrategy:
     def run(self, config: Config, frequency_hz: float, seed: int = 0,
             on_point: Optional[ProgressCallback] = None, substeps: Optional[int] = None) -> SCurve:
         """Identify the S-curve at ``frequency_hz`` [Hz] from rest; returns the SCurve."""
-        rig = Rig(config, frequency_hz, substeps=substeps)
+        rig = open_rig(config, frequency_hz, substeps=substeps)
         rig.seed(seed)
         recorder = Recorder(config.experiment.harmonics, config.strategy.interval_periods,
                             config.strategy.buffer_periods)
@@ -377,13 +173,24 @@ class ContinuationStrategy:
             if config.strategy.tol_convergence == "auto":
                 calibrate_tolerance(rig, recorder)
             status_text, message = self.identify(rig, recorder, on_point)
+        except RigError as exc:   # a lost link, a trip: the points so far are kept
+            status_text, message = "diverged", str(exc)
         except KeyboardInterrupt:
             scurve = recorder.scurve(rig, frequency_hz, self.name, "interrupted", rig.time,
                                      time.perf_counter() - start, self.records_corrections,
                                      "interrupted by the user")
             raise Interrupted(scurve) from None
+        finally:
+            rig.close()   # leaves the rig safe on every exit path (a target disarmed and zeroed)
         return recorder.scurve(rig, frequency_hz, self.name, status_text, rig.time,
                                time.perf_counter() - start, self.records_corrections, message)
+
+
+def link_counters(rig) -> dict:
+    """The stream's lost datagrams and recaptured periods of a remote rig (none for the simulated one)."""
+    if rig is None or rig.where == "simulated":
+        return {}
+    return {"lost_packets": int(rig.lost_packets), "recaptured_periods": int(rig.recaptured_periods)}
 
 
 def warm(config: Config) -> None:
@@ -391,6 +198,8 @@ def warm(config: Config) -> None:
     away: numba loads each kernel from its on-disk cache (or compiles it) at its first call, and a
     forked worker takes its copy-on-write page faults here rather than in its first S-curve."""
     s = config.strategy
+    if config.target is not None:
+        return   # a remote target runs its own loop: nothing to load here
     short = config.with_strategy(s.type, amplitude_stop=1.5 * s.amplitude_start, amplitude_step=0.5 * s.amplitude_start,
                                  sweep_rate=0.5 * s.amplitude_start * config.experiment.frequency_list[0])
     REGISTRY[s.type]().run(short, config.experiment.frequency_list[0])
@@ -405,12 +214,12 @@ def calibrate_tolerance(rig: Rig, recorder: Recorder) -> float:
     second half, and use AUTO_TOLERANCE_FACTOR times it."""
     s = rig.config.strategy
     rig.reference[0] = s.amplitude_start
-    rig.settings[loop.S_TOL] = 0.0  # run the full calibration
-    seg = rig.run(loop.MODE_LMS if rig.config.strategy.type in ("stepped", "swept") else loop.MODE_UNCORRECTED,
+    rig.tolerance = 0.0  # run the full calibration
+    seg = rig.run(MODE_LMS if rig.config.strategy.type in ("stepped", "swept") else MODE_UNCORRECTED,
                   CALIBRATION_PERIODS)
     floor = noise_floor(seg.x, s.buffer_periods)
     tol = AUTO_TOLERANCE_FACTOR * max(floor, 1e-15)
-    rig.settings[loop.S_TOL] = tol
+    rig.tolerance = tol
     return tol
 
 

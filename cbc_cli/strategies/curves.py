@@ -12,6 +12,8 @@ import numpy as np
 from ..analysis.harmonics import fundamental_amplitude, phase_lag_deg
 from ..config import Config
 from ..results import Curve
+from ..rig import RigError
+from .base import link_counters
 
 ProgressCallback = Callable[[int, int], None]
 CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points
@@ -123,8 +125,11 @@ class CurveStrategy:
 
         def snapshot(status="interrupted", message="running"):
             rig_time = self.rig.time if self.rig is not None else 0.0
-            return points.curve(self.kind, self.name, status, rig_time, time.perf_counter() - start,
-                                message=message, **self.extras)
+            curve = points.curve(self.kind, self.name, status, rig_time, time.perf_counter() - start,
+                                 message=message, **self.extras)
+            for name, value in link_counters(self.rig).items():
+                setattr(curve, name, value)
+            return curve
 
         def save():
             if checkpoint is not None and len(points) and len(points) % CHECKPOINT_POINTS == 0:
@@ -132,10 +137,13 @@ class CurveStrategy:
 
         try:
             status, message = self.measure(config, points, on_point, save, seed)
-        except Diverged as exc:
+        except (Diverged, RigError) as exc:
             status, message = "diverged", str(exc)
         except KeyboardInterrupt:
             status, message = "interrupted", "interrupted by the user"
+        finally:
+            if self.rig is not None:
+                self.rig.close()   # leaves the rig safe on every exit path
         return snapshot(status, message)
 
 

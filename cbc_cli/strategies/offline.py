@@ -1,8 +1,7 @@
 """Offline CBC (paper section 2.3): fixed-point corrections X*_nf := X_nf at steady state (eq. 17)."""
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
-from ..kernels import loop
-from ..kernels import status
+from ..rig import MODE_FIXED, status
 from .base import failed, register
 from .stepped import _StepAtSteadyState
 
@@ -17,7 +16,7 @@ class Offline(_StepAtSteadyState):
     """
 
     name = "offline"
-    mode = loop.MODE_FIXED
+    mode = MODE_FIXED
     records_corrections = True
 
     def settle(self, rig, recorder):

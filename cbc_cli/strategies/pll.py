@@ -48,10 +48,9 @@ import numpy as np
 
 from ..analysis.harmonics import phase_lag_deg
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
-from ..kernels import loop
-from ..kernels import pll as kernel
-from ..kernels import status as codes
-from .base import Rig, stepped_values
+from ..rig import open_pll_rig
+from ..rig import status as codes
+from .base import stepped_values
 from .curves import PHASE_UNIT, CurveStrategy, Diverged, FoldTracker, register_curve
 
 BOOST_PERIODS = 12        # periods of a step's boosted drive
@@ -67,7 +66,11 @@ def pi_gains(decay_rate: float, mu: float, dt: float) -> tuple[float, float]:
     """(kp [rad/s per rad], ki [rad/s^2 per rad]) placing the linearised lock's three poles at
     their mean, -(w_LP + delta_s)/3 (the module's docstring): decay_rate delta_s [1/s], the LMS
     step mu, the sample interval dt [s]."""
-    w_lp = mu / (2.0 * dt)
+    return pi_gains_for(decay_rate, mu / (2.0 * dt))
+
+
+def pi_gains_for(decay_rate: float, w_lp: float) -> tuple[float, float]:
+    """:func:`pi_gains` for a phase detector that is a first-order low-pass of bandwidth w_lp [rad/s]."""
     d = decay_rate / w_lp
     lam = -(1.0 + d) / 3.0
     return (3.0 * lam * lam - d) * w_lp, -lam ** 3 * w_lp * w_lp
@@ -104,53 +107,6 @@ class _Point:
                             math.radians(float(phase_lag_deg(x, f))) / PHASE_UNIT])
 
 
-class PllRig(Rig):
-    """The simulated rig driven by the phase-locked loop: the CBC rig's plant, sensors, delay and
-    amplifier (no CBC controller), with the PLL's LMS filters and PI state."""
-
-    def __init__(self, config, frequency_hz, kp, ki):
-        super().__init__(config, frequency_hz)
-        nb = 2 * self.harmonics + 1
-        self.wx = np.zeros(nb)
-        self.wf = np.zeros(nb)
-        self.pll = np.zeros(kernel.N_PLL)
-        w0 = 2 * math.pi * frequency_hz
-        self.gains = (kp, ki)
-        self.pll[kernel.P_OMEGA_MIN] = w0 / FREQUENCY_BOUND
-        self.pll[kernel.P_OMEGA_MAX] = w0 * FREQUENCY_BOUND
-        self.pll[kernel.P_OMEGA_I] = w0
-        self.pll[kernel.P_PHASE_TOL] = math.radians(config.strategy.phase_tolerance)
-        self.tolerance = self.settings[loop.S_TOL]
-        self.errors = np.empty(0)
-        self.frequencies = np.empty(0)
-
-    def set(self, force=None, phase_deg=None, locked=True, ramp=0.0):
-        self.pll[kernel.P_RAMP] = ramp
-        if force is not None:
-            self.pll[kernel.P_FORCE] = force
-        if phase_deg is not None:
-            self.pll[kernel.P_TARGET] = math.radians(phase_deg)
-        self.pll[kernel.P_KP], self.pll[kernel.P_KI] = self.gains if locked else (0.0, 0.0)
-
-    def drive(self, periods: int, steady: bool):
-        """Run ``periods`` periods (steady: stop at the first passed test). Returns (status, x, f,
-        frequency [Hz], largest |phase error| [rad]) per period."""
-        nb = 2 * self.harmonics + 1
-        out_x, out_f = np.empty((periods, nb)), np.empty((periods, nb))
-        out_t, out_w, out_e = np.empty(periods), np.empty(periods), np.empty(periods)
-        self.settings[loop.S_TOL] = self.tolerance if steady else 0.0
-        self.options[loop.O_MAX_PERIODS] = periods
-        code, n = kernel.advance(self.plant, self.poly, self.terms, self.settings, self.options, self.pll,
-                                 self.state, self.counters, self.delay_line, self.drift, self.wx, self.wf,
-                                 out_x, out_f, out_t, out_w, out_e, self._stats)
-        return int(code), out_x[:n], out_f[:n], out_w[:n], out_e[:n]
-
-    @property
-    def frequency(self) -> float:
-        """The frequency the PI law holds now [Hz]."""
-        return self.pll[kernel.P_OMEGA_I] / (2 * math.pi)
-
-
 class _PhaseLocked(CurveStrategy):
     """Shared by pll and backbone: the targets (lag, force) of the points, and the stepping."""
 
@@ -170,7 +126,9 @@ class _PhaseLocked(CurveStrategy):
         kp, ki = pi_gains(self.decay, mu, dt)
         kp = s.pll_kp if s.pll_kp is not None else kp
         ki = s.pll_ki if s.pll_ki is not None else ki
-        self.rig = rig = PllRig(config, f0, kp, ki)
+        self.rig = rig = open_pll_rig(config, f0, kp, ki, FREQUENCY_BOUND)
+        if config.target is not None and s.pll_kp is None and s.pll_ki is None:
+            rig.gains = pi_gains_for(self.decay, rig.detector_bandwidth())   # the host's per-period detector
         rig.seed(seed)
         targets = self.targets(s)[:s.max_points]
         w_scale, x_scale = c / m, targets[0][1] / max(c * math.sqrt(k / m), 1e-300)
@@ -209,7 +167,7 @@ class _PhaseLocked(CurveStrategy):
                     share = (targets[n][along] - b[along]) / (b[along] - a[along])
                     w_next = 2 * math.pi * (accepted[-1].frequency_hz
                                             + share * (accepted[-1].frequency_hz - accepted[-2].frequency_hz))
-                    ramp = (w_next - rig.pll[kernel.P_OMEGA_I]) / (BOOST_PERIODS * period)
+                    ramp = (w_next - rig.omega) / (BOOST_PERIODS * period)
                 if self.kind == "backbone":
                     rig.set(force=boosted / math.sin(math.radians(lag)), phase_deg=lag, ramp=ramp)
                 else:

@@ -1,6 +1,6 @@
 """Stepped CBC (paper section 3.2) and the uncorrected baseline: X*1s := X*1s + h at steady state."""
 
-from ..kernels import loop
+from ..rig import MODE_LMS, MODE_UNCORRECTED
 from .base import ContinuationStrategy, diverged_message, failed, register, step_amplitudes
 
 
@@ -34,7 +34,7 @@ class Stepped(_StepAtSteadyState):
     """LMS online (eq. 23) synthesises x*_nf (eq. 22); step at steady state."""
 
     name = "stepped"
-    mode = loop.MODE_LMS
+    mode = MODE_LMS
 
 
 @register
@@ -42,4 +42,4 @@ class Uncorrected(_StepAtSteadyState):
     """The same loop with x*_nf = 0: the controller stays invasive (Fig. 12, no corrections)."""
 
     name = "uncorrected"
-    mode = loop.MODE_UNCORRECTED
+    mode = MODE_UNCORRECTED

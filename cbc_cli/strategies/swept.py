@@ -2,7 +2,7 @@
 
 import math
 
-from ..kernels import loop, status
+from ..rig import MODE_LMS, status
 from .base import ContinuationStrategy, diverged_message, failed, register
 
 
@@ -23,7 +23,7 @@ class Swept(ContinuationStrategy):
     def identify(self, rig, recorder, on_point):
         s = rig.config.strategy
         rig.reference[0] = s.amplitude_start
-        seg = rig.wait_steady(loop.MODE_LMS)
+        seg = rig.wait_steady(MODE_LMS)
         recorder.add_segment(seg)
         if failed(seg, s.buffer_periods):
             return "diverged", diverged_message(rig, seg)
@@ -31,7 +31,7 @@ class Swept(ContinuationStrategy):
         chunk = max(1, min(total, 2000))
         done = 0
         while True:
-            seg = rig.run(loop.MODE_LMS, chunk, ramp=s.sweep_rate)
+            seg = rig.run(MODE_LMS, chunk, ramp=s.sweep_rate)
             if len(seg.time):
                 recorder.add_periods(seg)
             done += len(seg.time)
