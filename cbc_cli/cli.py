@@ -38,10 +38,11 @@ def clean_errors(func):
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
         from .errors import InputError
+        from .rig.base import RigError
 
         try:
             return func(*args, **kwargs)
-        except InputError as exc:
+        except (InputError, RigError) as exc:
             _fail(str(exc))
 
     return wrapper
@@ -119,9 +120,13 @@ def run(
     resume: bool = typer.Option(False, "--resume", help="Continue a partial results file: keep its complete (and diverged) S-curves, run the interrupted and missing ones."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing results file."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar (the summary table is still printed)."),
+    target: Optional[str] = typer.Option(None, "--target", help="HOST:PORT of a real-time target (helic-daq protocol v3) to run on instead of the simulated rig; overrides the config's target: host and port. Runs one S-curve at a time."),
 ):
-    """Identify the S-curves of a config on the simulated rig and store them in HDF5."""
+    """Identify the S-curves (or the curve) of a config on the simulated rig, or on a real-time
+    target, and store them in HDF5."""
     cfg = _load(config)
+    if target is not None:
+        cfg = cfg.with_target(target)
     from .store import ResultsError, check_writable
 
     out = output or cfg.output_path()
@@ -130,6 +135,11 @@ def run(
     check_writable(out)
     if out.exists() and not (resume or force):
         _fail(f"{out}: exists; use --force to overwrite it or --resume to continue it")
+    if cfg.target is not None:
+        from .rig.remote import preflight
+
+        preflight(cfg)        # before anything is written: the target answers and has what the strategy needs
+        workers = 1           # one client at a time
     from . import batch
     from .store import ResultsWriter, read_attrs, read_summaries
 
@@ -143,7 +153,7 @@ def run(
     if cfg.strategy.continuation:
         return _run_curve(cfg, out, resuming, quiet)
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
-    writer = ResultsWriter(out, cfg.to_yaml(), resume=resuming)
+    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)}, resume=resuming)
     for note in writer.notes:
         typer.echo(f"note: {out}: {note}", err=True)
     existing = {}
@@ -174,6 +184,11 @@ def run(
         raise typer.Exit(EXIT_FAILED_SCURVES)
 
 
+def _rig_name(cfg) -> str:
+    """The results file's root attribute ``rig``: helic-v3://HOST:PORT, or simulated."""
+    return f"helic-v3://{cfg.target.host}:{cfg.target.port}" if cfg.target is not None else "simulated"
+
+
 def _run_curve(cfg, out, resuming, quiet):
     """cbc run for pll, backbone and arclength: one curve, measured in one piece (the rig's
     lock cannot be taken up again from a file, so --resume measures an unfinished one again)."""
@@ -189,7 +204,7 @@ def _run_curve(cfg, out, resuming, quiet):
             return
         typer.echo(f"note: {out}: a {cfg.strategy.type} curve is measured in one piece; --resume measures the "
                    "unfinished one again from the start", err=True)
-    writer = ResultsWriter(out, cfg.to_yaml())
+    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)})
     curve = run_curve_with_progress(cfg, writer, quiet)
     try:
         writer.finish()
@@ -686,6 +701,81 @@ def _compare_frc(cfg, config_path, strategies_text, output, overwrite):
     md.write_text(f"# {cfg.name}: routes to the FRC\n\n{table}\n")
     typer.echo(table)
     typer.echo(f"wrote {out} and {md}")
+
+
+# ----------------------------------------------------------------------------- target
+
+target_app = typer.Typer(no_args_is_help=True, help="Real-time targets (helic-daq protocol v3): a software-in-the-loop target to rehearse on, and a probe of any target.")
+app.add_typer(target_app, name="target")
+
+
+@target_app.command("serve")
+@clean_errors
+def target_serve(
+    config: Path = typer.Argument(..., help="YAML config whose system and rig (modes, sensors, noise, delay, amplifier, drift) the target simulates."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to bind (loopback unless told otherwise: the protocol has no authentication)."),
+    port: int = typer.Option(2350, "--port", help="Control (TCP) port; the stream's (UDP) is port + 1. 0 takes a free pair."),
+    pace: float = typer.Option(1.0, "--pace", help="Rig seconds per wall-clock second (1 = real time; 5 runs the structure five times faster than real)."),
+    drop_packets: float = typer.Option(0.0, "--drop-packets", help="Fraction of stream datagrams to drop, for fault testing (0-1)."),
+    max_gain: float = typer.Option(1e6, "--max-gain", help="Largest |ctrl_kp| [N/m] or |ctrl_kd| [N s/m] accepted; beyond it a write gets error 6."),
+    no_lms: bool = typer.Option(False, "--no-lms", help="Serve a plain helic-daq device: no LMS on the target (no lms_mu, lms_reset parameters)."),
+):
+    """Serve the config's simulated rig as a protocol-v3 target: PD toward target_coeffs plus
+    forcing_coeffs, an LMS while lms_mu > 0, arm/safety with a latched trip, free-running at
+    --pace times real time. Prints 'listening on HOST:PORT (helic-v3, RATE Hz, pace X)'; SIGINT or
+    SIGTERM end it (exit 0)."""
+    import signal
+
+    from .rig.target import SoftwareTarget
+
+    cfg = _load(config)
+    if not pace > 0:
+        _fail("--pace: must be positive (rig seconds per wall-clock second)")
+    if not 0.0 <= drop_packets < 1.0:
+        _fail("--drop-packets: a fraction in [0, 1)")
+    if not 0 <= port <= 65534:
+        _fail(f"--port: {port} is not a port (0-65534)")
+    try:
+        server = SoftwareTarget(cfg, host=host, port=port, pace=pace, drop_packets=drop_packets, max_gain=max_gain,
+                                seed=cfg.experiment.seed, lms=not no_lms)
+    except OSError as exc:
+        _fail(f"{host}:{port}: cannot listen ({exc.strerror or exc})")
+    sys.setswitchinterval(5e-4)   # the control thread answers within half a millisecond of the loop's
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: server.stop())
+    typer.echo(f"listening on {server.host}:{server.port} (helic-v3, {server.sample_rate:g} Hz, pace {pace:g})")
+    sys.stdout.flush()
+    server.serve_forever()
+
+
+@target_app.command("probe")
+@clean_errors
+def target_probe(
+    address: str = typer.Argument(..., help="HOST:PORT of the target."),
+    json_out: bool = typer.Option(False, "--json", help="One JSON document on stdout instead of the tables."),
+    timeout: float = typer.Option(2.0, "--timeout", help="Seconds to wait for each answer."),
+):
+    """Print what a protocol-v3 target offers: its status, parameters (with their values) and sources."""
+    import json
+
+    from .rig.remote import probe
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        _fail(f"{address!r} is not HOST:PORT")
+    info = probe(host, int(port), timeout)
+    if json_out:
+        typer.echo(json.dumps(info, indent=2))
+        return
+    st = info["status"]
+    typer.echo(f"{address}: helic-v3 (version {st['version']}), {st['sample_rate']:g} Hz, up {st['uptime_ms'] / 1000:.1f} s, "
+               f"{st['n_params']} parameters, {st['n_sources']} sources")
+    for prm in info["parameters"]:
+        value = prm["value"]
+        shown = (f"[{len(value)} values, |max| {max(abs(v) for v in value):.4g}]" if isinstance(value, list) else repr(value))
+        typer.echo(f"  {prm['index']:3d} {prm['name']:<22} {prm['type']}x{prm['count']:<3} "
+                   f"{'rw' if prm['writable'] else 'ro'}  {shown}")
+    typer.echo("sources: " + ", ".join(f"{s['name']} [{s['unit']}]" for s in info["sources"]))
 
 
 def main():  # pragma: no cover - console entry point

@@ -47,8 +47,11 @@ class SCurve:
     steady_state_indicator: Optional[np.ndarray] = None  # (n,) lowest Fig. 10 indicator of the point's waits [m]
     history: Optional[History] = None
     message: str = ""                # why the S-curve ended, when not complete
+    lost_packets: Optional[int] = None        # a remote target: stream datagrams lost
+    recaptured_periods: Optional[int] = None  # ... and the periods measured again because of them
 
-    ATTRS = ("frequency_hz", "strategy", "status", "experiment_time_s", "wall_time_s", "message")
+    ATTRS = ("frequency_hz", "strategy", "status", "experiment_time_s", "wall_time_s", "message",
+             "lost_packets", "recaptured_periods")
 
     @property
     def points(self) -> int:
@@ -118,6 +121,8 @@ class Curve:
     set_force: float = float("nan")       # FRC only: the force held [N] (attribute force_amplitude)
     message: str = ""
     folds: Optional[dict] = None          # arclength: frequency_hz, response_amplitude, force_amplitude at the folds
+    lost_packets: Optional[int] = None        # a remote target: stream datagrams lost
+    recaptured_periods: Optional[int] = None  # ... and the periods measured again because of them
 
     @property
     def points(self) -> int:

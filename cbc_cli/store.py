@@ -49,7 +49,8 @@ def _dataset(group: h5py.Group, name: str, value) -> None:
 def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
     """Fill /scurves/<i>/ from an :class:`SCurve` (fields one to one)."""
     for name in SCurve.ATTRS:
-        group.attrs[name] = getattr(scurve, name)
+        if getattr(scurve, name) is not None:
+            group.attrs[name] = getattr(scurve, name)
     for name in SCurve.dataset_names():
         value = getattr(scurve, name)
         if value is not None:
@@ -61,6 +62,7 @@ def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
 
 
 CURVE_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s", "message")
+LINK_ATTRS = ("lost_packets", "recaptured_periods")   # written for runs on a remote target only
 CURVE_DATASETS = ("frequency_hz", "response_amplitude", "phase_lag_deg", "time", "response_harmonics",
                   "force_harmonics")
 
@@ -69,6 +71,9 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
     """Fill /frc/<j>/ or /backbone/ from a :class:`Curve` (DESIGN.md, Second round)."""
     for name in CURVE_ATTRS:
         group.attrs[name] = getattr(curve, name)
+    for name in LINK_ATTRS:
+        if getattr(curve, name) is not None:
+            group.attrs[name] = int(getattr(curve, name))
     for name in CURVE_DATASETS:
         _dataset(group, name, np.asarray(getattr(curve, name), dtype=float))
     if curve.kind == "backbone":
@@ -95,7 +100,8 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
                  phase_lag_deg=data.get("phase_lag_deg", np.full(m, np.nan)), time=data.get("time", np.zeros(m)),
                  response_harmonics=data.get("response_harmonics", np.zeros((m, nb))),
                  force_harmonics=data.get("force_harmonics", np.zeros((m, nb))), stable=stable, set_force=set_force,
-                 message=_text(a.get("message", "")))
+                 message=_text(a.get("message", "")),
+                 **{n: int(a[n]) for n in LINK_ATTRS if n in a})
 
 
 def read_curves(path) -> dict:
@@ -137,7 +143,8 @@ def read_scurve(group: h5py.Group) -> SCurve:
     for name in SCurve.ATTRS:
         if name in group.attrs:
             v = group.attrs[name]
-            kwargs[name] = _text(v) if name in ("strategy", "status", "message") else float(v)
+            kwargs[name] = (_text(v) if name in ("strategy", "status", "message")
+                            else int(v) if name in LINK_ATTRS else float(v))
     kwargs.setdefault("message", "")
     kwargs.setdefault("experiment_time_s", 0.0)
     kwargs.setdefault("wall_time_s", 0.0)

@@ -117,3 +117,43 @@ def run_config(tmp_path, data, name="out"):
     path, out = tmp_path / f"{name}.yaml", tmp_path / f"{name}.h5"
     path.write_text(yaml.safe_dump(data))
     return CliRunner().invoke(app, ["run", str(path), "-o", str(out)]), out
+
+
+class served_target:
+    """`cbc target serve CONFIG --port 0` in a subprocess on loopback, for a with-block: yields
+    "127.0.0.1:PORT" once it listens, and ends it (SIGTERM, then SIGKILL) on the way out."""
+
+    def __init__(self, config_path, pace=5.0, *extra, timeout=60.0):
+        self.args = [str(config_path), "--host", "127.0.0.1", "--port", "0", "--pace", str(pace), *map(str, extra)]
+        self.timeout = timeout
+
+    def __enter__(self):
+        import re
+        import subprocess
+        import sys
+
+        cbc = Path(sys.executable).parent / "cbc"
+        self.proc = subprocess.Popen([str(cbc), "target", "serve", *self.args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        import threading
+
+        timer = threading.Timer(self.timeout, self.proc.kill)   # a target that never listens is ended
+        timer.start()
+        line = self.proc.stdout.readline()
+        timer.cancel()
+        if not line.startswith("listening on "):
+            self.proc.kill()
+            raise RuntimeError(f"cbc target serve did not start: {line!r} {self.proc.stderr.read()[-2000:]}")
+        self.line = line.strip()
+        self.address = re.match(r"listening on (\S+) ", line).group(1)
+        return self.address
+
+    def __exit__(self, *exc):
+        import subprocess
+
+        self.proc.terminate()
+        try:
+            self.returncode = self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.returncode = self.proc.wait()

@@ -1,0 +1,732 @@
+"""The remote rig: a helic-daq protocol-v3 target driven over the network.
+
+The target runs the sampled loop (PD toward the reference's Fourier series, the feed-forward
+forcing series, an optional LMS); the host does the rest from the stream: it cuts the records
+into excitation periods by the ``phase`` source (whole cycles), projects ``x`` and ``f`` onto the
+harmonics per period (least squares at the recorded phases, the force corrected to the
+zero-order-hold staircase: the estimate of :mod:`cbc_cli.kernels.fourier`), runs the Fig. 10
+test and the continuation. A command lands when it lands: records until ``cmd_epoch`` shows it
+applied are not used, and periods are counted from the first record after it.
+
+Safety: the rig arms only a healthy target (counters reset, then read back), keeps a host-side
+displacement guard tighter than the target's trip, and on every exit path (:meth:`close`)
+disarms first, then zeroes forcing, reference, frequency and gains and reads them back.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import socket
+import struct
+import sys
+import threading
+import time
+from typing import Optional
+
+import numpy as np
+
+from ..kernels.fourier import zoh_correct
+from . import protocol as p
+from .base import (MODE_FIXED, MODE_LMS, PeriodHistory, Rig, RigError, Segment, runaway_limit, status,
+                   wait_budget)
+
+REQUIRED = ("freq", "target_coeffs", "forcing_coeffs", "ctrl_kp", "ctrl_kd", "arm", "safety")
+HEALTH = ("overruns", "tick_timeouts", "clock_jitter")
+STREAMED = ("x", "f", "phase", "cmd_epoch", "out")
+X, F, PHASE, EPOCH, OUT, INDEX = range(6)  # columns of the host's records (INDEX: the sample index)
+LMS_PARAMS = ("lms_mu",)
+RECEIVE_BUFFER = 1 << 23
+# the interpreter's thread switch while a rig is open [s]: the stream's reader thread is served
+# within half a millisecond instead of Python's 5 ms (the wait between a period's end and the
+# next command is rig time lost on a free-running target)
+SWITCH_INTERVAL_S = 5e-4
+QUIET_FRACTION = 0.05     # at rest: |x| below this fraction of the run's smallest amplitude ...
+QUIET_SAMPLES = 2000      # ... for this many samples (a fifth of a second at 10 kHz) ...
+QUIET_MAX_S = 5.0         # ... or after this much rig time of quieting, whichever comes first
+BUSY_RETRY_S = 2.0        # a busy target (one client at a time) is asked again for this long
+MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
+MIN_SENSITIVITY = 0.25    # the host PLL's gain schedule stops at sin^2(lag) = this (30 deg from 0 or 180)
+
+
+class Link:
+    """The control connection to one target: one request, exactly one response; parameters and
+    sources found by name at connect (never cached across connections)."""
+
+    def __init__(self, host: str, port: int, timeout: float):
+        self.where = f"{host}:{port}"
+        self.host, self.port, self.timeout = host, int(port), float(timeout)
+        self.seq = 0
+        try:
+            self.sock = socket.create_connection((host, self.port), timeout=self.timeout)
+        except OSError as exc:
+            raise RigError(f"{self.where}: no target answers ({exc.strerror or exc})") from None
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        try:
+            self.status = self._first_status()
+            if self.status.version != p.VERSION:
+                raise RigError(f"{self.where}: protocol version {self.status.version}, cbc_cli speaks helic-v3 "
+                               f"(version {p.VERSION})")
+            self.params: dict[str, tuple[int, p.Param]] = {}
+            start = 0
+            while start < self.status.n_params:
+                first, nxt, defs = p.decode_param_page(self.request(p.GET_PARAMS, struct.pack("<H", start)))
+                if first != start or nxt <= start:
+                    raise RigError(f"{self.where}: GetParams paging stalled at {start}")
+                for k, d in enumerate(defs):
+                    self.params[d.name] = (start + k, d)
+                start = nxt
+            sources = p.decode_sources(self.request(p.GET_SOURCES))
+            self.sources = [name for name, _ in sources]
+            self.units = dict(sources)
+        except (RigError, p.ProtocolError) as exc:
+            self.close()
+            raise RigError(str(exc) if isinstance(exc, RigError) else f"{self.where}: {exc}") from None
+
+    def _first_status(self) -> p.Status:
+        """Status, the first request; a target still busy with a client that just left (it sees
+        the close within a second) is asked again on a new connection for up to BUSY_RETRY_S."""
+        deadline = time.monotonic() + BUSY_RETRY_S
+        while True:
+            try:
+                return p.Status.decode(self.request(p.STATUS_MSG))
+            except TargetRefused as exc:
+                if exc.code != p.BUSY or time.monotonic() > deadline:
+                    raise RigError(f"{self.where}: busy with another client") from None
+            self.sock.close()
+            time.sleep(0.05)
+            self.sock = socket.create_connection((self.host, self.port), timeout=self.timeout)
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def request(self, msg_type: int, payload: bytes = b"") -> bytes:
+        """Send one request and return its response's payload (an error frame raises RigError)."""
+        self.seq = (self.seq + 1) & 0xFF
+        name = p.MESSAGE_NAMES.get(msg_type, str(msg_type))
+        try:
+            self.sock.sendall(p.encode_frame(msg_type, self.seq, payload))
+            head = self._recv(p.HEADER.size)
+            try:
+                length = p.frame_length(head)
+            except p.ProtocolError as exc:
+                raise RigError(f"{self.where}: not a helic-daq target ({exc})") from None
+            rtype, seq, body = p.decode_frame(head + self._recv(length + 2))
+        except socket.timeout:
+            raise RigError(f"{self.where}: no answer to {name} within {self.timeout:g} s (the link is lost)") from None
+        except p.ProtocolError as exc:
+            raise RigError(f"{self.where}: bad response to {name} ({exc})") from None
+        except OSError as exc:
+            raise RigError(f"{self.where}: the link is lost ({exc.strerror or exc})") from None
+        if seq != self.seq:
+            raise RigError(f"{self.where}: response to {name} echoes seq {seq}, expected {self.seq}")
+        if rtype == p.ERROR:
+            code, _ = p.decode_error(body)
+            raise TargetRefused(f"{self.where}: {name} refused: error {code} ({p.ERROR_NAMES.get(code, 'unknown')})", code)
+        if rtype != msg_type:
+            raise RigError(f"{self.where}: response of type {rtype} to {name} (type {msg_type})")
+        return body
+
+    def _recv(self, n: int) -> bytes:
+        buf = b""
+        while len(buf) < n:
+            chunk = self.sock.recv(n - len(buf))
+            if not chunk:
+                raise RigError(f"{self.where}: the target closed the connection")
+            buf += chunk
+        return buf
+
+    def has(self, name: str) -> bool:
+        return name in self.params
+
+    def _param(self, name: str) -> tuple[int, p.Param]:
+        if name not in self.params:
+            raise RigError(f"{self.where}: the target has no parameter {name!r}")
+        return self.params[name]
+
+    def get(self, name: str):
+        index, d = self._param(name)
+        return d.unpack(self.request(p.GET_PAR, struct.pack("<H", index)))
+
+    def set(self, name: str, value) -> None:
+        index, d = self._param(name)
+        try:
+            raw = d.pack(value)
+        except (p.ProtocolError, struct.error) as exc:
+            raise RigError(f"{self.where}: {name}: {exc}") from None
+        self.request(p.SET_PAR, struct.pack("<H", index) + raw)
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+class TargetRefused(RigError):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+class Stream:
+    """The target's UDP stream of the STREAMED sources, read by a thread into blocks of records
+    (first sample index, (n, values) float64); packet loss counted from packet_seq's gaps."""
+
+    def __init__(self, link: Link, names=STREAMED):
+        missing = [n for n in names if n not in link.sources]
+        if missing:
+            raise RigError(f"{link.where}: the target streams no source {missing[0]!r} (it has {', '.join(link.sources)})")
+        self.link = link
+        self.names = list(names)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+        self.sock.bind((link.sock.getsockname()[0], 0))
+        self.sock.settimeout(0.2)
+        self.blocks: collections.deque = collections.deque()
+        self.cond = threading.Condition()
+        self.lost_packets = 0
+        self.records_dropped = 0
+        self.bad = ""
+        self._next_seq: Optional[int] = None
+        self._running = True
+        try:
+            self.sock.sendto(b"\0", (link.host, link.port + 1))   # the primer, from the receiving socket
+        except OSError:
+            pass
+        ids = [link.sources.index(n) for n in self.names]
+        link.request(p.STREAM_SETUP, struct.pack("<HIB", 1, 0, len(ids)) + bytes(ids))
+        self._thread = threading.Thread(target=self._read, name="stream", daemon=True)
+        self._thread.start()
+        link.request(p.STREAM_START, struct.pack("<H", self.sock.getsockname()[1]))
+
+    def _read(self) -> None:
+        while self._running:
+            try:
+                buf, _ = self.sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            try:
+                header, recs = p.decode_packet(buf)
+            except p.ProtocolError as exc:
+                self.bad = str(exc)
+                continue
+            if header.values_per_record != len(self.names):
+                self.bad = f"stream records of {header.values_per_record} values, expected {len(self.names)}"
+                continue
+            with self.cond:
+                if self._next_seq is not None and header.packet_seq != self._next_seq:
+                    self.lost_packets += (header.packet_seq - self._next_seq) % (1 << 32)
+                self._next_seq = (header.packet_seq + 1) % (1 << 32)
+                self.records_dropped = header.records_dropped
+                self.blocks.append((header.first_sample_index, recs.astype(np.float64)))
+                self.cond.notify()
+
+    def take(self, timeout: float):
+        """Every block received so far, waiting up to ``timeout`` [s] for the first."""
+        with self.cond:
+            if not self.blocks:
+                self.cond.wait(timeout)
+            out = list(self.blocks)
+            self.blocks.clear()
+        return out
+
+    def close(self) -> None:
+        self._running = False
+        try:
+            self.link.request(p.STREAM_STOP)
+        except RigError:
+            pass
+        self._thread.join(timeout=1.0)
+        self.sock.close()
+
+
+def check_target(link: Link, config) -> None:
+    """Before the first point: the parameters the config's strategy needs, named when missing."""
+    need = list(REQUIRED)
+    lms = config.strategy.type in ("stepped", "swept") or (
+        config.strategy.type == "arclength" and config.strategy.harmonic_cancellation == "lms")
+    if lms:
+        need += LMS_PARAMS
+    for name in need:
+        if not link.has(name):
+            extra = (" (an LMS on the target: stepped, swept and arclength with harmonic_cancellation lms need it; "
+                     "offline, uncorrected and arclength with fixed-point corrections run without)") if name in LMS_PARAMS else ""
+            raise RigError(f"{link.where}: the target has no parameter {name!r}{extra}")
+
+
+class RemoteRig(Rig):
+    """A CBC rig on a protocol-v3 target at one excitation frequency (the module's docstring)."""
+
+    def __init__(self, config, frequency_hz: float):
+        t = config.target
+        self.config = config
+        self.frequency_hz = float(frequency_hz)
+        self.harmonics = config.experiment.harmonics
+        nb = 2 * self.harmonics + 1
+        self.reference = np.zeros(2)
+        self.reference_nf = np.zeros(nb)
+        self.weights = np.zeros(nb)
+        self.history = PeriodHistory(nb)
+        self.wait_budget = wait_budget(config.strategy)
+        s = config.strategy
+        self._tolerance = s.tol_convergence if s.tol_convergence != "auto" else 0.0
+        self.limit = runaway_limit(config)
+        self.guard, self.trip = t.limits(config.amplitude_range[1])
+        self.where = f"helic-v3://{t.host}:{t.port}"
+        self.lost_packets = 0
+        self.recaptured_periods = 0
+        self.link = Link(t.host, t.port, t.timeout_s)
+        self._switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self.stream = None
+        self._sent: dict = {}
+        self._epoch = 0.0
+        self._pending = np.zeros((0, len(STREAMED) + 1))
+        self._origin: Optional[int] = None
+        self._last_index = 0
+        try:
+            check_target(self.link, config)
+            self.sample_rate = float(self.link.status.sample_rate)
+            self.dt = 1.0 / self.sample_rate
+            if abs(self.sample_rate - config.experiment.sample_rate) > 1e-6 * self.sample_rate:
+                raise RigError(f"{self.link.where}: the target samples at {self.sample_rate:g} Hz, the config at "
+                               f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
+            self.stream = Stream(self.link)
+            self._start()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- commands ---------------------------------------------------------------------------------
+    def _set(self, name: str, value) -> None:
+        """SetPar, counted in the epoch the records will show once it is applied."""
+        key = np.asarray(value, dtype=np.float32).tobytes()
+        if self._sent.get(name) == key:
+            return
+        self.link.set(name, value)
+        self._sent[name] = key
+        self._epoch += 1.0
+
+    def _start(self) -> None:
+        """Disarmed and zeroed, the gains and the frequency set, the counters reset, then armed and
+        read back healthy; the S-curve's time starts at the first record after it."""
+        link = self.link
+        self._epoch = self._latest_epoch()
+        for name in ("arm",):
+            self._set(name, 0)
+        self._set("target_coeffs", np.zeros(2 * 16 + 1))
+        self._set("forcing_coeffs", np.zeros(2 * 16 + 1))
+        if link.has("lms_mu"):
+            self._set("lms_mu", 0.0)
+        if link.has("lms_reset"):
+            link.set("lms_reset", 1)
+            self._epoch += 1.0
+        if link.has("trip_displacement"):
+            self._set("trip_displacement", self.trip)
+        # quieting: armed with the reference zero and the config's PD (its damping), the structure
+        # comes to rest after the last run; the strategy's own gains follow
+        self._set("ctrl_kp", self.config.controller.kp)
+        self._set("ctrl_kd", self.config.controller.kd)
+        self._set("freq", self.frequency_hz)
+        if link.has("diag_reset"):
+            link.set("diag_reset", 1)
+            self._epoch += 1.0
+        unhealthy = [n for n in HEALTH if link.has(n) and link.get(n)]
+        if unhealthy:
+            raise RigError(f"{link.where}: the target is not healthy after diag_reset ({', '.join(unhealthy)} non-zero): "
+                           "not arming")
+        link.set("arm", 1)
+        self._sent["arm"] = np.asarray(1, dtype=np.float32).tobytes()
+        self._epoch += 1.0
+        self._wait_applied()
+        safety = int(link.get("safety"))
+        if not safety & 1:
+            raise RigError(f"{link.where}: the target did not arm (safety = {safety})")
+        self._quiet()
+        kp, kd = self.controller_gains()
+        self._set("ctrl_kp", kp)
+        self._set("ctrl_kd", kd)
+        self._origin = None
+        self._wait_applied()    # the S-curve's time starts here, at rest, as the simulated rig's does
+
+    def _quiet(self) -> None:
+        """Consume records until |x| stayed below QUIET_FRACTION of the run's smallest amplitude
+        for QUIET_SAMPLES samples (or QUIET_MAX_S of rig time went by)."""
+        level = QUIET_FRACTION * self.config.amplitude_range[0]
+        buf = self._pending
+        waited = 0
+        while waited < QUIET_MAX_S * self.sample_rate:
+            loud = np.nonzero(np.abs(buf[:, X]) > level)[0]
+            if len(buf) - (loud[-1] + 1 if loud.size else 0) >= QUIET_SAMPLES:
+                break
+            block = self._records()
+            waited += len(block)
+            buf = np.concatenate([buf[-QUIET_SAMPLES:], block])
+        self._pending = buf[-1:]
+
+    def _latest_epoch(self) -> float:
+        """The cmd_epoch of the newest record (the commands applied before this host's)."""
+        deadline = time.monotonic() + self.link.timeout
+        latest = None
+        while latest is None:
+            for first, recs in self.stream.take(max(0.0, deadline - time.monotonic())):
+                latest = recs[-1, EPOCH]
+                self._last_index = first + len(recs) - 1
+            if latest is None and time.monotonic() > deadline:
+                raise RigError(f"{self.link.where}: no stream within {self.link.timeout:g} s (the link is lost)")
+        return float(latest)
+
+    def _wait_applied(self) -> None:
+        """Consume records until the commands sent so far show applied; the rest are kept."""
+        block = self._pending
+        while True:
+            applied = np.nonzero(block[:, EPOCH] >= self._epoch - 0.5)[0]
+            if applied.size:
+                self._pending = block[applied[0]:]
+                if self._origin is None:
+                    self._origin = int(self._pending[0, INDEX])
+                return
+            block = self._records()
+
+    def _records(self) -> np.ndarray:
+        """The records received since the last call (waiting up to timeout_s for one), with their
+        sample index in column INDEX."""
+        blocks = self.stream.take(self.link.timeout)
+        if not blocks:
+            raise RigError(f"{self.link.where}: no stream for {self.link.timeout:g} s (the link is lost)")
+        out = []
+        for first, recs in blocks:
+            out.append(np.column_stack([recs, first + np.arange(len(recs), dtype=np.float64)]))
+        self.lost_packets = self.stream.lost_packets
+        block = np.concatenate(out)
+        self._last_index = int(block[-1, INDEX])
+        return block
+
+    def controller_gains(self) -> tuple[float, float]:
+        """(ctrl_kp [N/m], ctrl_kd [N s/m]) of the target's controller: the config's PD."""
+        return self.config.controller.kp, self.config.controller.kd
+
+    # -- the rig interface -----------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return 0.0 if self._origin is None else (self._last_index + 1 - self._origin) * self.dt
+
+    @property
+    def tolerance(self) -> float:
+        return self._tolerance
+
+    @tolerance.setter
+    def tolerance(self, value: float) -> None:
+        self._tolerance = value
+
+    def retune(self, frequency_hz: float) -> None:
+        self.frequency_hz = float(frequency_hz)
+        self._set("freq", self.frequency_hz)
+
+    def _reference_series(self, mode: int) -> np.ndarray:
+        c = np.zeros(2 * self.harmonics + 1)
+        if mode == MODE_FIXED:
+            c[:] = self.reference_nf
+        c[1], c[2] = self.reference[0], self.reference[1]
+        return p.fourier_series(c)
+
+    def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
+        s = self.config.strategy
+        self._set("target_coeffs", self._reference_series(mode))
+        if self.link.has("lms_mu"):
+            self._set("lms_mu", self.config.lms_step if mode == MODE_LMS else 0.0)
+        self._wait_applied()
+        out_x, out_f, out_t, out_r, out_s = self.history.room(max_periods)
+        nb = 2 * self.harmonics + 1
+        delta = 2.0 * math.pi * self.frequency_hz * self.dt
+        written, code, lowest = 0, status.NOT_CONVERGED, math.inf
+        # periods are cut where the phase comes back to its value at the first record with the
+        # command applied (one whole cycle each, as the least-squares projection needs; a wait
+        # does not idle until the next zero of the phase)
+        buf = self._pending
+        started = True
+        phase0 = buf[0, PHASE] if len(buf) else 0.0
+        stop_amplitude = self.config.amplitude_range[1]
+        while written < max_periods:
+            gaps = np.nonzero(np.diff(buf[:, INDEX]) != 1.0)[0]
+            if gaps.size:               # datagrams lost: the period they cut is measured again
+                if started:
+                    self.recaptured_periods += 1
+                buf = buf[gaps[-1] + 1:]
+                started = False
+            x = buf[:, X]
+            if x.size and not np.all(np.abs(x) <= self.guard):
+                self._trip_host()
+                code = status.RUNAWAY if np.all(np.isfinite(x)) else status.NON_FINITE
+                break
+            wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
+            if not started and wraps.size:
+                buf = buf[wraps[0]:]
+                wraps = wraps[1:] - wraps[0]
+                started = True
+            done = False
+            last = 0
+            for w in wraps:
+                period = buf[last:w]
+                last = w
+                if not np.any(period[:, OUT]):     # no output over a whole period: disarmed, or tripped
+                    self._check_safety(expect_armed=True)
+                self._project(period, delta, out_x[written], out_f[written])
+                out_t[written] = (period[-1, INDEX] + 1 - self._origin) * self.dt
+                out_r[written] = math.hypot(self.reference[0], self.reference[1])
+                out_s[written] = 0
+                written += 1
+                if ramp > 0.0:
+                    self.reference[0] += ramp * len(period) * self.dt
+                    if self.reference[0] >= stop_amplitude:
+                        code, done = status.DONE, True
+                        break
+                    self._set("target_coeffs", self._reference_series(mode))
+                elif written % s.interval_periods == 0 and written >= s.buffer_periods:
+                    ind = float(np.max(out_x[written - s.buffer_periods:written].std(axis=0)))
+                    lowest = min(lowest, ind)
+                    if ind < self._tolerance:
+                        code, done = status.STEADY, True
+                        break
+                if written >= max_periods:
+                    break
+            buf = buf[last:]
+            if done or written >= max_periods:
+                break
+            buf = np.concatenate([buf, self._records()])
+        self._pending = buf
+        if code not in (status.STEADY, status.DONE):
+            self._check_safety()
+        start = self.history.n
+        self.history.n += written
+        point = np.zeros(2 * nb + 1)
+        n = min(s.buffer_periods, written)
+        if n:
+            point[:nb] = out_x[written - n:written].mean(axis=0)
+            point[nb:2 * nb] = out_f[written - n:written].mean(axis=0)
+            point[2 * nb] = out_r[written - n:written].mean()
+        return Segment(int(code), self.history, start, written, lowest, 0, point)
+
+    def _project(self, period: np.ndarray, delta: float, out_x: np.ndarray, out_f: np.ndarray) -> None:
+        """One period's coefficients of x and of the force (least squares at the recorded phases;
+        the force's corrected to the zero-order-hold staircase)."""
+        theta = 2.0 * math.pi * period[:, PHASE]
+        h = self.harmonics
+        q = np.empty((theta.size, 2 * h + 1))
+        q[:, 0] = 1.0
+        k = np.arange(1, h + 1)
+        q[:, 1::2] = np.sin(theta[:, None] * k)
+        q[:, 2::2] = np.cos(theta[:, None] * k)
+        sol = np.linalg.lstsq(q, period[:, [X, F]], rcond=None)[0]
+        out_x[:] = sol[:, 0]
+        out_f[:] = sol[:, 1]
+        zoh_correct(out_f, delta, h)
+
+    def _trip_host(self) -> None:
+        """The host-side guard: disarm at once."""
+        try:
+            self.link.set("arm", 0)
+            self._sent["arm"] = np.asarray(0, dtype=np.float32).tobytes()
+            self._epoch += 1.0
+        except RigError:
+            pass
+
+    def _check_safety(self, expect_armed: bool = False) -> None:
+        """A latched trip (safety bit 1), or (expect_armed) a target that disarmed, ends the run."""
+        safety = int(self.link.get("safety"))
+        if safety & 2:
+            raise RigError(f"{self.link.where}: the target tripped (safety = {safety}: |x| beyond "
+                           f"trip_displacement {self.trip:.3g} m)")
+        if expect_armed and not safety & 1:
+            raise RigError(f"{self.link.where}: the target disarmed during the run (safety = {safety})")
+
+    def close(self) -> None:
+        """Disarm first, then zero forcing, reference, frequency and gains; read back."""
+        link = getattr(self, "link", None)
+        if link is None:
+            return
+        try:
+            link.set("arm", 0)
+            for name in ("forcing_coeffs", "target_coeffs"):
+                link.set(name, np.zeros(2 * 16 + 1))
+            for name in ("freq", "ctrl_kp", "ctrl_kd") + (("lms_mu",) if link.has("lms_mu") else ()):
+                link.set(name, 0.0)
+            if self.stream is not None:
+                self.stream.close()
+            armed = int(link.get("arm"))
+            if armed or any(np.any(np.asarray(link.get(n))) for n in ("forcing_coeffs", "target_coeffs")):
+                raise RigError(f"{link.where}: the target did not read back safe (arm = {armed})")
+        except RigError:
+            if self.stream is not None:
+                self.stream._running = False
+        finally:
+            link.close()
+            self.link = None
+            sys.setswitchinterval(self._switch)
+
+
+def preflight(config) -> None:
+    """Before a run writes anything: the target answers, speaks helic-v3, samples at the config's
+    rate and has the parameters the strategy needs (each failure one RigError line)."""
+    t = config.target
+    link = Link(t.host, t.port, t.timeout_s)
+    try:
+        check_target(link, config)
+        rate = float(link.status.sample_rate)
+        if abs(rate - config.experiment.sample_rate) > 1e-6 * rate:
+            raise RigError(f"{link.where}: the target samples at {rate:g} Hz, the config at "
+                           f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
+        missing = [n for n in STREAMED if n not in link.sources]
+        if missing:
+            raise RigError(f"{link.where}: the target streams no source {missing[0]!r}")
+    finally:
+        link.close()
+
+
+def probe(host: str, port: int, timeout: float = 2.0) -> dict:
+    """Status, parameters with their values, and sources of any protocol-v3 target."""
+    link = Link(host, port, timeout)
+    try:
+        params = []
+        for name, (index, d) in sorted(link.params.items(), key=lambda kv: kv[1][0]):
+            value = link.get(name)
+            value = list(value) if isinstance(value, tuple) else value
+            params.append({"index": index, "name": name, "type": d.type, "count": d.count, "writable": d.writable,
+                           "value": value})
+        st = link.status
+        return {"address": link.where,
+                "status": {"version": st.version, "n_params": st.n_params, "n_sources": st.n_sources,
+                           "sample_rate": st.sample_rate, "uptime_ms": st.uptime_ms},
+                "parameters": params,
+                "sources": [{"name": n, "unit": link.units[n]} for n in link.sources]}
+    finally:
+        link.close()
+
+
+class RemotePllRig(RemoteRig):
+    """The phase-locked loop on a protocol-v3 target, the lock closed on the host: the target
+    drives the forcing series F sin(theta) with its controller's gains zeroed; each period the
+    host projects x and f, takes the lag of the response's fundamental behind the force's, and the
+    PI law sets ``freq`` (phase-continuous on the target): w = w_I + kp e, w_I += (ki e + r) T.
+
+    The phase detector is the per-period projection, not the simulated rig's per-sample LMS: a
+    moving average of one period T plus the command's landing, modelled as a first-order low-pass
+    of bandwidth 1 / (DETECTOR_PERIODS T). The PI gains are placed for it by the strategy's own
+    design (strategies.pll.pi_gains_for) unless pll_kp / pll_ki are configured."""
+
+    DETECTOR_PERIODS = 1.5
+
+    def __init__(self, config, frequency_hz, kp, ki, frequency_bound: float):
+        self._omega_i = 2 * math.pi * frequency_hz
+        self.bounds = (self._omega_i / frequency_bound, self._omega_i * frequency_bound)
+        self.gains = (kp, ki)
+        self.force = 0.0
+        self.target = 0.0
+        self.ramp = 0.0
+        self.locked = False
+        super().__init__(config, frequency_hz)
+        self._tolerance = self._tolerance  # the lock's steady-state tolerance [m]
+
+    def controller_gains(self):
+        return 0.0, 0.0      # no CBC controller: the drive is the forcing series alone
+
+    def detector_bandwidth(self) -> float:
+        """The per-period detector's bandwidth [rad/s] at the start frequency."""
+        return self.frequency_hz / self.DETECTOR_PERIODS   # 1 / (DETECTOR_PERIODS T)
+
+    @property
+    def omega(self) -> float:
+        return self._omega_i
+
+    @property
+    def frequency(self) -> float:
+        return self._omega_i / (2 * math.pi)
+
+    def set(self, force=None, phase_deg=None, locked=True, ramp=0.0):
+        self.ramp = ramp
+        if force is not None:
+            self.force = float(force)
+        if phase_deg is not None:
+            self.target = math.radians(phase_deg)
+        self.locked = locked
+
+    def drive(self, periods: int, steady: bool):
+        """As :meth:`cbc_cli.rig.simulated.SimulatedPllRig.drive`: (status, x, f, frequency [Hz],
+        largest |phase error| [rad]) per period."""
+        s = self.config.strategy
+        series = np.zeros(2 * 16 + 1)
+        series[1 + 16] = self.force           # b1: F sin(theta)
+        self._set("forcing_coeffs", series)
+        self._wait_applied()
+        nb = 2 * self.harmonics + 1
+        out_x, out_f = np.empty((periods, nb)), np.empty((periods, nb))
+        out_w, out_e = np.empty(periods), np.empty(periods)
+        tol = self._tolerance if steady else 0.0
+        phase_tol = math.radians(s.phase_tolerance)
+        kp, ki = self.gains if self.locked else (0.0, 0.0)
+        # a single mode's lag answers the frequency with the gain sin^2(lag) / delta_s (1 / delta_s at
+        # resonance, where the gains are placed): scheduled by its inverse, the lock is as fast
+        # off resonance as at it
+        schedule = 1.0 / max(math.sin(self.target) ** 2, MIN_SENSITIVITY)
+        kp, ki = kp * schedule, ki * schedule
+        written, code = 0, status.NOT_CONVERGED
+        buf = self._pending
+        started = True
+        phase0 = buf[0, PHASE] if len(buf) else 0.0
+        while written < periods:
+            gaps = np.nonzero(np.diff(buf[:, INDEX]) != 1.0)[0]
+            if gaps.size:
+                if started:
+                    self.recaptured_periods += 1
+                buf = buf[gaps[-1] + 1:]
+                started = False
+            if buf.size and not np.all(np.abs(buf[:, X]) <= self.guard):
+                self._trip_host()
+                code = status.RUNAWAY if np.all(np.isfinite(buf[:, X])) else status.NON_FINITE
+                break
+            wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
+            if not started and wraps.size:
+                buf = buf[wraps[0]:]
+                wraps = wraps[1:] - wraps[0]
+                started = True
+            last, done = 0, False
+            for w in wraps:
+                period = buf[last:w]
+                last = w
+                n = len(period)
+                self._project(period, 2 * math.pi * self.frequency_hz * self.dt, out_x[written], out_f[written])
+                x, f = out_x[written], out_f[written]
+                lag = math.atan2(f[2] * x[1] - f[1] * x[2], f[1] * x[1] + f[2] * x[2])
+                err = math.remainder(self.target - lag, 2 * math.pi)
+                T = n * self.dt
+                # the PI law sees the error clipped: a response still building from rest (its lag
+                # tens of degrees off) moves the frequency at a bounded rate instead of throwing it
+                law = min(max(err, -MAX_LOCK_ERROR), MAX_LOCK_ERROR)
+                # the period's frequency from its phase increments (exact where n samples are not)
+                out_w[written] = float(np.mean(np.diff(period[:, PHASE]) % 1.0)) / self.dt
+                out_e[written] = abs(err)
+                written += 1
+                self._omega_i += (ki * law + self.ramp) * T
+                omega = self._omega_i + kp * law
+                if not self.bounds[0] <= omega <= self.bounds[1]:
+                    code, done = status.LOCK_LOST, True
+                    break
+                self._set("freq", omega / (2 * math.pi))
+                self.frequency_hz = omega / (2 * math.pi)
+                if tol > 0.0 and written % s.interval_periods == 0 and written >= s.buffer_periods:
+                    b = s.buffer_periods
+                    ind = float(np.max(out_x[written - b:written].std(axis=0)))
+                    if ind < tol and float(np.max(out_e[written - b:written])) < phase_tol:
+                        code, done = status.STEADY, True
+                        break
+                if written >= periods:
+                    break
+            buf = buf[last:]
+            if done or written >= periods:
+                break
+            buf = np.concatenate([buf, self._records()])
+        self._pending = buf
+        if code != status.STEADY:
+            self._check_safety()
+        return int(code), out_x[:written], out_f[:written], out_w[:written], out_e[:written]
