@@ -740,7 +740,7 @@ def target_serve(
                                 seed=cfg.experiment.seed, lms=not no_lms)
     except OSError as exc:
         _fail(f"{host}:{port}: cannot listen ({exc.strerror or exc})")
-    sys.setswitchinterval(5e-4)   # the control thread answers within half a millisecond of the loop's
+    sys.setswitchinterval(1e-4)   # the control thread answers within 0.1 ms of the loop's
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: server.stop())
     typer.echo(f"listening on {server.host}:{server.port} (helic-v3, {server.sample_rate:g} Hz, pace {pace:g})")

@@ -107,3 +107,20 @@ def test_fourier_series_is_helic_daqs_convention():
     assert np.array_equal(p.coefficients_from_series(series, 5), c)
     with pytest.raises(p.ProtocolError):
         p.fourier_series(np.zeros(2 * 17 + 1))
+
+
+def _crc16_bitwise(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE bit by bit from its definition (poly 0x1021, init 0xFFFF, MSB first)."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_crc16_is_the_definition(data):
+    # the library's table-driven CRC against the bitwise definition, on any bytes
+    assert p.crc16(data) == _crc16_bitwise(data)

@@ -11,6 +11,7 @@ u16, record_count u16`` and record-major float32 values.
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 
@@ -47,13 +48,9 @@ class ProtocolError(Exception):
 
 
 def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE of ``data`` (known answer: b"123456789" -> 0x29B1)."""
-    crc = 0xFFFF
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
-    return crc
+    """CRC-16/CCITT-FALSE of ``data`` (known answer: b"123456789" -> 0x29B1): the standard
+    library's CRC-CCITT (poly 0x1021, no reflection, no final XOR) from the initial value 0xFFFF."""
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 def encode_frame(msg_type: int, seq: int, payload: bytes = b"") -> bytes:

@@ -284,6 +284,9 @@ class RemoteRig(Rig):
         self._epoch = 0.0
         self._pending = np.zeros((0, len(STREAMED) + 1))
         self._origin: Optional[int] = None
+        self._used: Optional[int] = None      # sample index of the last record of the last period used
+        self.idle_samples = 0
+        self.idle_gaps: list = []
         self._last_index = 0
         try:
             check_target(self.link, config)
@@ -292,6 +295,10 @@ class RemoteRig(Rig):
             if abs(self.sample_rate - config.experiment.sample_rate) > 1e-6 * self.sample_rate:
                 raise RigError(f"{self.link.where}: the target samples at {self.sample_rate:g} Hz, the config at "
                                f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
+            # the projection's first call loads numba's cached zoh_correct and LAPACK (~0.3 s): before
+            # the target runs for us, not during the first wait, where the rig would idle through it
+            self._project(np.zeros((4, len(STREAMED) + 1)), 0.1, np.empty(2 * self.harmonics + 1),
+                          np.empty(2 * self.harmonics + 1))
             self.stream = Stream(self.link)
             self._start()
         except BaseException:
@@ -386,6 +393,11 @@ class RemoteRig(Rig):
                 self._pending = block[applied[0]:]
                 if self._origin is None:
                     self._origin = int(self._pending[0, INDEX])
+                elif self._used is not None:
+                    # rig time between the last period used and the command's landing: the link's cost
+                    self.idle_samples += max(0, int(self._pending[0, INDEX]) - self._used - 1)
+                    self.idle_gaps.append(int(self._pending[0, INDEX]) - self._used - 1)
+                self._used = None
                 return
             block = self._records()
 
@@ -470,6 +482,7 @@ class RemoteRig(Rig):
             for w in wraps:
                 period = buf[last:w]
                 last = w
+                self._used = int(period[-1, INDEX])
                 if not np.any(period[:, OUT]):     # no output over a whole period: disarmed, or tripped
                     self._check_safety(expect_armed=True)
                 self._project(period, delta, out_x[written], out_f[written])

@@ -35,7 +35,7 @@ from . import protocol as p
 from .simulated import SimulatedRig
 
 OVERRUN_LAG_S = 0.05        # the loop this far behind its pace is an overrun
-TICK_S = 0.0005             # the loop's wall-clock tick
+TICK_S = 0.0002             # the loop's wall-clock tick
 FLUSH_S = 0.005             # the stream is flushed at least this often (the protocol's 5 ms)
 MAX_CHUNK = 20000           # samples per kernel call at most
 FRAME_S = 2.0               # the rest of a begun frame must arrive within this
@@ -290,6 +290,7 @@ class SoftwareTarget:
 
     def _client(self, conn, addr) -> None:
         conn.settimeout(0.5)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
         for opt, value in zip(("TCP_KEEPIDLE", "TCP_KEEPINTVL", "TCP_KEEPCNT"), KEEPALIVE):
             if hasattr(socket, opt):
