@@ -48,6 +48,7 @@ nav:
       - Harmonic-balance reference: concepts/reference.md
   - Guides:
       - "Designing the test: cbc tune": tune.md
+      - Running on a real rig: real-rig.md
       - Batches, clusters, interruptions: batches.md
       - Reproducing the paper: paper.md
       - Gallery: gallery.md

@@ -250,6 +250,144 @@ def commit_costs(tmp: Path, n: int = 200):
             "size": (tmp / "new.h5").stat().st_size / 1e6}
 
 
+PRE_SEAM = "539d9ba"   # the last commit with the simulated rig inside strategies/base.py
+
+RTF_SCRIPT = """
+import sys, time, json
+sys.path.insert(0, sys.argv[1])
+from cbc_cli.config import parse_config
+from cbc_cli.strategies import get
+beam = {"mass": 1.0, "natural_frequency": 78.3, "damping_ratio": 0.0035,
+        "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 3.0e11}}]}
+out = {}
+for name in ("stepped", "uncorrected", "offline", "swept"):
+    cfg = parse_config({"name": "b", "system": beam, "controller": {"kp": 0.0, "kd": 400.0},
+                        "strategy": {"type": name, "amplitude_start": 1e-5, "amplitude_stop": 5e-4},
+                        "experiment": {"frequencies": [83.25], "sample_rate": 10000.0, "harmonics": 5}})
+    s = get(name)
+    s.run(cfg, 83.25)
+    best = 1e9
+    for _ in range(5):
+        t = time.perf_counter(); r = s.run(cfg, 83.25); best = min(best, time.perf_counter() - t)
+    out[name] = [r.experiment_time_s / best, r.force_amplitude.tolist()]
+print(json.dumps(out))
+"""
+
+
+def seam_speed(add):
+    """The rig seam against the code before it, in this run: each strategy's real-time factor in
+    a process on each tree, alternated three times (best of all), and the forces compared."""
+    import json
+
+    old = Path(tempfile.mkdtemp()) / "pre-seam"
+    made = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), PRE_SEAM],
+                          capture_output=True, text=True)
+    if made.returncode:
+        add(f"(the rig seam's comparison skipped: no checkout of {PRE_SEAM}: {made.stderr.strip()[:200]})")
+        return
+    try:
+        best = {"before": {}, "after": {}}
+        same = True
+        for _ in range(3):
+            for label, tree in (("before", old), ("after", ROOT)):
+                res = subprocess.run([sys.executable, "-c", RTF_SCRIPT, str(tree)], capture_output=True, text=True,
+                                     cwd=str(tree), check=True)
+                got = json.loads(res.stdout)
+                for name, (factor, forces) in got.items():
+                    best[label][name] = max(best[label].get(name, 0.0), factor)
+                    best[label][name + "/forces"] = forces
+        add("## The rig seam costs no speed")
+        add("")
+        add(f"Real-time factor of each strategy (beam, 83.25 Hz, one S-curve, best of 5 in each of 3 alternated "
+            f"processes per tree) before the seam ({PRE_SEAM}: the simulated rig inside strategies/base.py) and "
+            "after it (cbc_cli.rig.simulated), in this run:")
+        add("")
+        add("| strategy | before | after | after / before | forces identical |")
+        add("|---|---|---|---|---|")
+        for name in ("stepped", "uncorrected", "offline", "swept"):
+            b, a = best["before"][name], best["after"][name]
+            same = best["before"][name + "/forces"] == best["after"][name + "/forces"]
+            add(f"| {name} | {b:.0f} | {a:.0f} | {a / b:.3f} | {'yes' if same else 'NO'} |")
+        add("")
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], capture_output=True)
+
+
+def target_figures(add):
+    """`cbc target serve` on loopback: S-curves through the wire against in-process (rig time,
+    the link's idle time, accuracy against harmonic balance), the stream's throughput per pace."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from helpers import served_target
+
+    from cbc_cli.reference.harmonic_balance import Model, scurve
+    from cbc_cli.rig import remote
+
+    tmp = Path(tempfile.mkdtemp())
+    add("## Real-time targets (`cbc target serve` on loopback, a subprocess)")
+    add("")
+    add("S-curves of the beam at 83.25 Hz through the target against the in-process rig: rig time, the link's "
+        "idle rig time between a period's end and the next command's landing (median per command), and the "
+        "force error against harmonic balance (median / max).")
+    add("")
+    add("| strategy | pace | in-process rig time [s] | wire rig time [s] | ratio | idle per command [samples] | "
+        "error in-process | error wire | wall [s] |")
+    add("|---|---|---|---|---|---|---|---|---|")
+    gaps = []
+    original = remote.RemoteRig.close
+
+    def close(self):
+        gaps.extend(self.idle_gaps)
+        original(self)
+
+    remote.RemoteRig.close = close
+    try:
+        for name, pace in (("stepped", 5.0), ("offline", 5.0), ("stepped", 1.0), ("stepped", 20.0)):
+            cfg = beam(name)
+            path = tmp / f"{name}.yaml"
+            write_config(path, cfg)
+            inproc = get(name).run(cfg, 83.25)
+            model = Model.from_config(cfg)
+            with served_target(path, pace) as address:
+                gaps.clear()
+                t0 = time.perf_counter()
+                wire = get(name).run(cfg.with_target(address), 83.25)
+                wall = time.perf_counter() - t0
+            errs = []
+            for s in (inproc, wire):
+                ref = scurve(model, 83.25, s.response_amplitude)
+                e = np.abs(s.force_amplitude / ref.force_amplitude - 1)
+                errs.append(f"{np.median(e) * 100:.3f} / {e.max() * 100:.3f} %")
+            add(f"| {name} | {pace:g} | {inproc.experiment_time_s:.2f} | {wire.experiment_time_s:.2f} | "
+                f"{wire.experiment_time_s / inproc.experiment_time_s:.3f} | {np.median(gaps):.0f} | {errs[0]} | "
+                f"{errs[1]} | {wall:.1f} |")
+    finally:
+        remote.RemoteRig.close = original
+    add("")
+    add("The stream the host sustains: x, f, phase, cmd_epoch and out at every sample (fs = 10 kHz), read for 3 s "
+        "of wall time by the remote rig's reader thread; the target's own counters after it.")
+    add("")
+    add("| pace | records per second | datagrams lost | records dropped (target) | overruns (target) |")
+    add("|---|---|---|---|---|")
+    path = tmp / "stepped.yaml"
+    for pace in (1.0, 5.0, 20.0):
+        with served_target(path, pace) as address:
+            link = remote.Link(*address.split(":"), timeout=2.0)
+            stream = remote.Stream(link)
+            try:
+                stream.take(1.0)
+                t0, n = time.perf_counter(), 0
+                while time.perf_counter() - t0 < 3.0:
+                    n += sum(len(r) for _, r in stream.take(0.5))
+                rate = n / (time.perf_counter() - t0)
+                lost = stream.lost_packets
+                dropped, overruns = link.get("records_dropped"), link.get("overruns")
+            finally:
+                stream.close()
+                link.close()
+        add(f"| {pace:g} | {rate:,.0f} | {lost} | {dropped} | {overruns} |")
+    add("")
+
+
 def main():
     lines = []
     add = lines.append
@@ -436,6 +574,9 @@ def main():
         add(f"| beam-cubic-{name} | {curve.points} | {curve.experiment_time_s:.1f} | {best * 1e3:.0f} | "
             f"{curve.experiment_time_s / best:.0f} | {per:.0f} |")
     add("")
+
+    seam_speed(add)
+    target_figures(add)
 
     add("## Accuracy is not traded for speed")
     add("")

@@ -75,6 +75,8 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
     else:
         what = f"{len(freqs)} S-curve(s), {s.type} CBC"
     typer.echo(f"# {what}, output {cfg.output_path()}")
+    for key, (value, why) in cfg.chosen_defaults.items():
+        typer.echo(f"# default for {s.type}: strategy.{key} = {value:g} ({why})")
     for warning in _warnings(cfg):
         typer.echo(f"# warning: {warning}")
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal, Optional, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
 from .errors import InputError
 from .nonlinearity import REGISTRY, AnyTerm
@@ -288,6 +288,8 @@ class Target(_Model):
         None, gt=0.0, description="the target's latched trip on |x| [m]; default 4 x the largest amplitude of the run")
     guard_displacement: Optional[float] = Field(
         None, gt=0.0, description="the host's displacement guard, tighter than the trip [m]; default 3 x the largest amplitude")
+    align_steps: Optional[bool] = Field(
+        None, description="send each change of the reference so that it lands at the excitation phase's zero, as the simulated rig's steps do (a step elsewhere kicks the structure's low modes); default: when the system has several modes")
 
     def limits(self, largest_amplitude: float) -> tuple[float, float]:
         """(host guard, target trip) [m] for a run whose largest amplitude is ``largest_amplitude``."""
@@ -303,11 +305,47 @@ class Target(_Model):
         return self
 
 
+# Defaults per strategy (the unset keys of a phase-locked loop; measured in tests/test_defaults.py)
+PLL_LMS_PERIODS = 0.75       # the PLL's LMS phase detector settles (2/mu samples) in this many periods
+PLL_INTERVAL_PERIODS = 2     # its steady-state test every 2 periods (a lock settles in tens, not hundreds)
+PLL_TOL_FRACTION = 1.7e-4    # tol_convergence: this fraction of the largest force's linear resonant amplitude
+
+
+def strategy_defaults(config) -> dict:
+    """{key: (value, why)} for the keys a strategy leaves unset whose Table 3 default does not suit
+    it: the phase-locked loop's (pll, backbone) LMS step, interval and tolerance, derived from the
+    sample rate, the start frequency, the damping and the force. Table 3's values are an S-curve's:
+    with mu = 10/fs the lock's phase detector takes 2/mu = 2000 samples (16 periods) to answer, and a
+    point waits for it."""
+    s = config.strategy
+    if s.type not in ("pll", "backbone"):
+        return {}
+    given = s.model_fields_set
+    exp = config.experiment
+    f0 = exp.frequency_list[0]
+    out = {}
+    if "lms_step" not in given:
+        mu = min(2.0 * f0 / (PLL_LMS_PERIODS * exp.sample_rate), 0.5 * 2.0 / (1.0 + exp.harmonics))
+        out["lms_step"] = (float(f"{mu:.3g}"), f"the LMS phase detector settles in {PLL_LMS_PERIODS:g} periods at "
+                           f"{f0:g} Hz (2/mu = {2.0 / mu:.0f} samples at {exp.sample_rate:g} Hz)")
+    if "interval_periods" not in given:
+        out["interval_periods"] = (PLL_INTERVAL_PERIODS, "the lock's steady-state test every 2 periods")
+    if "tol_convergence" not in given:
+        m, c, k = config.system.mode_at(f0)
+        force = config.largest_force
+        amplitude = force / max(c * math.sqrt(k / m), 1e-300)
+        tol = float(f"{PLL_TOL_FRACTION * amplitude:.2g}")
+        out["tol_convergence"] = (tol, f"{PLL_TOL_FRACTION:g} of the linear resonant amplitude of {force:g} N "
+                                  f"({amplitude:.3g} m)")
+    return out
+
+
 TRIP_FACTOR = 4.0    # the target's trip, default: this many times the run's largest amplitude
 GUARD_FACTOR = 3.0   # the host's guard, default
 
 
 class Config(_Model):
+    _chosen_defaults: dict = PrivateAttr(default_factory=dict)
     name: Optional[str] = Field(None, min_length=1, description="run name; default the file name")
     system: System = Field(description="the structure: one mode or several, and its nonlinearity")
     controller: Controller = Field(default_factory=Controller, description="the CBC controller's PD gains (eq. 5)")
@@ -342,7 +380,17 @@ class Config(_Model):
         if t == "arclength" and (len(freqs) != 2 or freqs[0] == freqs[1]):
             raise ValueError("experiment.frequencies: arclength continues across [f_start, f_end], two different "
                              f"frequencies, got {freqs}")
+        chosen = strategy_defaults(self)
+        if chosen:   # the unset keys of a strategy whose needs differ from Table 3's (frozen: set once, here)
+            object.__setattr__(self, "strategy", self.strategy.model_copy(
+                update={key: value for key, (value, _) in chosen.items()}))
+            self._chosen_defaults.update(chosen)
         return self
+
+    @property
+    def chosen_defaults(self) -> dict:
+        """{strategy key: (value, why)} of the defaults chosen for this config's strategy (``cbc validate``)."""
+        return dict(self._chosen_defaults)
 
     @property
     def largest_force(self) -> Optional[float]:

@@ -43,14 +43,28 @@ def _group():
 
 
 def command_names() -> list[str]:
-    """The commands of the ``cbc`` app, in the order ``cbc --help`` lists them."""
+    """The commands of the ``cbc`` app, in the order ``cbc --help`` lists them; a command group's
+    as "GROUP SUB" (``target serve``)."""
     group, ctx = _group()
-    return list(group.list_commands(ctx))
+    out = []
+    for name in group.list_commands(ctx):
+        cmd = group.get_command(ctx, name)
+        subs = cmd.list_commands(ctx) if hasattr(cmd, "list_commands") else None
+        out += [f"{name} {sub}" for sub in subs] if subs else [name]
+    return out
+
+
+def page_slug(name: str) -> str:
+    """The page name of command ``name`` ("target serve" -> "target-serve")."""
+    return name.replace(" ", "-")
 
 
 def _command(name: str):
     group, ctx = _group()
-    return group.get_command(ctx, name)
+    cmd = group
+    for part in name.split():
+        cmd = cmd.get_command(ctx, part)
+    return cmd
 
 
 def parameter_names(name: str) -> list[str]:
@@ -104,8 +118,8 @@ def command_pages() -> dict[str, str]:
     pages = {}
     for name in command_names():
         first = inspect.cleandoc(_command(name).help or "").split("\n\n")[0].replace("\n", " ")
-        index.append(f"| [`cbc {name}`]({name}.md) | {first} |")
-        pages[f"{COMMANDS_DIR}/{name}.md"] = command_page(name)
+        index.append(f"| [`cbc {name}`]({page_slug(name)}.md) | {first} |")
+        pages[f"{COMMANDS_DIR}/{page_slug(name)}.md"] = command_page(name)
     pages[f"{COMMANDS_DIR}/index.md"] = "\n".join(index) + "\n"
     return pages
 

@@ -25,13 +25,13 @@ def test_every_command_has_its_page_with_every_option():
     index links them all."""
     pages = docgen.command_pages()
     names = docgen.command_names()
-    assert {"run", "tune", "check", "schema", "reference", "plot", "compare"} <= set(names)
+    assert {"run", "tune", "check", "schema", "reference", "plot", "compare", "target serve", "target probe"} <= set(names)
     for name in names:
-        page = pages[f"commands/{name}.md"]
+        page = pages[f"commands/{docgen.page_slug(name)}.md"]
         for flag in docgen.parameter_names(name):
             shown = flag.upper() if not flag.startswith("-") else flag
             assert f"`{shown}`" in page, (name, flag)
-        assert f"({name}.md)" in pages["commands/index.md"]
+        assert f"({docgen.page_slug(name)}.md)" in pages["commands/index.md"]
     # and the page says what --help says, option for option
     help_text = runner.invoke(app, ["reference", "--help"], terminal_width=200).output
     assert "--backbone" in help_text and "`--backbone`" in pages["commands/reference.md"]
@@ -121,5 +121,5 @@ def test_site_builds_strictly(tmp_path):
                          capture_output=True, text=True, env={"NO_MKDOCS_2_WARNING": "1", "PATH": "/usr/bin:/bin"})
     assert res.returncode == 0, res.stderr[-3000:]
     for name in docgen.command_names():
-        assert (tmp_path / "site" / "commands" / name / "index.html").exists()
+        assert (tmp_path / "site" / "commands" / docgen.page_slug(name) / "index.html").exists()
     assert "read_results" in (tmp_path / "site" / "api" / "index.html").read_text()

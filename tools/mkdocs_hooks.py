@@ -12,7 +12,7 @@ def on_config(config):
     for item in config["nav"]:
         if isinstance(item, dict) and "Commands" in item:
             item["Commands"] = [{"Overview": f"{docgen.COMMANDS_DIR}/index.md"}] + [
-                {f"cbc {n}": f"{docgen.COMMANDS_DIR}/{n}.md"} for n in names]
+                {f"cbc {n}": f"{docgen.COMMANDS_DIR}/{docgen.page_slug(n)}.md"} for n in names]
     return config
 
 

@@ -45,6 +45,8 @@ QUIET_FRACTION = 0.05     # at rest: |x| below this fraction of the run's smalle
 QUIET_SAMPLES = 2000      # ... for this many samples (a fifth of a second at 10 kHz) ...
 QUIET_MAX_S = 5.0         # ... or after this much rig time of quieting, whichever comes first
 BUSY_RETRY_S = 2.0        # a busy target (one client at a time) is asked again for this long
+ALIGN_WINDOW = 0.05       # a reference command is sent when it lands within this many turns past the phase's zero
+WAIT_BUDGET_FACTOR = 2    # the host PLL's wait budget, in the simulated rig's
 MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
 MIN_SENSITIVITY = 0.25    # the host PLL's gain schedule stops at sin^2(lag) = this (30 deg from 0 or 180)
 
@@ -287,6 +289,8 @@ class RemoteRig(Rig):
         self._used: Optional[int] = None      # sample index of the last record of the last period used
         self.idle_samples = 0
         self.idle_gaps: list = []
+        self.align = t.align_steps if t.align_steps is not None else len(config.system.modal) > 1
+        self._latency = 0.0    # samples from a command's sending to its landing (learned)
         self._last_index = 0
         try:
             check_target(self.link, config)
@@ -443,12 +447,40 @@ class RemoteRig(Rig):
         c[1], c[2] = self.reference[0], self.reference[1]
         return p.fourier_series(c)
 
+    def _align(self) -> None:
+        """Hold a reference command until, sent, it lands where the excitation's phase is zero
+        (the landing latency learned from the commands so far), as the simulated rig's steps
+        land at a period's start: there the step of the PD's velocity reference starts at its
+        peak and carries no impulse to the structure's low modes. Anywhere else its half-cycle
+        kicks them (the six-mode beam's 6.2 Hz mode doubles the waits)."""
+        per_sample = self.frequency_hz * self.dt          # turns per sample
+        buf = self._pending
+        if not len(buf):
+            buf = self._records()
+        last_index, last_phase = int(buf[-1, INDEX]), float(buf[-1, PHASE])
+        landing = (last_phase + self._latency * per_sample) % 1.0
+        if landing < ALIGN_WINDOW:
+            self._pending = buf
+            return
+        send_at = last_index + int((1.0 - landing) / per_sample)
+        while int(buf[-1, INDEX]) < send_at:
+            buf = np.concatenate([buf, self._records()])[-8192:]
+        self._pending = buf
+
     def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
         s = self.config.strategy
-        self._set("target_coeffs", self._reference_series(mode))
+        series = self._reference_series(mode)
+        aligned = self.align and self._sent.get("target_coeffs") != np.asarray(series, dtype=np.float32).tobytes()
+        if aligned:
+            self._align()
+            sent_index = int(self._pending[-1, INDEX])
+        self._set("target_coeffs", series)
         if self.link.has("lms_mu"):
             self._set("lms_mu", self.config.lms_step if mode == MODE_LMS else 0.0)
         self._wait_applied()
+        if aligned:
+            landed = int(self._pending[0, INDEX])
+            self._latency = 0.7 * self._latency + 0.3 * max(0, landed - sent_index)
         out_x, out_f, out_t, out_r, out_s = self.history.room(max_periods)
         nb = 2 * self.harmonics + 1
         delta = 2.0 * math.pi * self.frequency_hz * self.dt
@@ -639,7 +671,9 @@ class RemotePllRig(RemoteRig):
         self.ramp = 0.0
         self.locked = False
         super().__init__(config, frequency_hz)
-        self._tolerance = self._tolerance  # the lock's steady-state tolerance [m]
+        # the host's lock settles a little slower than the per-sample one (a median of 42 periods
+        # a point against 38 on the beam's FRC, with rare points past the simulated rig's budget)
+        self.wait_budget = WAIT_BUDGET_FACTOR * self.wait_budget
 
     def controller_gains(self):
         return 0.0, 0.0      # no CBC controller: the drive is the forcing series alone
