@@ -146,7 +146,7 @@ def run(
     from .store import ResultsWriter, read_attrs, read_summaries
 
     resuming = resume and out.exists()
-    if resuming and read_attrs(out).get("config", "").strip() != cfg.to_yaml().strip():
+    if resuming and _without_target(read_attrs(out).get("config", "")) != _without_target(cfg.to_yaml()):
         raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
     freqs = cfg.experiment.frequency_list
     for warning in _warnings(cfg, lms=True):
@@ -179,11 +179,28 @@ def run(
     if outcome.interrupted:
         typer.echo("interrupted: finished S-curves are kept; run again with --resume to complete", err=True)
         raise typer.Exit(EXIT_INTERRUPTED)
+    lost = [i for i, s in outcome.scurves.items() if s.status == "interrupted" and s.message.startswith("link lost")]
+    if lost:
+        done = sum(1 for s in all_curves.values() if s.status == "complete")
+        typer.echo(f"error: S-curve {lost[0]}: {all_curves[lost[0]].message}; {done} finished S-curve(s) are kept "
+                   f"in {out}: restart the target and run again with --resume", err=True)
+        raise typer.Exit(EXIT_FAILED_SCURVES)
     failed = [i for i, s in all_curves.items() if s.status != "complete"]
     if failed:
         typer.echo(f"{len(failed)} S-curve(s) did not complete: " + ", ".join(
             f"{i} ({all_curves[i].status}: {all_curves[i].message})" for i in sorted(failed)), err=True)
         raise typer.Exit(EXIT_FAILED_SCURVES)
+
+
+def _without_target(config_yaml: str) -> str:
+    """A stored config without its target: section (a campaign resumed against a restarted
+    target, at another address, is the same campaign)."""
+    from .config import safe_load
+
+    data = safe_load(config_yaml) or {}
+    if isinstance(data, dict):
+        data.pop("target", None)
+    return repr(data)
 
 
 def _rig_name(cfg) -> str:
@@ -214,6 +231,9 @@ def _run_curve(cfg, out, resuming, quiet):
         typer.echo(f"interrupted while merging: {out} links its curve in {writer.journal.directory.name}/", err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     print_curve_summary(cfg, curve, out)
+    if curve.status == "interrupted" and curve.message.startswith("link lost"):
+        typer.echo(f"error: {curve.message}; the {curve.points} point(s) measured are kept in {out}", err=True)
+        raise typer.Exit(EXIT_FAILED_SCURVES)
     if curve.status == "interrupted":
         typer.echo(f"interrupted: the {curve.points} point(s) measured are kept in {out}", err=True)
         raise typer.Exit(EXIT_INTERRUPTED)
@@ -721,11 +741,12 @@ def target_serve(
     drop_packets: float = typer.Option(0.0, "--drop-packets", help="Fraction of stream datagrams to drop, for fault testing (0-1)."),
     max_gain: float = typer.Option(1e6, "--max-gain", help="Largest |ctrl_kp| [N/m] or |ctrl_kd| [N s/m] accepted; beyond it a write gets error 6."),
     no_lms: bool = typer.Option(False, "--no-lms", help="Serve a plain helic-daq device: no LMS on the target (no lms_mu, lms_reset parameters)."),
+    watchdog: float = typer.Option(10.0, "--watchdog", help="Seconds without a request after which a client is taken for gone: the target disarms and drops it (the protocol's keep-alive gives up after 10 s)."),
 ):
     """Serve the config's simulated rig as a protocol-v3 target: PD toward target_coeffs plus
     forcing_coeffs, an LMS while lms_mu > 0, arm/safety with a latched trip, free-running at
     --pace times real time. Prints 'listening on HOST:PORT (helic-v3, RATE Hz, pace X)'; SIGINT or
-    SIGTERM end it (exit 0)."""
+    SIGTERM end it (exit 0); SIGHUP resets it (disarmed, parameters at their defaults, uptime from 0)."""
     import signal
 
     from .rig.target import SoftwareTarget
@@ -739,12 +760,13 @@ def target_serve(
         _fail(f"--port: {port} is not a port (0-65534)")
     try:
         server = SoftwareTarget(cfg, host=host, port=port, pace=pace, drop_packets=drop_packets, max_gain=max_gain,
-                                seed=cfg.experiment.seed, lms=not no_lms)
+                                seed=cfg.experiment.seed, lms=not no_lms, watchdog=watchdog)
     except OSError as exc:
         _fail(f"{host}:{port}: cannot listen ({exc.strerror or exc})")
     sys.setswitchinterval(1e-4)   # the control thread answers within 0.1 ms of the loop's
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: server.stop())
+    signal.signal(signal.SIGHUP, lambda *_: server.reset())   # a target reset, for fault rehearsal
     typer.echo(f"listening on {server.host}:{server.port} (helic-v3, {server.sample_rate:g} Hz, pace {pace:g})")
     sys.stdout.flush()
     server.serve_forever()

@@ -145,6 +145,7 @@ class served_target:
             self.proc.kill()
             raise RuntimeError(f"cbc target serve did not start: {line!r} {self.proc.stderr.read()[-2000:]}")
         self.line = line.strip()
+        served_target.last = self
         self.address = re.match(r"listening on (\S+) ", line).group(1)
         return self.address
 

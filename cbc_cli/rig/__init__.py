@@ -3,10 +3,10 @@
 target: :mod:`cbc_cli.rig.remote`). Importing this package loads neither numba nor sockets; the
 implementations load when first asked for."""
 
-from .base import (MODE_FIXED, MODE_LMS, MODE_UNCORRECTED, PeriodHistory, Rig, RigError, Segment,
+from .base import (MODE_FIXED, MODE_LMS, MODE_UNCORRECTED, LinkLost, PeriodHistory, Rig, RigError, Segment,
                    status)
 
-__all__ = ["MODE_FIXED", "MODE_LMS", "MODE_UNCORRECTED", "PeriodHistory", "Rig", "RigError", "Segment",
+__all__ = ["MODE_FIXED", "MODE_LMS", "MODE_UNCORRECTED", "LinkLost", "PeriodHistory", "Rig", "RigError", "Segment",
            "SimulatedPllRig", "SimulatedRig", "integration_substeps", "open_rig", "open_pll_rig", "status"]
 
 _LAZY = {"SimulatedRig": "simulated", "SimulatedPllRig": "simulated", "integration_substeps": "simulated"}

@@ -28,7 +28,8 @@ from ..analysis.harmonics import fundamental_amplitude
 from ..kernels import status
 from ..kernels.codes import MODE_FIXED, MODE_LMS, MODE_UNCORRECTED
 
-__all__ = ["MODE_FIXED", "MODE_LMS", "MODE_UNCORRECTED", "PeriodHistory", "Rig", "RigError", "Segment", "status"]
+__all__ = ["MODE_FIXED", "MODE_LMS", "MODE_UNCORRECTED", "LinkLost", "PeriodHistory", "Rig", "RigError", "Segment",
+           "status"]
 
 # period budget of one wait for steady state, in intervals of interval_periods
 MAX_INTERVALS_PER_WAIT = 100
@@ -40,6 +41,11 @@ NOT_PERIODIC_FRACTION = 0.1
 
 class RigError(Exception):
     """The rig cannot go on (a lost link, a trip, a target that reset): one line saying what."""
+
+
+class LinkLost(RigError):
+    """The link to a remote rig is gone (no answer, no stream, a closed connection): the S-curve
+    running is interrupted, not diverged, so that ``--resume`` measures it again."""
 
 
 def _period_rows(name: str, doc: str) -> property:

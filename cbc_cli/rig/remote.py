@@ -28,8 +28,8 @@ import numpy as np
 
 from ..kernels.fourier import zoh_correct
 from . import protocol as p
-from .base import (MODE_FIXED, MODE_LMS, PeriodHistory, Rig, RigError, Segment, runaway_limit, status,
-                   wait_budget)
+from .base import (MODE_FIXED, MODE_LMS, LinkLost, PeriodHistory, Rig, RigError, Segment, runaway_limit,
+                   status, wait_budget)
 
 REQUIRED = ("freq", "target_coeffs", "forcing_coeffs", "ctrl_kp", "ctrl_kd", "arm", "safety")
 HEALTH = ("overruns", "tick_timeouts", "clock_jitter")
@@ -41,6 +41,8 @@ RECEIVE_BUFFER = 1 << 23
 # within half a millisecond instead of Python's 5 ms (the wait between a period's end and the
 # next command is rig time lost on a free-running target)
 SWITCH_INTERVAL_S = 5e-4
+UPTIME_SLACK_MS = 500.0   # an uptime this far short of the one due (wall clock since the last Status) is a reset
+HEARTBEAT_S = 1.0         # the host asks for Status at least this often while it only listens
 QUIET_FRACTION = 0.05     # at rest: |x| below this fraction of the run's smallest amplitude ...
 QUIET_SAMPLES = 2000      # ... for this many samples (a fifth of a second at 10 kHz) ...
 QUIET_MAX_S = 5.0         # ... or after this much rig time of quieting, whichever comes first
@@ -103,6 +105,7 @@ class Link:
     def request(self, msg_type: int, payload: bytes = b"") -> bytes:
         """Send one request and return its response's payload (an error frame raises RigError)."""
         self.seq = (self.seq + 1) & 0xFF
+        self.last_request = time.monotonic()
         name = p.MESSAGE_NAMES.get(msg_type, str(msg_type))
         try:
             self.sock.sendall(p.encode_frame(msg_type, self.seq, payload))
@@ -113,11 +116,11 @@ class Link:
                 raise RigError(f"{self.where}: not a helic-daq target ({exc})") from None
             rtype, seq, body = p.decode_frame(head + self._recv(length + 2))
         except socket.timeout:
-            raise RigError(f"{self.where}: no answer to {name} within {self.timeout:g} s (the link is lost)") from None
+            raise LinkLost(f"{self.where}: no answer to {name} within {self.timeout:g} s (the link is lost)") from None
         except p.ProtocolError as exc:
             raise RigError(f"{self.where}: bad response to {name} ({exc})") from None
         except OSError as exc:
-            raise RigError(f"{self.where}: the link is lost ({exc.strerror or exc})") from None
+            raise LinkLost(f"{self.where}: the link is lost ({exc.strerror or exc})") from None
         if seq != self.seq:
             raise RigError(f"{self.where}: response to {name} echoes seq {seq}, expected {self.seq}")
         if rtype == p.ERROR:
@@ -132,7 +135,7 @@ class Link:
         while len(buf) < n:
             chunk = self.sock.recv(n - len(buf))
             if not chunk:
-                raise RigError(f"{self.where}: the target closed the connection")
+                raise LinkLost(f"{self.where}: the target closed the connection")
             buf += chunk
         return buf
 
@@ -279,6 +282,8 @@ class RemoteRig(Rig):
         self.lost_packets = 0
         self.recaptured_periods = 0
         self.link = Link(t.host, t.port, t.timeout_s)
+        self._uptime_ms, self._uptime_at = self.link.status.uptime_ms, time.monotonic()
+        self._seen_epoch = -1.0
         self._switch = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.stream = None
@@ -385,7 +390,7 @@ class RemoteRig(Rig):
                 latest = recs[-1, EPOCH]
                 self._last_index = first + len(recs) - 1
             if latest is None and time.monotonic() > deadline:
-                raise RigError(f"{self.link.where}: no stream within {self.link.timeout:g} s (the link is lost)")
+                raise LinkLost(f"{self.link.where}: no stream within {self.link.timeout:g} s (the link is lost)")
         return float(latest)
 
     def _wait_applied(self) -> None:
@@ -409,15 +414,33 @@ class RemoteRig(Rig):
         """The records received since the last call (waiting up to timeout_s for one), with their
         sample index in column INDEX."""
         blocks = self.stream.take(self.link.timeout)
+        if time.monotonic() - self.link.last_request > HEARTBEAT_S or not blocks:
+            self._heartbeat()
         if not blocks:
-            raise RigError(f"{self.link.where}: no stream for {self.link.timeout:g} s (the link is lost)")
+            raise LinkLost(f"{self.link.where}: no stream for {self.link.timeout:g} s (the link is lost)")
         out = []
         for first, recs in blocks:
             out.append(np.column_stack([recs, first + np.arange(len(recs), dtype=np.float64)]))
         self.lost_packets = self.stream.lost_packets
         block = np.concatenate(out)
         self._last_index = int(block[-1, INDEX])
+        epochs = block[:, EPOCH]
+        if epochs.size and float(np.min(epochs)) < self._seen_epoch - 0.5:
+            raise RigError(f"{self.link.where}: the target reset (cmd_epoch fell from {self._seen_epoch:.0f} to "
+                           f"{float(np.min(epochs)):.0f}); nothing measured after it is kept")
+        self._seen_epoch = max(self._seen_epoch, float(np.max(epochs)))
         return block
+
+    def _heartbeat(self) -> None:
+        """Status, at least every HEARTBEAT_S while the host only listens: the target knows the host
+        is there (its watchdog), and a target that reset (its uptime fell) is caught at once."""
+        asked = time.monotonic()
+        status_now = p.Status.decode(self.link.request(p.STATUS_MSG))
+        expected = self._uptime_ms + (asked - self._uptime_at) * 1000.0
+        if status_now.uptime_ms + UPTIME_SLACK_MS < expected:
+            raise RigError(f"{self.link.where}: the target reset (uptime {status_now.uptime_ms / 1000:.1f} s where "
+                           f"{expected / 1000:.1f} s was due); nothing measured after it is kept")
+        self._uptime_ms, self._uptime_at = status_now.uptime_ms, asked
 
     def controller_gains(self) -> tuple[float, float]:
         """(ctrl_kp [N/m], ctrl_kd [N s/m]) of the target's controller: the config's PD."""
@@ -499,11 +522,7 @@ class RemoteRig(Rig):
                     self.recaptured_periods += 1
                 buf = buf[gaps[-1] + 1:]
                 started = False
-            x = buf[:, X]
-            if x.size and not np.all(np.abs(x) <= self.guard):
-                self._trip_host()
-                code = status.RUNAWAY if np.all(np.isfinite(x)) else status.NON_FINITE
-                break
+            self._guard(buf[:, X])
             wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
             if not started and wraps.size:
                 buf = buf[wraps[0]:]
@@ -568,14 +587,21 @@ class RemoteRig(Rig):
         out_f[:] = sol[:, 1]
         zoh_correct(out_f, delta, h)
 
-    def _trip_host(self) -> None:
-        """The host-side guard: disarm at once."""
+    def _guard(self, x: np.ndarray) -> None:
+        """The host-side guard, tighter than the target's trip: |x| beyond it disarms the target at
+        once and ends the run (a trip the target latched first is named as such)."""
+        if not x.size or np.all(np.abs(x) <= self.guard):
+            return
+        peak = float(np.nanmax(np.abs(x))) if np.any(np.isfinite(x)) else math.inf
         try:
             self.link.set("arm", 0)
             self._sent["arm"] = np.asarray(0, dtype=np.float32).tobytes()
             self._epoch += 1.0
         except RigError:
             pass
+        self._check_safety()
+        raise RigError(f"{self.link.where}: |x| reached {peak:.3g} m, beyond the host's guard "
+                       f"{self.guard:.3g} m: the target was disarmed")
 
     def _check_safety(self, expect_armed: bool = False) -> None:
         """A latched trip (safety bit 1), or (expect_armed) a target that disarmed, ends the run."""
@@ -728,10 +754,7 @@ class RemotePllRig(RemoteRig):
                     self.recaptured_periods += 1
                 buf = buf[gaps[-1] + 1:]
                 started = False
-            if buf.size and not np.all(np.abs(buf[:, X]) <= self.guard):
-                self._trip_host()
-                code = status.RUNAWAY if np.all(np.isfinite(buf[:, X])) else status.NON_FINITE
-                break
+            self._guard(buf[:, X])
             wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
             if not started and wraps.size:
                 buf = buf[wraps[0]:]

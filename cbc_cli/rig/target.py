@@ -41,6 +41,7 @@ MAX_CHUNK = 20000           # samples per kernel call at most
 FRAME_S = 2.0               # the rest of a begun frame must arrive within this
 BUSY_S = 1.0                # a second client is answered busy and closed after this
 KEEPALIVE = (2, 2, 5)       # TCP keep-alive: idle 2 s, probes every 2 s, 5 probes (10 s)
+WATCHDOG_S = 10.0           # a client silent this long is gone: disarmed and disconnected
 SOURCES = [("x", "m"), ("v", "m/s"), ("f", "N"), ("target", "m"), ("out", "N"), ("phase", "turns"),
            ("cmd_epoch", "count")]
 SERIES_LEN = 2 * kernel.SERIES + 1
@@ -60,13 +61,16 @@ class SoftwareTarget:
     an LMS on the reference's non-fundamental harmonics while lms_mu > 0."""
 
     def __init__(self, config: Config, host: str = "127.0.0.1", port: int = p.CONTROL_PORT, pace: float = 1.0,
-                 drop_packets: float = 0.0, max_gain: float = 1e6, seed: int = 0, lms: bool = True):
+                 drop_packets: float = 0.0, max_gain: float = 1e6, seed: int = 0, lms: bool = True,
+                 watchdog: float = WATCHDOG_S):
         if not pace > 0.0:
             raise ValueError("--pace: must be positive")
         if not 0.0 <= drop_packets < 1.0:
             raise ValueError("--drop-packets: a fraction in [0, 1)")
         self.config = config
         self.pace = float(pace)
+        self.watchdog = float(watchdog)
+        self.resets = 0
         self.drop = float(drop_packets)
         self.max_gain = float(max_gain)
         rig = SimulatedRig(config, config.experiment.frequency_list[0])
@@ -180,9 +184,26 @@ class SoftwareTarget:
                 c[kernel.C_ARMED] = 0.0
         c[kernel.C_EPOCH] += 1.0
 
-    def disarm(self) -> None:
+    def reset(self) -> None:
+        """A reset of the target (SIGHUP to cbc target serve): as after a power cycle with the
+        network kept, the loop starts over: disarmed, parameters at their defaults, the plant at
+        rest, uptime and cmd_epoch from zero, the stream stopped."""
         with self.lock:
-            self.pending.append(("arm", 0))
+            self.pending.clear()
+            self.written.clear()
+            self.control[:] = 0.0
+            for series in self.series.values():
+                series[:] = 0.0
+            self.weights[:] = 0.0
+            self.state[:] = 0.0
+            self.delay_line[:] = 0.0
+            for key in self.counters:
+                self.counters[key] = 0
+            self.stream_to = None
+            self.stream_setup = None
+            self.broken = False
+            self.start_time = time.monotonic()
+            self.resets += 1
 
     # -- the loop --------------------------------------------------------------------------------
     def loop(self) -> None:
@@ -295,12 +316,16 @@ class SoftwareTarget:
         for opt, value in zip(("TCP_KEEPIDLE", "TCP_KEEPINTVL", "TCP_KEEPCNT"), KEEPALIVE):
             if hasattr(socket, opt):
                 conn.setsockopt(socket.IPPROTO_TCP, getattr(socket, opt), value)
+        heard = time.monotonic()
         try:
             while self.running:
                 try:
                     head = _recv_exact(conn, p.HEADER.size)
                 except socket.timeout:
+                    if time.monotonic() - heard > self.watchdog:
+                        break      # the host vanished: disarmed below, as when it closes
                     continue
+                heard = time.monotonic()
                 if head is None:
                     break
                 try:

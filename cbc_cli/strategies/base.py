@@ -13,7 +13,7 @@ from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..config import Config
 from ..results import History, SCurve
-from ..rig import MODE_LMS, MODE_UNCORRECTED, Rig, RigError, Segment, open_rig, status
+from ..rig import MODE_LMS, MODE_UNCORRECTED, LinkLost, Rig, RigError, Segment, open_rig, status
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -173,7 +173,9 @@ class ContinuationStrategy:
             if config.strategy.tol_convergence == "auto":
                 calibrate_tolerance(rig, recorder)
             status_text, message = self.identify(rig, recorder, on_point)
-        except RigError as exc:   # a lost link, a trip: the points so far are kept
+        except LinkLost as exc:   # the points so far are kept; --resume measures the S-curve again
+            status_text, message = "interrupted", f"link lost: {exc}"
+        except RigError as exc:   # a trip, a reset target: the points so far are kept
             status_text, message = "diverged", str(exc)
         except KeyboardInterrupt:
             scurve = recorder.scurve(rig, frequency_hz, self.name, "interrupted", rig.time,

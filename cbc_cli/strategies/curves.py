@@ -12,7 +12,7 @@ import numpy as np
 from ..analysis.harmonics import fundamental_amplitude, phase_lag_deg
 from ..config import Config
 from ..results import Curve
-from ..rig import RigError
+from ..rig import LinkLost, RigError
 from .base import link_counters
 
 ProgressCallback = Callable[[int, int], None]
@@ -137,6 +137,8 @@ class CurveStrategy:
 
         try:
             status, message = self.measure(config, points, on_point, save, seed)
+        except LinkLost as exc:
+            status, message = "interrupted", f"link lost: {exc}"
         except (Diverged, RigError) as exc:
             status, message = "diverged", str(exc)
         except KeyboardInterrupt:
