@@ -50,7 +50,10 @@ BUSY_RETRY_S = 2.0        # a busy target (one client at a time) is asked again 
 ALIGN_WINDOW = 0.05       # a reference command is sent when it lands within this many turns past the phase's zero
 WAIT_BUDGET_FACTOR = 2    # the host PLL's wait budget, in the simulated rig's
 MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
-MIN_SENSITIVITY = 0.25    # the host PLL's gain schedule stops at sin^2(lag) = this (30 deg from 0 or 180)
+# the host PLL's gains scaled within [SCHEDULE_DOWN, SCHEDULE_UP] (RemotePllRig._schedule): down to a
+# quarter near a fold; up by 2 at most off resonance, where the envelope beats at the detuning
+# delta_s / tan(lag) (9.8 rad/s at 10 deg on the beam) and a faster lock would ring with it
+SCHEDULE_DOWN, SCHEDULE_UP = 0.25, 2.0
 
 
 class Link:
@@ -683,8 +686,10 @@ class RemotePllRig(RemoteRig):
 
     The phase detector is the per-period projection, not the simulated rig's per-sample LMS: a
     moving average of one period T plus the command's landing, modelled as a first-order low-pass
-    of bandwidth 1 / (DETECTOR_PERIODS T). The PI gains are placed for it by the strategy's own
-    design (strategies.pll.pi_gains_for) unless pll_kp / pll_ki are configured."""
+    of bandwidth 1 / (DETECTOR_PERIODS T). ``design`` (set by the strategy: its closed-form
+    placement, strategies.pll.pi_gains_for) places the PI gains for that bandwidth; configured
+    pll_kp / pll_ki are used as they are. The gains are then scheduled by the plant's measured
+    sensitivity (:meth:`_schedule`)."""
 
     DETECTOR_PERIODS = 1.5
 
@@ -696,17 +701,35 @@ class RemotePllRig(RemoteRig):
         self.target = 0.0
         self.ramp = 0.0
         self.locked = False
+        self.design = None            # bandwidth [rad/s] -> (kp, ki), from the strategy
+        self._locks: list = []        # (lag [rad], w [rad/s]) of the points locked so far
+        m, c, _ = config.system.mode_at(frequency_hz)
+        self.decay = c / (2.0 * m)    # the mode's delta_s [1/s]: the gains' design point
         super().__init__(config, frequency_hz)
-        # the host's lock settles a little slower than the per-sample one (a median of 42 periods
-        # a point against 38 on the beam's FRC, with rare points past the simulated rig's budget)
+        # rare points of the host's lock take over 100 periods (150 on the beam's FRC)
         self.wait_budget = WAIT_BUDGET_FACTOR * self.wait_budget
 
     def controller_gains(self):
         return 0.0, 0.0      # no CBC controller: the drive is the forcing series alone
 
     def detector_bandwidth(self) -> float:
-        """The per-period detector's bandwidth [rad/s] at the start frequency."""
-        return self.frequency_hz / self.DETECTOR_PERIODS   # 1 / (DETECTOR_PERIODS T)
+        """The per-period detector's bandwidth [rad/s]: 1 / (DETECTOR_PERIODS T). (A bandwidth that
+        shrank with the measured landing latency was tried: it locked less reliably.)"""
+        return self.frequency_hz / self.DETECTOR_PERIODS
+
+    def _schedule(self) -> float:
+        """The gains' factor for the plant's sensitivity of lag to frequency, dphi/dw: the gains are
+        placed where it is 1/delta_s (a single mode at resonance). Measured from the last two
+        locked points (along the curve it falls off resonance and grows without bound at a fold,
+        where the frequency turns), else sin^2(lag)/delta_s, a single mode's; clipped to
+        [SCHEDULE_DOWN, SCHEDULE_UP]."""
+        if len(self._locks) >= 2 and self.decay > 0.0:
+            (phi1, w1), (phi2, w2) = self._locks[-2:]
+            if abs(w2 - w1) > 0.0:
+                sensitivity = abs(phi2 - phi1) / abs(w2 - w1)
+                factor = 1.0 / (sensitivity * self.decay)
+                return min(max(factor, SCHEDULE_DOWN), SCHEDULE_UP)
+        return min(1.0 / max(math.sin(self.target) ** 2, 1e-12), SCHEDULE_UP)
 
     @property
     def omega(self) -> float:
@@ -737,12 +760,10 @@ class RemotePllRig(RemoteRig):
         out_w, out_e = np.empty(periods), np.empty(periods)
         tol = self._tolerance if steady else 0.0
         phase_tol = math.radians(s.phase_tolerance)
+        if self.design is not None:
+            self.gains = self.design(self.detector_bandwidth())
         kp, ki = self.gains if self.locked else (0.0, 0.0)
-        # a single mode's lag answers the frequency with the gain sin^2(lag) / delta_s (1 / delta_s at
-        # resonance, where the gains are placed): scheduled by its inverse, the lock is as fast
-        # off resonance as at it
-        schedule = 1.0 / max(math.sin(self.target) ** 2, MIN_SENSITIVITY)
-        kp, ki = kp * schedule, ki * schedule
+        kp, ki = kp * self._schedule(), ki * self._schedule()
         written, code = 0, status.NOT_CONVERGED
         buf = self._pending
         started = True
@@ -799,4 +820,6 @@ class RemotePllRig(RemoteRig):
         self._pending = buf
         if code != status.STEADY:
             self._check_safety()
+        elif steady:
+            self._locks.append((self.target, self._omega_i))
         return int(code), out_x[:written], out_f[:written], out_w[:written], out_e[:written]

@@ -128,7 +128,8 @@ class _PhaseLocked(CurveStrategy):
         ki = s.pll_ki if s.pll_ki is not None else ki
         self.rig = rig = open_pll_rig(config, f0, kp, ki, FREQUENCY_BOUND)
         if config.target is not None and s.pll_kp is None and s.pll_ki is None:
-            rig.gains = pi_gains_for(self.decay, rig.detector_bandwidth())   # the host's per-period detector
+            decay = self.decay   # the host's per-period detector, its bandwidth measured as the lock runs
+            rig.design = lambda bandwidth: pi_gains_for(decay, bandwidth)
         rig.seed(seed)
         targets = self.targets(s)[:s.max_points]
         w_scale, x_scale = c / m, targets[0][1] / max(c * math.sqrt(k / m), 1e-300)
