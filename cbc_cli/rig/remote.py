@@ -731,6 +731,14 @@ class RemotePllRig(RemoteRig):
                 return min(max(factor, SCHEDULE_DOWN), SCHEDULE_UP)
         return min(1.0 / max(math.sin(self.target) ** 2, 1e-12), SCHEDULE_UP)
 
+    relocks = True    # a lock that did not settle is taken again once (strategies.pll)
+
+    def hold(self, frequency_hz: float) -> None:
+        """Restart the lock's integral part at ``frequency_hz`` [Hz] (the last point's)."""
+        self._omega_i = 2 * math.pi * float(frequency_hz)
+        self._set("freq", float(frequency_hz))
+        self.frequency_hz = float(frequency_hz)
+
     @property
     def omega(self) -> float:
         return self._omega_i

@@ -155,6 +155,7 @@ class _PhaseLocked(CurveStrategy):
             code, x, *_ = rig.drive(calibration, steady=False)
             rig.tolerance = AUTO_TOLERANCE_FACTOR * noise_floor(x, s.buffer_periods)
         drive_before = 0.0   # the in-phase drive F sin(lag) of the previous point
+        relocked = []        # points whose lock was taken again (a remote rig's)
         for n, (lag, force) in enumerate(targets):
             drive = force * math.sin(math.radians(lag))
             code = codes.NOT_CONVERGED
@@ -178,6 +179,12 @@ class _PhaseLocked(CurveStrategy):
                 rig.set(force=force, phase_deg=lag)
                 budget = rig.wait_budget * (FIRST_BUDGET if n == 0 else 1)
                 code, x, f, w, e = rig.drive(budget, steady=True)
+                if code in (codes.NOT_CONVERGED, codes.LOCK_LOST) and accepted and getattr(rig, "relocks", False):
+                    # a host-side lock that rang or slipped: taken again once, from the last point's
+                    # frequency (as an experimenter would)
+                    rig.hold(accepted[-1].frequency_hz)
+                    relocked.append(n + 1)
+                    code, x, f, w, e = rig.drive(budget, steady=True)
             where = f"point {n + 1} ({_what(self.kind, lag, force)})"
             if code == codes.LOCK_LOST:
                 raise Diverged(f"{where}: the lock was lost, the frequency left "
@@ -201,7 +208,7 @@ class _PhaseLocked(CurveStrategy):
             save()
         if len(targets) < len(self.targets(s)):
             raise Diverged(f"point budget of {s.max_points} points spent before the last target")
-        return "complete", ""
+        return "complete", (f"the lock was taken again at point(s) {', '.join(map(str, relocked))}" if relocked else "")
 
 
 def _boosted_lag(lag, sine):
