@@ -1,6 +1,6 @@
 """The ``cbc`` command line: parses, calls, prints. No physics here.
 
-Heavy modules (numba, h5py, scikit-learn, matplotlib) are imported inside the commands so
+Heavy modules (numba, h5py, scipy, matplotlib) are imported inside the commands so
 that ``cbc --help`` and ``cbc validate`` start fast.
 """
 

@@ -15,6 +15,7 @@ import numpy as np
 from .analysis.bisect import log_bisect
 from .progress import mmss
 from .reference.harmonic_balance import Model, scurve
+from .results import duration_text
 
 # the paper's Table 4: time [s] to identify the S-curve at 83.25 Hz on the rig
 PAPER_TABLE4_S = {"swept": 13.0, "uncorrected": 17.0, "stepped": 18.0, "offline": 32.0}
@@ -148,7 +149,7 @@ def match_sweep_rate(config, stepped_curve, start_rate: float, statistic: str = 
 def markdown_table(scores, n_frequencies: int, findings=()) -> str:
     """The comparison as a Markdown table (Table 4 analogue), with the paper's times beside."""
     lines = [
-        "| strategy | points | time per S-curve | total time | paper (Table 4) | max\\|F_nf\\| median [N] | max\\|F_nf\\| max [N] | F_f error median | F_f error max | \\|X3\\| error median | wall [s] |",
+        "| strategy | points | time per S-curve | total time | paper (Table 4) | max\\|F_nf\\| median [N] | max\\|F_nf\\| max [N] | F_f error median | F_f error max | \\|X3\\| error median | wall |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for sc in scores:
@@ -158,7 +159,7 @@ def markdown_table(scores, n_frequencies: int, findings=()) -> str:
         lines.append(
             f"| {sc.strategy} | {sc.points} | {mmss(per)} ({per:.1f} s) | {mmss(sc.experiment_time_s)} | "
             f"{mmss(paper) if paper else '-'} | {sc.invasiveness_median:.3g} | {sc.invasiveness_max:.3g} | "
-            f"{sc.force_error_median:.2%} | {sc.force_error_max:.2%} | {x3} | {sc.wall_time_s:.2f} |"
+            f"{sc.force_error_median:.2%} | {sc.force_error_max:.2%} | {x3} | {duration_text(sc.wall_time_s)} |"
         )
     for f in findings or ():
         lines.append("")
@@ -315,7 +316,7 @@ def frc_markdown_table(scores, force: float, span) -> str:
         f"FRC at {force:g} N across [{span[0]:g}, {span[1]:g}] Hz, scored against harmonic balance:",
         "",
         "| route | status | points | unstable points | experiment time | peak error | fold error [Hz] | "
-        "forcing error median | forcing error max | wall [s] |",
+        "forcing error median | forcing error max | wall |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for sc in scores:
@@ -323,7 +324,7 @@ def frc_markdown_table(scores, force: float, span) -> str:
         lines.append(
             f"| {sc.route} | {sc.status} | {sc.points} | {sc.unstable} | {mmss(sc.experiment_time_s)} "
             f"({sc.experiment_time_s:.1f} s) | {sc.peak_error:+.2%} | {fold} | {sc.force_error_median:.2%} | "
-            f"{sc.force_error_max:.2%} | {sc.wall_time_s:.2f} |")
+            f"{sc.force_error_max:.2%} | {duration_text(sc.wall_time_s)} |")
     lines.append("")
     lines.append("Forcing error: the model's (harmonic balance) forcing at each measured (f, X_f) against the "
                  "force held; the manifold route's points are its GP slice.")

@@ -7,7 +7,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from . import batch
+from .results import duration_text, real_time_factor
 
 
 def mmss(seconds: float) -> str:
@@ -16,7 +16,7 @@ def mmss(seconds: float) -> str:
     return f"{seconds // 60:02d}:{seconds % 60:02d}"
 
 
-def run_with_progress(cfg, indices, writer, workers, scheduler, quiet) -> batch.BatchOutcome:
+def run_with_progress(cfg, indices, writer, workers, scheduler, quiet):
     """Run the batch with a progress bar of points and a line of S-curves done/running/failed.
 
     The display starts once the workers exist (batch.BatchEvents.begin) and stops before the
@@ -60,6 +60,8 @@ def run_with_progress(cfg, indices, writer, workers, scheduler, quiet) -> batch.
         done_points[i] = totals[i]
         progress.update(task, curves=curves_text())
 
+    from . import batch   # here: cbc manifold, plot and compare's summaries need no process pool
+
     events = batch.BatchEvents(begin=progress.start, started=started, point=point, finished=finished)
     try:
         return batch.run_batch(cfg, indices, writer, workers=workers, events=events, scheduler=scheduler)
@@ -86,7 +88,7 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
     last few and every S-curve with a note), then the totals."""
     console = _console()
     table = Table(title=f"{cfg.name}: {cfg.strategy.type} CBC -> {out}")
-    for col in ("#", "f [Hz]", "status", "points", "exp. time", "wall [s]", "max|F_nf| [N]", "note"):
+    for col in ("#", "f [Hz]", "status", "points", "exp. time", "wall", "max|F_nf| [N]", "note"):
         table.add_column(col, justify="right" if col not in ("status", "note") else "left")
     rows = []
     for i in sorted(scurves):
@@ -99,7 +101,7 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
         if s.saturated:
             note = (note + "; " if note else "") + f"amplifier saturated on {s.saturated} sample(s)"
         rows.append((i, [str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
-                         f"{s.wall_time_s:.3f}", inv, note], s.status != "complete" or (note and note != "resumed")))
+                         duration_text(s.wall_time_s), inv, note], s.status != "complete" or (note and note != "resumed")))
     shown = rows
     if len(rows) > SUMMARY_ROWS:
         ends = {r[0] for r in rows[:SUMMARY_ENDS] + rows[-SUMMARY_ENDS:]}
@@ -124,13 +126,11 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
             f"warning: tol_convergence {tol:g} m is below the noise floor {floor:.3g} m of the steady-state "
             f"indicator: {sum(s.unconverged for s in scurves.values())} point(s) waited the whole budget. Set "
             f"strategy.tol_convergence to 'auto' or about {3 * floor:.2g} m.", highlight=False)
-    from .results import real_time_factor
-
     sim = sum(s.wall_time_s for s in scurves.values())
     factor = real_time_factor(scurves.values())
     ratio = f", {factor:.0f}x real time per core" if factor == factor else ""
-    console.print(f"experiment time {mmss(exp_total)} ({exp_total:.1f} s of rig time); wall {wall_time_s:.2f} s "
-                  f"in all, {sim:.2f} s simulating{ratio}")
+    console.print(f"experiment time {mmss(exp_total)} ({exp_total:.1f} s of rig time); wall "
+                  f"{duration_text(wall_time_s)} in all, {duration_text(sim)} simulating{ratio}")
 
 
 def print_manifold_summary(report, out):
@@ -160,7 +160,7 @@ def print_manifold_summary(report, out):
                     ", ".join(f"{ref.frequency_hz[t]:.3f}" for t in turns) or "-"]
         table.add_row(*row)
     console.print(table)
-    console.print(f"fit {report.fit_time_s:.2f} s, slicing {report.slice_time_s:.2f} s; kernels: "
+    console.print(f"fit {duration_text(report.fit_time_s)}, slicing {duration_text(report.slice_time_s)}; kernels: "
                   f"F_p {man.gp_in_phase_.kernel_}, F_q {man.gp_quadrature_.kernel_}")
     if man.sweep_corrected_:
         console.print("swept points corrected for the sweep's own force (first order; --no-sweep-correction "
@@ -277,7 +277,7 @@ def print_curve_summary(cfg, curve, out):
         columns += ["force [N]", "unstable", "folds [Hz]"]
     else:
         columns += ["force [N]"]
-    columns += ["exp. time", "wall [s]"]
+    columns += ["exp. time", "wall"]
     for col in columns:
         table.add_column(col, justify="left" if col == "status" else "right")
 
@@ -293,7 +293,7 @@ def print_curve_summary(cfg, curve, out):
                   ", ".join(f"{f:.4g}" for f in folds) or "-"]
     else:
         cells += [span(curve.force_amplitude, "{:.3g}")]
-    cells += [mmss(curve.experiment_time_s), f"{curve.wall_time_s:.2f}"]
+    cells += [mmss(curve.experiment_time_s), duration_text(curve.wall_time_s)]
     table.add_row(*cells)
     if curve.message:
         table.caption = curve.message
@@ -301,4 +301,4 @@ def print_curve_summary(cfg, curve, out):
     factor = curve.experiment_time_s / curve.wall_time_s if curve.wall_time_s > 0 else float("nan")
     per_point = curve.experiment_time_s / curve.points if curve.points else float("nan")
     console.print(f"experiment time {mmss(curve.experiment_time_s)} ({curve.experiment_time_s:.1f} s of rig time, "
-                  f"{per_point:.2f} s per point); wall {curve.wall_time_s:.2f} s, {factor:.0f}x real time")
+                  f"{per_point:.2f} s per point); wall {duration_text(curve.wall_time_s)}, {factor:.0f}x real time")

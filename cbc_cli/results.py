@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from typing import Optional
 
@@ -12,7 +13,7 @@ STATUSES = ("complete", "diverged", "interrupted")
 
 @dataclass
 class History:
-    """One row per period (Fig. 12's data): /scurves/<i>/history/."""
+    """One row per period (Fig. 12's data): `/scurves/<i>/history/`."""
 
     time: np.ndarray                 # experiment time at the end of the period [s]
     reference_amplitude: np.ndarray  # X*_f [m]
@@ -27,7 +28,7 @@ class History:
 
 @dataclass
 class SCurve:
-    """One identified S-curve: /scurves/<i>/ (attrs first, then datasets)."""
+    """One identified S-curve: `/scurves/<i>/` (attrs first, then datasets)."""
 
     frequency_hz: float
     strategy: str
@@ -91,6 +92,21 @@ def summarise(s: SCurve) -> Summary:
                    floor, saturated)
 
 
+def duration_text(seconds: float) -> str:
+    """A wall time with the precision it has: '12.3 s', '1.23 s', '0.26 s', '4.2 ms', '380 us'
+    (two or three significant figures; a stepped S-curve's 4 ms is not '0.00 s')."""
+    s = float(seconds)
+    if not math.isfinite(s):
+        return "-"
+    if s >= 10.0:
+        return f"{s:.1f} s"
+    if s >= 0.1:
+        return f"{s:.2f} s"
+    if s >= 1e-3:
+        return f"{s * 1e3:.2g} ms" if s < 0.01 else f"{s * 1e3:.0f} ms"
+    return f"{s * 1e6:.0f} us"
+
+
 def real_time_factor(rows) -> float:
     """Experiment time per second of simulation, from the S-curves' own ``experiment_time_s`` and
     ``wall_time_s`` (per core: each S-curve runs on one): what ``cbc run``'s summary line and
@@ -103,7 +119,7 @@ def real_time_factor(rows) -> float:
 @dataclass
 class Curve:
     """A curve measured directly across frequencies: an FRC at constant force (pll, arclength:
-    /frc/<j>/) or a backbone (backbone: /backbone/). Fields are the HDF5 attributes and datasets."""
+    `/frc/<j>/`) or a backbone (backbone: /backbone/). Fields are the HDF5 attributes and datasets."""
 
     kind: str                        # "frc" or "backbone"
     strategy: str

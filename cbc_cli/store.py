@@ -25,7 +25,7 @@ from . import __version__
 from .errors import InputError
 from .results import Curve, History, SCurve, Summary, summarise
 
-HISTORY_FIELDS = tuple(f.name for f in fields(History))  # /scurves/<i>/history/ datasets
+HISTORY_FIELDS = tuple(f.name for f in fields(History))  # `/scurves/<i>/history/` datasets
 
 
 class ResultsError(InputError):
@@ -47,7 +47,7 @@ def _dataset(group: h5py.Group, name: str, value) -> None:
 
 
 def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
-    """Fill /scurves/<i>/ from an :class:`SCurve` (fields one to one)."""
+    """Fill `/scurves/<i>/` from an :class:`SCurve` (fields one to one)."""
     for name in SCurve.ATTRS:
         if getattr(scurve, name) is not None:
             group.attrs[name] = getattr(scurve, name)
@@ -68,7 +68,7 @@ CURVE_DATASETS = ("frequency_hz", "response_amplitude", "phase_lag_deg", "time",
 
 
 def write_curve(group: h5py.Group, curve: Curve) -> None:
-    """Fill /frc/<j>/ or /backbone/ from a :class:`Curve` (DESIGN.md, Second round)."""
+    """Fill `/frc/<j>/` or /backbone/ from a :class:`Curve` (DESIGN.md, Second round)."""
     for name in CURVE_ATTRS:
         group.attrs[name] = getattr(curve, name)
     for name in LINK_ATTRS:
@@ -105,7 +105,7 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
 
 
 def read_curves(path) -> dict:
-    """The curves measured directly in a results file: {"frc/<j>": Curve, "backbone": Curve} for
+    """The curves measured directly in a results file: {`"frc/<j>"`: Curve, "backbone": Curve} for
     those written by a pll, backbone or arclength run (a strategy attribute)."""
     out = {}
     with open_results(path) as f:
@@ -122,7 +122,7 @@ def read_curves(path) -> dict:
 
 
 def read_frcs(path) -> list:
-    """The FRCs a manifold slice wrote to /frc/<j>/ (not those measured directly), each with
+    """The FRCs a manifold slice wrote to `/frc/<j>/` (not those measured directly), each with
     force_amplitude [N], frequency_hz, response_amplitude and stable."""
     from types import SimpleNamespace
 
@@ -583,7 +583,7 @@ def replace_groups(path, groups: dict[str, dict], whole: bool = True) -> None:
 
 
 def write_frc(path, curves, first: int = 0) -> None:
-    """Write /frc/<j>/ (j from ``first``) from (force_amplitude [N], curve) pairs; a curve has
+    """Write `/frc/<j>/` (j from ``first``) from (force_amplitude [N], curve) pairs; a curve has
     frequency_hz, response_amplitude, stable and optionally amplitude_std and response/force harmonics."""
     groups = {}
     for j, (level, curve) in enumerate(curves, start=first):

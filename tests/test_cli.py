@@ -137,3 +137,11 @@ def test_fast_commands_do_not_import_heavy_modules(args):
             "print('HEAVY', heavy)\n") % (args,)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "HEAVY []" in out.stdout, out.stdout + out.stderr
+
+
+def test_timings_are_printed_with_the_precision_they_have():
+    from cbc_cli.results import duration_text
+
+    assert [duration_text(s) for s in (25.34, 1.234, 0.26, 0.0042, 0.0213, 0.00038)] == [
+        "25.3 s", "1.23 s", "0.26 s", "4.2 ms", "21 ms", "380 us"]
+    assert duration_text(float("nan")) == "-"

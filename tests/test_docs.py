@@ -122,4 +122,9 @@ def test_site_builds_strictly(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     for name in docgen.command_names():
         assert (tmp_path / "site" / "commands" / docgen.page_slug(name) / "index.html").exists()
-    assert "read_results" in (tmp_path / "site" / "api" / "index.html").read_text()
+    api = (tmp_path / "site" / "api" / "index.html").read_text()
+    assert "read_results" in api
+    # a docstring's /scurves/<i>/ must not become an HTML <i> element (it italicised the rest of the page)
+    for page in (tmp_path / "site").rglob("*.html"):
+        html = page.read_text()
+        assert "<i>" not in html and "<j>" not in html, page

@@ -111,7 +111,7 @@ def test_noisy_scurves_keep_the_peak_within_five_percent():
     assert c.response_amplitude.max() == pytest.approx(ref.response_amplitude.max(), rel=0.05)
     assert np.all(c.amplitude_std >= 0) and np.median(c.amplitude_std) > 0
     # the fitted white noise reflects the noise in the data
-    assert man.gp_quadrature_.kernel_.k2.noise_level > 1e-8
+    assert man.gp_quadrature_.kernel_.noise_level > 1e-8
 
 
 def test_manifold_needs_two_frequencies(campaign):
@@ -195,3 +195,72 @@ def get_swept(cfg, frequency):
     from cbc_cli.strategies import get
 
     return get("swept").run(cfg.with_strategy("swept", amplitude_stop=2e-4), frequency)
+
+
+# ----------------------------------------------------------------------------- the GP itself
+
+
+def _toy(n=80, seed=3):
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(0.0, 1.0, (n, 2))
+    y = np.sin(3 * z[:, 0]) + z[:, 1] ** 2 + 1e-3 * rng.standard_normal(n)
+    return z, y
+
+
+def test_gaussian_process_is_scikit_learns_regression_with_the_same_kernel():
+    """Two implementations of one GP: cbc_cli's (mean at points, on a tensor grid, gradient, std)
+    against scikit-learn's GaussianProcessRegressor with the same fixed kernel and normalize_y."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    from cbc_cli.manifold import GaussianProcess, Kernel
+
+    z, y = _toy()
+    kernel = Kernel(np.log([2.0, 0.4, 0.7, 1e-5]))
+    ours = GaussianProcess(kernel).fit(z, y)
+    ref_kernel = ConstantKernel(2.0) * RBF([0.4, 0.7]) + WhiteKernel(1e-5)
+    ref = GaussianProcessRegressor(ref_kernel, optimizer=None, normalize_y=True, alpha=1e-10).fit(z, y)
+    q = np.random.default_rng(4).uniform(0.0, 1.0, (200, 2))
+    mean, std = ref.predict(q, return_std=True)
+    # both solve the same system: agreement to the rounding of a 1e10-conditioned solve
+    assert np.allclose(ours.mean(q), mean, rtol=1e-7, atol=1e-7)
+    assert np.allclose(ours.std(q), std, rtol=1e-5, atol=1e-7)
+    a, b = np.linspace(0, 1, 7), np.linspace(0, 1, 5)
+    A, B = np.meshgrid(a, b)
+    assert np.allclose(ours.mean_grid(a, b), ours.mean(np.column_stack([A.ravel(), B.ravel()])).reshape(5, 7),
+                       rtol=1e-10, atol=1e-10)
+    _, grad = ours.mean(q, gradient=True)
+    h = 1e-4   # central differences: error O(h^2) ~ 1e-8 of the gradient's scale
+    for d in (0, 1):
+        step = np.zeros(2)
+        step[d] = h
+        fd = (ours.mean(q + step) - ours.mean(q - step)) / (2 * h)
+        assert np.allclose(grad[:, d], fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
+
+
+def test_optimised_kernel_reaches_scikit_learns_likelihood_optimum():
+    """The hand-written likelihood gradient reaches (or beats) the optimum scikit-learn's optimiser
+    finds on the same data from the same start, bounds and restarts."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    from cbc_cli.manifold import _optimised_kernel
+
+    z, y = _toy(120)
+    ref_kernel = ConstantKernel(1.0, (1e-3, 1e4)) * RBF([0.5, 0.5], (1e-2, 1e2)) + WhiteKernel(1e-6, (1e-9, 1e-1))
+    ref = GaussianProcessRegressor(ref_kernel, normalize_y=True, n_restarts_optimizer=1, random_state=0).fit(z, y)
+    ours = _optimised_kernel(np.log([1.0, 0.5, 0.5, 1e-6]), z, y, restarts=1, seed=0)
+    lml_ours = ref.log_marginal_likelihood(ours.theta)
+    assert lml_ours >= ref.log_marginal_likelihood_value_ - 1e-3 * abs(ref.log_marginal_likelihood_value_)
+
+
+def test_a_force_outside_the_measured_range_is_one_line(tmp_path, campaign):
+    cfg, curves, *_ = campaign
+    out = tmp_path / "m.h5"
+    writer = ResultsWriter(out, cfg.to_yaml())
+    for i, s in enumerate(curves):
+        writer.commit(i, s)
+    writer.finish()
+    res = CliRunner().invoke(app, ["manifold", str(out), "--force", "50"])
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1
+    assert "no FRC at this level inside the measured S-curves" in res.output and "50 N" in res.output
