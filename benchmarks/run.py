@@ -313,6 +313,42 @@ def seam_speed(add):
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], capture_output=True)
 
 
+def manifold_figures(add, tmp: Path):
+    """`cbc manifold RESULTS --force 1.0 --force 0.5` as a whole process beside the campaign's own
+    `cbc run`, best of 3 each, for make run's 16 stepped S-curves and the same 16 swept (with the
+    sweep correction); the 1 N FRC's peak against harmonic balance."""
+    from cbc_cli.config import load_config
+    from cbc_cli.reference.harmonic_balance import Model, frc
+    from cbc_cli.store import read_frcs
+
+    add("## The analysis beside the experiment (whole processes, best of 3)")
+    add("")
+    add("`cbc run` of make run's campaign (16 S-curves, 76-91 Hz, default workers) and `cbc manifold RESULTS --force 1.0 "
+        "--force 0.5` on its file (targets: <= 3.0 s stepped, <= 5.0 s swept with the sweep correction); the 1 N FRC's "
+        "peak against harmonic balance (targets 1.5 % stepped, 0.5 % swept).")
+    add("")
+    add("| campaign | cbc run [s] | cbc manifold [s] | manifold / run | fit, slicing (manifold's own line) | 1 N peak error |")
+    add("|---|---|---|---|---|---|")
+    base = load_config(ROOT / "configs" / "beam-cubic-manifold.yaml")
+    ref = frc(Model.from_config(base), 1.0, (76.0, 91.0), harmonics=7, stability=False)
+    for strategy in ("stepped", "swept"):
+        cfg = base.with_strategy(strategy)
+        path = write_config(tmp / f"manifold-{strategy}.yaml", cfg)
+        out = tmp / f"manifold-{strategy}.h5"
+        t_run = process_time([CBC, "run", str(path), "-o", str(out), "--force", "--quiet"])
+        times, line = [], ""
+        for _ in range(3):
+            t0 = time.perf_counter()
+            text = subprocess.run([CBC, "manifold", str(out), "--force", "1.0", "--force", "0.5"],
+                                  check=True, capture_output=True, text=True).stdout
+            times.append(time.perf_counter() - t0)
+            line = next((ln.split(";")[0] for ln in text.splitlines() if ln.startswith("fit ")), "")
+        peak = max(c.response_amplitude.max() for c in read_frcs(out) if abs(c.force_amplitude - 1.0) < 1e-9)
+        err = peak / ref.response_amplitude.max() - 1
+        add(f"| {strategy} | {t_run:.2f} | {min(times):.2f} | {min(times) / t_run:.2f} | {line} | {err * 100:+.2f} % |")
+    add("")
+
+
 def target_figures(add):
     """`cbc target serve` on loopback: S-curves through the wire against in-process (rig time,
     the link's idle time, accuracy against harmonic balance), the stream's throughput per pace."""
@@ -457,24 +493,14 @@ def main():
         add(f"- First S-curve in a fresh process, numba cache empty (compiles): {cold:.2f} s; "
             f"cache filled (loads, no recompilation): {warm:.2f} s. Compile time ~ {cold - warm:.1f} s, paid once per machine.")
         t_help = process_time([CBC, "--help"], repeats=5)
-        add(f"- `cbc --help`: {t_help:.3f} s (target < 0.5 s; numba, scikit-learn and h5py are not imported).")
+        add(f"- `cbc --help`: {t_help:.3f} s (target < 0.5 s; numba, scipy and h5py are not imported).")
         t_val = process_time([CBC, "validate", str(ROOT / "configs" / "beam-cubic-stepped.yaml")], repeats=5)
         add(f"- `cbc validate`: {t_val:.3f} s.")
         one = write_config(tmp / "one.yaml", beam("stepped"))
         t_run = process_time([CBC, "run", str(one), "-o", str(tmp / "one.h5"), "--force", "--workers", "1", "--quiet"])
         add(f"- warm `cbc run` of one S-curve: {t_run:.2f} s whole process (target < 2 s).")
-        sixteen = write_config(tmp / "sixteen.yaml", beam("stepped", frequencies=tuple(np.linspace(76, 91, 16)),
-                                                          amplitude_stop=6e-4))
-        subprocess.run([CBC, "run", str(sixteen), "-o", str(tmp / "m.h5"), "--force", "--workers", "1", "--quiet"],
-                       check=True, capture_output=True)
-        t0 = time.perf_counter()
-        out = subprocess.run([CBC, "manifold", str(tmp / "m.h5"), "--force", "1.0", "-o", str(tmp / "m2.h5")],
-                             check=True, capture_output=True, text=True).stdout
-        t_man = time.perf_counter() - t0
-        fit_line = [ln for ln in out.splitlines() if ln.startswith("fit ")]
-        add(f"- `cbc manifold` on 16 S-curves x 60 points, FRC at 1 N: {t_man:.2f} s whole process "
-            f"({fit_line[0].split(';')[0] if fit_line else ''}; target < 10 s for fit and slicing).")
         add("")
+        manifold_figures(add, tmp)
 
         add("## Campaigns as users see them (whole process, default workers)")
         add("")

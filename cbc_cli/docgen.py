@@ -90,8 +90,13 @@ def _param_row(p, ctx) -> tuple[str, str, str, str]:
         shown = "—"
     else:
         shown = f"`{default}`"
-    help_text = (p.help or "").replace("|", "\\|").replace("\n", " ")
+    help_text = _escape((p.help or "").replace("|", "\\|").replace("\n", " "))
     return name, kind.replace("|", "\\|"), shown, help_text
+
+
+def _escape(text: str) -> str:
+    """Help text as Markdown that renders as written: an HDF5 path's ``/frc/<j>/`` is not an HTML tag."""
+    return text.replace("<", "&lt;").replace(">", "&gt;")
 
 
 def command_page(name: str) -> str:
@@ -102,7 +107,7 @@ def command_page(name: str) -> str:
     ctx = _click.Context(cmd, info_name=f"cbc {name}")
     usage = " ".join(cmd.collect_usage_pieces(ctx))
     lines = [f"# cbc {name}", "", "```", f"cbc {name} {usage}", "```", "",
-             inspect.cleandoc(cmd.help or ""), "", "| parameter | type | default | meaning |", "|---|---|---|---|"]
+             _escape(inspect.cleandoc(cmd.help or "")), "", "| parameter | type | default | meaning |", "|---|---|---|---|"]
     for p in cmd.params:
         if p.name == "help":
             continue
@@ -117,7 +122,7 @@ def command_pages() -> dict[str, str]:
              "`cbc COMMAND --help` prints the same on the terminal.", "", "| command | what it does |", "|---|---|"]
     pages = {}
     for name in command_names():
-        first = inspect.cleandoc(_command(name).help or "").split("\n\n")[0].replace("\n", " ")
+        first = _escape(inspect.cleandoc(_command(name).help or "").split("\n\n")[0].replace("\n", " "))
         index.append(f"| [`cbc {name}`]({page_slug(name)}.md) | {first} |")
         pages[f"{COMMANDS_DIR}/{page_slug(name)}.md"] = command_page(name)
     pages[f"{COMMANDS_DIR}/index.md"] = "\n".join(index) + "\n"
@@ -207,7 +212,7 @@ def config_page() -> str:
             lines += [doc.split("\n\n")[0].replace("\n", " "), ""]
         lines += ["| key | type | default | constraint | meaning |", "|---|---|---|---|---|"]
         for key, info in model.model_fields.items():
-            meaning = (info.description or "").replace("|", "\\|")
+            meaning = _escape((info.description or "").replace("|", "\\|"))
             lines.append(f"| `{key}` | {_type_text(info.annotation)} | {_default(info)} | {_constraints(info)} | "
                          f"{meaning} |")
         lines.append("")

@@ -127,4 +127,4 @@ def test_site_builds_strictly(tmp_path):
     # a docstring's /scurves/<i>/ must not become an HTML <i> element (it italicised the rest of the page)
     for page in (tmp_path / "site").rglob("*.html"):
         html = page.read_text()
-        assert "<i>" not in html and "<j>" not in html, page
+        assert "<i>" not in html and "<j>" not in html and "<name>" not in html, page
