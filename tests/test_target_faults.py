@@ -156,10 +156,10 @@ def test_a_vanished_host_is_disarmed_by_the_watchdog(tmp_path):
 
 def test_a_target_that_resets_mid_run_ends_the_scurve_and_keeps_nothing_after(tmp_path):
     path, out = write(tmp_path, HELD_OUT), tmp_path / "reset.h5"
-    with served_target(path, PACE) as address:
+    with served_target(path, 1.0) as address:   # real time: the S-curve's 6 s of points come after a start-up of ~1-2 s
         run = subprocess.Popen([CBC, "run", str(path), "--target", address, "-o", str(out), "--quiet"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        time.sleep(1.5)                          # start-up and part of the S-curve
+        time.sleep(4.0)                          # start-up and part of the S-curve
         served_target.last.proc.send_signal(signal.SIGHUP)
         reset_at = time.monotonic()
         stdout, stderr = run.communicate(timeout=60)

@@ -493,6 +493,43 @@ class RemoteRig(Rig):
             buf = np.concatenate([buf, self._records()])[-8192:]
         self._pending = buf
 
+    def _cycles(self):
+        """The stream's whole excitation cycles, one records array each, from the first record
+        after the latest command: cut where the phase comes back to its value there (one whole
+        cycle each, as the least-squares projection needs; a wait does not idle until the phase's
+        next zero). A gap in the sample indices (datagrams lost) drops the cycle it cuts, counted
+        in recaptured_periods, and the cut starts again at the next cycle; the host's guard and the
+        target's gate are checked on the way. The records not taken become the pending ones when
+        the generator is closed."""
+        buf, last = self._pending, 0
+        started = True
+        phase0 = buf[0, PHASE] if len(buf) else 0.0
+        try:
+            while True:
+                gaps = np.nonzero(np.diff(buf[:, INDEX]) != 1.0)[0]
+                if gaps.size:               # datagrams lost: the cycle they cut is measured again
+                    if started:
+                        self.recaptured_periods += 1
+                    buf = buf[gaps[-1] + 1:]
+                    started = False
+                self._guard(buf[:, X])
+                wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
+                if not started and wraps.size:
+                    buf = buf[wraps[0]:]
+                    wraps = wraps[1:] - wraps[0]
+                    started = True
+                for w in wraps:
+                    period = buf[last:w]
+                    last = w
+                    self._used = int(period[-1, INDEX])
+                    if not np.any(period[:, OUT]):     # no output over a whole cycle: disarmed, or tripped
+                        self._check_safety(expect_armed=True)
+                    yield period
+                buf, last = buf[last:], 0
+                buf = np.concatenate([buf, self._records()])
+        finally:
+            self._pending = buf[last:]
+
     def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
         s = self.config.strategy
         series = self._reference_series(mode)
@@ -511,34 +548,10 @@ class RemoteRig(Rig):
         nb = 2 * self.harmonics + 1
         delta = 2.0 * math.pi * self.frequency_hz * self.dt
         written, code, lowest = 0, status.NOT_CONVERGED, math.inf
-        # periods are cut where the phase comes back to its value at the first record with the
-        # command applied (one whole cycle each, as the least-squares projection needs; a wait
-        # does not idle until the next zero of the phase)
-        buf = self._pending
-        started = True
-        phase0 = buf[0, PHASE] if len(buf) else 0.0
         stop_amplitude = self.config.amplitude_range[1]
-        while written < max_periods:
-            gaps = np.nonzero(np.diff(buf[:, INDEX]) != 1.0)[0]
-            if gaps.size:               # datagrams lost: the period they cut is measured again
-                if started:
-                    self.recaptured_periods += 1
-                buf = buf[gaps[-1] + 1:]
-                started = False
-            self._guard(buf[:, X])
-            wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
-            if not started and wraps.size:
-                buf = buf[wraps[0]:]
-                wraps = wraps[1:] - wraps[0]
-                started = True
-            done = False
-            last = 0
-            for w in wraps:
-                period = buf[last:w]
-                last = w
-                self._used = int(period[-1, INDEX])
-                if not np.any(period[:, OUT]):     # no output over a whole period: disarmed, or tripped
-                    self._check_safety(expect_armed=True)
+        cycles = self._cycles()
+        try:
+            for period in cycles:
                 self._project(period, delta, out_x[written], out_f[written])
                 out_t[written] = (period[-1, INDEX] + 1 - self._origin) * self.dt
                 out_r[written] = math.hypot(self.reference[0], self.reference[1])
@@ -547,22 +560,19 @@ class RemoteRig(Rig):
                 if ramp > 0.0:
                     self.reference[0] += ramp * len(period) * self.dt
                     if self.reference[0] >= stop_amplitude:
-                        code, done = status.DONE, True
+                        code = status.DONE
                         break
                     self._set("target_coeffs", self._reference_series(mode))
                 elif written % s.interval_periods == 0 and written >= s.buffer_periods:
                     ind = float(np.max(out_x[written - s.buffer_periods:written].std(axis=0)))
                     lowest = min(lowest, ind)
                     if ind < self._tolerance:
-                        code, done = status.STEADY, True
+                        code = status.STEADY
                         break
                 if written >= max_periods:
                     break
-            buf = buf[last:]
-            if done or written >= max_periods:
-                break
-            buf = np.concatenate([buf, self._records()])
-        self._pending = buf
+        finally:
+            cycles.close()
         if code not in (status.STEADY, status.DONE):
             self._check_safety()
         start = self.history.n
@@ -773,26 +783,9 @@ class RemotePllRig(RemoteRig):
         kp, ki = self.gains if self.locked else (0.0, 0.0)
         kp, ki = kp * self._schedule(), ki * self._schedule()
         written, code = 0, status.NOT_CONVERGED
-        buf = self._pending
-        started = True
-        phase0 = buf[0, PHASE] if len(buf) else 0.0
-        while written < periods:
-            gaps = np.nonzero(np.diff(buf[:, INDEX]) != 1.0)[0]
-            if gaps.size:
-                if started:
-                    self.recaptured_periods += 1
-                buf = buf[gaps[-1] + 1:]
-                started = False
-            self._guard(buf[:, X])
-            wraps = np.nonzero(np.diff((buf[:, PHASE] - phase0) % 1.0) < -0.5)[0] + 1
-            if not started and wraps.size:
-                buf = buf[wraps[0]:]
-                wraps = wraps[1:] - wraps[0]
-                started = True
-            last, done = 0, False
-            for w in wraps:
-                period = buf[last:w]
-                last = w
+        cycles = self._cycles()
+        try:
+            for period in cycles:
                 n = len(period)
                 self._project(period, 2 * math.pi * self.frequency_hz * self.dt, out_x[written], out_f[written])
                 x, f = out_x[written], out_f[written]
@@ -809,7 +802,7 @@ class RemotePllRig(RemoteRig):
                 self._omega_i += (ki * law + self.ramp) * T
                 omega = self._omega_i + kp * law
                 if not self.bounds[0] <= omega <= self.bounds[1]:
-                    code, done = status.LOCK_LOST, True
+                    code = status.LOCK_LOST
                     break
                 self._set("freq", omega / (2 * math.pi))
                 self.frequency_hz = omega / (2 * math.pi)
@@ -817,15 +810,12 @@ class RemotePllRig(RemoteRig):
                     b = s.buffer_periods
                     ind = float(np.max(out_x[written - b:written].std(axis=0)))
                     if ind < tol and float(np.max(out_e[written - b:written])) < phase_tol:
-                        code, done = status.STEADY, True
+                        code = status.STEADY
                         break
                 if written >= periods:
                     break
-            buf = buf[last:]
-            if done or written >= periods:
-                break
-            buf = np.concatenate([buf, self._records()])
-        self._pending = buf
+        finally:
+            cycles.close()
         if code != status.STEADY:
             self._check_safety()
         elif steady:
