@@ -1,0 +1,55 @@
+"""Defaults per strategy (issue: settings nobody has to find): a minimal phase-locked-loop config
+works as written, and `cbc validate` says which defaults it chose and why."""
+
+import numpy as np
+from typer.testing import CliRunner
+
+from cbc_cli.cli import app
+from cbc_cli.config import parse_config
+from cbc_cli.reference.harmonic_balance import Model, scurve_force
+from cbc_cli.strategies import get_curve
+
+# the issue's minimal configs: the system, the strategy's own keys, one frequency; the beam with k3 2.5e11
+SYSTEM = {"mass": 1.0, "natural_frequency": 78.3, "damping_ratio": 0.0035,
+          "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 2.5e11}}]}
+MINIMAL_PLL = {"system": SYSTEM, "experiment": {"frequencies": [77.0]},
+               "strategy": {"type": "pll", "force_amplitude": 1.0, "phase_start": 10.0, "phase_stop": 170.0}}
+MINIMAL_BACKBONE = {"system": SYSTEM, "experiment": {"frequencies": [78.3]},
+                    "strategy": {"type": "backbone", "force_start": 0.05, "force_stop": 1.5}}
+
+
+def test_minimal_pll_measures_the_frc_through_both_folds():
+    cfg = parse_config(MINIMAL_PLL)
+    curve = get_curve("pll").run(cfg)
+    assert curve.status == "complete" and curve.points == 81, curve.message
+    model = Model.from_config(cfg)
+    hb = np.array([scurve_force(model, f, [x])[0] for f, x in zip(curve.frequency_hz, curve.response_amplitude)])
+    err = np.abs(hb - 1.0)
+    # the issue's bars: 0.5 % median, 2 % max forcing error against harmonic balance (measured 0.35 / 0.59 %)
+    assert np.median(err) <= 0.005 and err.max() <= 0.02, (np.median(err), err.max())
+    assert (~curve.stable).sum() >= 10
+
+
+def test_minimal_backbone_is_quick_and_at_phase_resonance():
+    curve = get_curve("backbone").run(parse_config(MINIMAL_BACKBONE))
+    assert curve.status == "complete" and curve.points == 30, curve.message
+    periods = np.diff(np.r_[0.0, curve.time]) * curve.frequency_hz
+    assert periods.mean() <= 50.0          # the issue's bar (measured 26; ~350 with Table 3's LMS step)
+    assert np.max(np.abs(curve.phase_lag_deg - 90.0)) <= 1.0
+
+
+def test_validate_names_the_defaults_it_chose(tmp_path):
+    import yaml
+
+    path = tmp_path / "pll.yaml"
+    path.write_text(yaml.safe_dump(MINIMAL_PLL))
+    out = CliRunner().invoke(app, ["validate", str(path)]).output
+    chosen = [line for line in out.splitlines() if line.startswith("# default for pll: strategy.")]
+    assert {line.split("strategy.")[1].split(" ")[0] for line in chosen} == {"lms_step", "interval_periods",
+                                                                             "tol_convergence"}
+    # mu from the start frequency: 2 / mu samples = 0.75 periods at 77 Hz and 10 kHz
+    assert "lms_step = 0.0205" in out
+    # an explicit setting is the user's: no default chosen for it
+    explicit = {**MINIMAL_PLL, "strategy": {**MINIMAL_PLL["strategy"], "lms_step": 0.01}}
+    assert "lms_step" not in parse_config(explicit).chosen_defaults
+    assert parse_config(explicit).lms_step == 0.01
