@@ -46,6 +46,7 @@ HEARTBEAT_S = 1.0         # the host asks for Status at least this often while i
 QUIET_FRACTION = 0.05     # at rest: |x| below this fraction of the run's smallest amplitude ...
 QUIET_SAMPLES = 2000      # ... for this many samples (a fifth of a second at 10 kHz) ...
 QUIET_MAX_S = 5.0         # ... or after this much rig time of quieting, whichever comes first
+ARM_TRIES = 3             # arming, retried after a latched trip once the structure has come down
 BUSY_RETRY_S = 2.0        # a busy target (one client at a time) is asked again for this long
 ALIGN_WINDOW = 0.05       # a reference command is sent when it lands within this many turns past the phase's zero
 WAIT_BUDGET_FACTOR = 2    # the host PLL's wait budget, in the simulated rig's
@@ -355,24 +356,29 @@ class RemoteRig(Rig):
         if unhealthy:
             raise RigError(f"{link.where}: the target is not healthy after diag_reset ({', '.join(unhealthy)} non-zero): "
                            "not arming")
-        link.set("arm", 1)
-        self._sent["arm"] = np.asarray(1, dtype=np.float32).tobytes()
-        self._epoch += 1.0
-        self._wait_applied()
-        safety = int(link.get("safety"))
-        if not safety & 1:
-            raise RigError(f"{link.where}: the target did not arm (safety = {safety})")
-        self._quiet()
+        for attempt in range(ARM_TRIES):
+            link.set("arm", 1)
+            self._sent["arm"] = np.asarray(1, dtype=np.float32).tobytes()
+            self._epoch += 1.0
+            self._wait_applied()
+            safety = int(link.get("safety"))
+            if safety & 1:
+                break
+            if not safety & 2 or attempt == ARM_TRIES - 1:
+                raise RigError(f"{link.where}: the target did not arm (safety = {safety})")
+            # a latched trip whose cause is still there (|x| beyond the trip: the structure still
+            # rings): arming clears it only once the structure has come down, so wait for that
+            self._quiet(0.5 * self.trip)
+        self._quiet(QUIET_FRACTION * self.config.amplitude_range[0])
         kp, kd = self.controller_gains()
         self._set("ctrl_kp", kp)
         self._set("ctrl_kd", kd)
         self._origin = None
         self._wait_applied()    # the S-curve's time starts here, at rest, as the simulated rig's does
 
-    def _quiet(self) -> None:
-        """Consume records until |x| stayed below QUIET_FRACTION of the run's smallest amplitude
-        for QUIET_SAMPLES samples (or QUIET_MAX_S of rig time went by)."""
-        level = QUIET_FRACTION * self.config.amplitude_range[0]
+    def _quiet(self, level: float) -> None:
+        """Consume records until |x| stayed below ``level`` [m] for QUIET_SAMPLES samples (or
+        QUIET_MAX_S of rig time went by)."""
         buf = self._pending
         waited = 0
         while waited < QUIET_MAX_S * self.sample_rate:
