@@ -707,7 +707,7 @@ class RemotePllRig(RemoteRig):
     pll_kp / pll_ki are used as they are. The gains are then scheduled by the plant's measured
     sensitivity (:meth:`_schedule`)."""
 
-    DETECTOR_PERIODS = 1.5
+    DETECTOR_PERIODS = 2.0
 
     def __init__(self, config, frequency_hz, kp, ki, frequency_bound: float):
         self._omega_i = 2 * math.pi * frequency_hz
