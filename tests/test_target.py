@@ -203,21 +203,44 @@ def test_cbc_run_target_writes_the_layout_with_the_link_attributes(held_out, tmp
         link.close()
 
 
-def test_arclength_and_pll_frcs_through_the_target(tmp_path):
-    """The curve strategies on the wire, scored as in-process: the model's forcing at each
-    measured (f, X_f) against the force held (test_arclength / test_pll's score)."""
-    cfg = shipped("beam-cubic-arclength")
+def _through_target(tmp_path, cfg):
+    """cfg's curve strategy run through `cbc target serve` of cfg itself."""
     path = tmp_path / "beam.yaml"
     path.write_text(cfg.to_yaml())
-    pll = shipped("beam-cubic-pll")      # 10 to 170 deg by 2: both folds and the unstable branch
     with served_target(path, PACE) as address:
-        arc = get_curve("arclength").run(cfg.with_target(address))
-        locked = get_curve("pll").run(pll.with_target(address))
-    for curve, c in ((arc, cfg), (locked, pll)):
-        assert curve.status == "complete", curve.message
-        err = frc_forcing_errors(c, curve)   # the model's forcing at each measured (f, X_f)
-        assert np.median(err) <= 0.005 and err.max() <= 0.02, (curve.strategy, np.median(err), err.max())
+        return get_curve(cfg.strategy.type).run(cfg.with_target(address))
+
+
+def _scored(cfg, curve):
+    """The curve complete and scored as in-process: the model's forcing at each measured (f, X_f)
+    against the force held (test_arclength / test_pll's bars: 0.5 % median, 2 % max)."""
+    assert curve.status == "complete", curve.message
+    err = frc_forcing_errors(cfg, curve)
+    assert np.median(err) <= 0.005 and err.max() <= 0.02, (curve.strategy, np.median(err), err.max())
+
+
+def test_arclength_frc_through_the_target(tmp_path):
+    cfg = shipped("beam-cubic-arclength")
+    arc = _through_target(tmp_path, cfg)
+    _scored(cfg, arc)
     assert len(arc.folds["frequency_hz"]) == 2
+
+
+def test_pll_locks_through_the_target_below_the_fold(tmp_path):
+    # the host-side lock on its stable lower branch (10-60 deg); the whole FRC is the slow test below
+    cfg = shipped("beam-cubic-pll").with_strategy("pll", phase_stop=60.0)
+    locked = _through_target(tmp_path, cfg)
+    _scored(cfg, locked)
+    assert locked.points == 26
+
+
+@pytest.mark.slow
+def test_pll_frc_through_the_target(tmp_path):
+    """The shipped PLL FRC, 10 to 170 deg by 2, through both folds. Slow (make bench's machine
+    time) and sensitive to the host's timing: the host lock failed about one run in seven here."""
+    cfg = shipped("beam-cubic-pll")
+    locked = _through_target(tmp_path, cfg)
+    _scored(cfg, locked)
     assert locked.points == 81 and (~locked.stable).sum() >= 10   # in-process: 81 points, 37 unstable
 
 

@@ -155,12 +155,14 @@ class Rig:
 
     @property
     def tolerance(self) -> float:
-        """The steady-state test's tol_convergence [m] (0: every check fails)."""
-        raise NotImplementedError
+        """The steady-state test's tol_convergence [m] (0: every check fails); kept in
+        ``_tolerance`` unless an implementation keeps it elsewhere (the simulated rig's kernel
+        settings)."""
+        return self._tolerance
 
     @tolerance.setter
     def tolerance(self, value: float) -> None:
-        raise NotImplementedError
+        self._tolerance = value
 
     def close(self) -> None:
         """Leave the rig safe and release it."""

@@ -251,7 +251,8 @@ class Stream:
 
 
 def check_target(link: Link, config) -> None:
-    """Before the first point: the parameters the config's strategy needs, named when missing."""
+    """Before the first point: the parameters the config's strategy needs, the config's sample
+    rate and the streamed sources, each named when wrong."""
     need = list(REQUIRED)
     lms = config.strategy.type in ("stepped", "swept") or (
         config.strategy.type == "arclength" and config.strategy.harmonic_cancellation == "lms")
@@ -262,6 +263,13 @@ def check_target(link: Link, config) -> None:
             extra = (" (an LMS on the target: stepped, swept and arclength with harmonic_cancellation lms need it; "
                      "offline, uncorrected and arclength with fixed-point corrections run without)") if name in LMS_PARAMS else ""
             raise RigError(f"{link.where}: the target has no parameter {name!r}{extra}")
+    rate = float(link.status.sample_rate)
+    if abs(rate - config.experiment.sample_rate) > 1e-6 * rate:
+        raise RigError(f"{link.where}: the target samples at {rate:g} Hz, the config at "
+                       f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
+    missing = [n for n in STREAMED if n not in link.sources]
+    if missing:
+        raise RigError(f"{link.where}: the target streams no source {missing[0]!r} (it has {', '.join(link.sources)})")
 
 
 class RemoteRig(Rig):
@@ -305,9 +313,6 @@ class RemoteRig(Rig):
             check_target(self.link, config)
             self.sample_rate = float(self.link.status.sample_rate)
             self.dt = 1.0 / self.sample_rate
-            if abs(self.sample_rate - config.experiment.sample_rate) > 1e-6 * self.sample_rate:
-                raise RigError(f"{self.link.where}: the target samples at {self.sample_rate:g} Hz, the config at "
-                               f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
             # the projection's first call loads numba's cached zoh_correct and LAPACK (~0.3 s): before
             # the target runs for us, not during the first wait, where the rig would idle through it
             self._project(np.zeros((4, len(STREAMED) + 1)), 0.1, np.empty(2 * self.harmonics + 1),
@@ -459,14 +464,6 @@ class RemoteRig(Rig):
     @property
     def time(self) -> float:
         return 0.0 if self._origin is None else (self._last_index + 1 - self._origin) * self.dt
-
-    @property
-    def tolerance(self) -> float:
-        return self._tolerance
-
-    @tolerance.setter
-    def tolerance(self, value: float) -> None:
-        self._tolerance = value
 
     def retune(self, frequency_hz: float) -> None:
         self.frequency_hz = float(frequency_hz)
@@ -663,13 +660,6 @@ def preflight(config) -> None:
     link = Link(t.host, t.port, t.timeout_s)
     try:
         check_target(link, config)
-        rate = float(link.status.sample_rate)
-        if abs(rate - config.experiment.sample_rate) > 1e-6 * rate:
-            raise RigError(f"{link.where}: the target samples at {rate:g} Hz, the config at "
-                           f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
-        missing = [n for n in STREAMED if n not in link.sources]
-        if missing:
-            raise RigError(f"{link.where}: the target streams no source {missing[0]!r}")
     finally:
         link.close()
 

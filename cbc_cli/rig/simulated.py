@@ -172,14 +172,8 @@ class SimulatedPllRig(SimulatedRig):
         self.pll[pll_kernel.P_PHASE_TOL] = math.radians(config.strategy.phase_tolerance)
         self._tolerance = self.settings[loop.S_TOL]
 
-    @property
-    def tolerance(self) -> float:
-        """The lock's steady-state tolerance [m]; the loop's own is set per drive()."""
-        return self._tolerance
-
-    @tolerance.setter
-    def tolerance(self, value: float) -> None:
-        self._tolerance = value
+    # the lock's steady-state tolerance [m] is the base's _tolerance; the loop's own is set per drive()
+    tolerance = Rig.tolerance
 
     def set(self, force=None, phase_deg=None, locked=True, ramp=0.0):
         """The drive's amplitude [N], the lag held [deg], the PI law on or off, and a feed-forward
