@@ -42,6 +42,8 @@ run: $(STAMP)
 	$(CBC) manifold results/beam-cubic-manifold.h5 --force 1.0 --force 0.5 --reference \
 		--plot results/beam-cubic-manifold-frc.png --csv results/beam-cubic-manifold-frc
 	$(CBC) plot results/beam-cubic-manifold.h5 -o results/beam-cubic-manifold-scurves.png
+	$(CBC) identify results/beam-cubic-manifold.h5 --overwrite -o results/beam-cubic-identified.yaml \
+		--plot results/beam-cubic-identified.png
 
 # several configs, one cbc run each; parallel with make -j (WORKERS processes per run)
 WORKERS ?= 1

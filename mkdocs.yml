@@ -49,6 +49,7 @@ nav:
   - Guides:
       - "Designing the test: cbc tune": tune.md
       - Running on a real rig: real-rig.md
+      - "The model from the data: cbc identify": identify.md
       - Batches, clusters, interruptions: batches.md
       - Reproducing the paper: paper.md
       - Gallery: gallery.md

@@ -522,6 +522,57 @@ def manifold(
         typer.echo(f"wrote {plot_path}")
 
 
+# ----------------------------------------------------------------------------- identify
+
+
+@app.command()
+@clean_errors
+def identify(
+    results: Path = typer.Argument(..., help="Results file with measured points: S-curves of any strategy, /frc/<j> and /backbone curves, or a file made by cbc import."),
+    terms: List[str] = typer.Option(["auto"], "--terms", help="Nonlinear terms to fit (repeatable or comma-separated): auto (chosen from polynomial_stiffness:2,3,5, quadratic_damping, coulomb_friction, piecewise_linear), linear (none), or TYPE[:ARG] - polynomial_stiffness:N (exponent N), quadratic_damping, coulomb_friction, piecewise_linear[:CLEARANCE in m, else identified]."),
+    mass: Optional[float] = typer.Option(None, "--mass", help="The modal mass [kg], when the data cannot separate it from the stiffness (points at one frequency, or at phase resonance only); then not identified."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON document (DESIGN.md, Third round): the system, every parameter with its standard error, the terms, the residual."),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write a config (YAML) with the identified system: the file's own config with system: replaced, or a stepped campaign over the measured range for imported data; cbc reference, tune and run accept it."),
+    plot_path: Optional[Path] = typer.Option(None, "--plot", help="PNG: the measured points over the identified model's S-curves, FRC or backbone (with the amplitude-dependent natural frequency and damping ratio of a backbone)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing -o config."),
+):
+    """Identify the structure's model (mass, natural frequency, damping ratio, nonlinear terms, each
+    with a standard error) from the measured points of a results file, by harmonic balance
+    run backwards: every point's force is linear in the parameters."""
+    from .store import check_writable
+
+    for path in (output, plot_path):
+        if path is not None:
+            check_writable(path)
+    if output is not None and output.exists() and not overwrite:
+        _fail(f"{output}: exists; use --overwrite to replace it")
+    from . import identify as ident_mod
+
+    ident = ident_mod.identify(results, terms=terms, mass=mass)
+    cfg = ident_mod.gather(results)[1]
+    tuned = ident_mod.config_from(ident, cfg, results) if output is not None else None
+    if json_out:
+        import json
+
+        typer.echo(json.dumps(ident.as_json(), indent=1))
+    else:
+        from .progress import print_identified
+
+        print_identified(ident, results)
+    for line in ident.warnings:
+        typer.echo(f"warning: {line}", err=True)
+    if tuned is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        output.write_text(f"# the system identified by cbc identify from {results} "
+                          f"(residual {100 * ident.residual_rms:.3g} % rms)\n" + tuned.to_yaml())
+        typer.echo(f"wrote {output}", err=True)
+    if plot_path is not None:
+        from .plots import plot_identified
+
+        typer.echo(f"wrote {plot_identified(ident, tuned or ident_mod.config_from(ident, cfg, results), plot_path)}",
+                   err=True)
+
+
 # ----------------------------------------------------------------------------- import
 
 

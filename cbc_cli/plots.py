@@ -460,3 +460,81 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")
     return _save(fig, out)
+
+
+def plot_identified(ident, config, out) -> Path:
+    """``cbc identify --plot``: the measured points over the identified model - F_f against X_f
+    with its S-curves, X_f against frequency with its FRC at each measured curve's force, and for
+    a backbone its backbone with the amplitude-dependent natural frequency and damping ratio."""
+    from .reference.harmonic_balance import HarmonicBalanceError, Model, backbone, frc, scurve
+
+    pts = ident.pts
+    model = Model(ident.mass, ident.damping, ident.stiffness, tuple(config.system.nonlinearity))
+    H = min(max(pts.harmonics, 5), 9)
+    kinds = set(pts.kinds)
+    panels = [k for k in ("scurve", "frc", "backbone") if k in kinds]
+    ncols = len(panels) + (1 if "backbone" in kinds else 0)
+    fig, axes = plt.subplots(1, ncols, figsize=(5.2 * ncols, 4.2), squeeze=False)
+    axes = list(axes[0])
+    title = (f"identified: m {ident.mass:.4g} kg, f_n {ident.natural_frequency:.5g} Hz, zeta {ident.damping_ratio:.4g}\n"
+             + (", ".join(ident.terms) if ident.terms else "linear"))
+    fig.suptitle(title, fontsize=9)
+    X, F, fhz = pts.response_amplitude, pts.force_amplitude, pts.frequency_hz
+    for kind, ax in zip(panels, axes):
+        groups = [g for g, k in enumerate(pts.kinds) if k == kind]
+        if kind == "scurve":
+            cmap = plt.get_cmap("viridis")
+            freqs = [fhz[pts.group == g][0] for g in groups]
+            norm = plt.Normalize(min(freqs), max(freqs) if max(freqs) > min(freqs) else min(freqs) + 1.0)
+            for g, f in zip(groups, freqs):
+                sel = pts.group == g
+                ax.plot(X[sel] * 1e3, F[sel], ".", ms=3, color=cmap(norm(f)), label=f"{f:.4g} Hz" if len(groups) <= 8 else None)
+                amps = np.linspace(X[sel].min(), X[sel].max(), 120)
+                try:
+                    ref = scurve(model, f, amps, harmonics=H)
+                    ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "-", color=MODEL_COLOR, lw=0.9)
+                except HarmonicBalanceError:
+                    pass
+            ax.set_xlabel("response amplitude $X_f$ [mm]")
+            ax.set_ylabel("force amplitude $F_f$ [N]")
+            ax.set_title("S-curves: measured (dots), identified model (lines)", fontsize=9)
+        else:
+            for j, g in enumerate(groups):
+                sel = pts.group == g
+                color = FRC_COLORS[j % len(FRC_COLORS)]
+                ax.plot(fhz[sel], X[sel] * 1e3, "o", ms=3, color=color, mfc="none",
+                        label=f"measured {pts.names[g]}")
+                try:
+                    if kind == "frc":
+                        level = float(np.median(F[sel]))
+                        c = frc(model, level, (fhz[sel].min(), fhz[sel].max()), harmonics=H, stability="sparse")
+                        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, MODEL_COLOR,
+                                 label=f"model at {level:.3g} N", lw=1.0)
+                    else:
+                        amps = np.linspace(X[sel].min(), X[sel].max(), 60)
+                        c = backbone(model, amps, fhz[sel][np.argmin(X[sel])], harmonics=H)
+                        ax.plot(c.frequency_hz, c.response_amplitude * 1e3, "-", color=MODEL_COLOR, lw=1.0,
+                                label="model backbone")
+                except HarmonicBalanceError:
+                    pass
+            ax.set_xlabel("frequency [Hz]")
+            ax.set_ylabel("response amplitude $X_f$ [mm]")
+            ax.set_title("FRC" if kind == "frc" else "backbone (phase resonance)", fontsize=9)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        elif kind == "scurve":   # too many frequencies to list: a colour bar
+            fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="frequency [Hz]", pad=0.01)
+    if ident.backbone is not None:
+        ax = axes[-1]
+        b = ident.backbone
+        a = np.asarray(b["response_amplitude"]) * 1e3
+        ax.plot(a, b["damping_ratio"], "o-", ms=3, color="tab:red", label="damping ratio (measured)")
+        ax.set_xlabel("response amplitude $X_f$ [mm]")
+        ax.set_ylabel("damping ratio [-]", color="tab:red")
+        ax2 = ax.twinx()
+        ax2.plot(a, b["natural_frequency"], "s-", ms=3, color="tab:blue", label="natural frequency (measured)")
+        ax2.set_ylabel("natural frequency [Hz]", color="tab:blue")
+        ax.set_title("amplitude-dependent modal properties", fontsize=9)
+        ax.grid(alpha=0.3)
+    return _save(fig, out)

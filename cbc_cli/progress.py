@@ -302,3 +302,39 @@ def print_curve_summary(cfg, curve, out):
     per_point = curve.experiment_time_s / curve.points if curve.points else float("nan")
     console.print(f"experiment time {mmss(curve.experiment_time_s)} ({curve.experiment_time_s:.1f} s of rig time, "
                   f"{per_point:.2f} s per point); wall {duration_text(curve.wall_time_s)}, {factor:.0f}x real time")
+
+
+def print_identified(ident, source):
+    """``cbc identify``'s table: each parameter with its standard error, the terms, the residual."""
+    from rich.markup import escape
+
+    console = _console()
+    table = Table(title=f"{source}: the identified model ({ident.points} points, "
+                        f"residual {100 * ident.residual_rms:.3g} % rms of each point's force)")
+    for col in ("parameter", "value", "std", "std [%]"):
+        table.add_column(col, justify="right" if col != "parameter" else "left")
+    units = {"mass": "kg", "natural_frequency": "Hz", "damping_ratio": "-"}
+    for key, p in ident.parameters.items():
+        v, s = p["value"], p["std"]
+        unit = units.get(key, _term_unit(key))
+        given = " (given)" if key == "mass" and ident.mass_given else ""
+        table.add_row(escape(f"{key} [{unit}]{given}"), f"{v:.6g}", f"{s:.2g}", f"{100 * s / abs(v):.2g}" if v else "-")
+    console.print(table)
+    console.print("terms: " + (", ".join(ident.terms) if ident.terms else "none (a linear structure)"))
+    if ident.model_error is not None:
+        e = ident.model_error
+        console.print(f"the identified model's S-curves against the measured force at {e['points']} points: "
+                      f"{_pct(e['median'])} median, {_pct(e['max'])} max")
+    if ident.backbone is not None:
+        b = ident.backbone
+        console.print(f"backbone: natural frequency {b['natural_frequency'][0]:.5g} -> {b['natural_frequency'][-1]:.5g} Hz, "
+                      f"damping ratio {b['damping_ratio'][0]:.4g} -> {b['damping_ratio'][-1]:.4g} over X_f "
+                      f"{b['response_amplitude'][0]:.3g} -> {b['response_amplitude'][-1]:.3g} m")
+
+
+def _term_unit(key: str) -> str:
+    kind, _, field = key.partition(".")
+    if kind == "polynomial_stiffness":
+        return f"N/m^{field}"
+    return {"quadratic_damping": "N s^2/m^2", "coulomb_friction": "N"}.get(
+        kind, "N/m" if field == "stiffness" else "m")

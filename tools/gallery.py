@@ -31,10 +31,13 @@ def main():
         cbc("sweep", "configs/beam-cubic-manifold.yaml", "--force", "1.0", "-o", man)
         cbc("manifold", man, "--force", "1.0", "--force", "0.5", "--reference", "--plot", OUT / "manifold-frc.png")
         cbc("plot", man, "-o", OUT / "manifold-scurves.png")
+        cbc("identify", man, "--plot", OUT / "identified.png")
         for name in ("arclength", "pll", "backbone"):
             out = tmp / f"{name}.h5"
             cbc("run", f"configs/beam-cubic-{name}.yaml", "-o", out, "--quiet")
             cbc("plot", out, "-o", OUT / f"{name}.png")
+            if name == "backbone":
+                cbc("identify", out, "--mass", "1.0", "--plot", OUT / "backbone-identified.png")
         cbc("tune", "configs/beam-cubic-stepped.yaml", "--plot", OUT / "tune-plane.png")
         cbc("reference", "configs/beam-six-modes-stepped.yaml", "-o", tmp / "six.h5", "--frf", OUT / "six-mode-frf.png")
 
