@@ -50,6 +50,7 @@ nav:
       - "Designing the test: cbc tune": tune.md
       - Running on a real rig: real-rig.md
       - "The model from the data: cbc identify": identify.md
+      - Stability from data: stability.md
       - Batches, clusters, interruptions: batches.md
       - Reproducing the paper: paper.md
       - Gallery: gallery.md

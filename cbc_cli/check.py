@@ -25,6 +25,7 @@ SCURVE_EXTRA_1D = ("corrections", "converged", "saturated", "steady_state_indica
 HISTORY = ("time", "reference_amplitude", "response_amplitude", "invasiveness")
 FRC_1D = ("frequency_hz", "response_amplitude", "stable")
 FRC_MEASURED_1D = ("phase_lag_deg", "time")   # /frc/<j> written by a pll or arclength run
+STABILITY = ("floquet_multipliers", "stable_from_data")   # with stability: (Third round)
 BACKBONE_1D = ("frequency_hz", "response_amplitude", "force_amplitude", "phase_lag_deg", "time")
 RUN_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s")
 TOP_LEVEL = ("scurves", "sweeps", "frc", "backbone", "manifold", "folds", "compare")
@@ -210,8 +211,32 @@ class _Checker:
                     if name == "time":
                         self.non_decreasing(v, f"{hw}/time")
                 self.unknown(h, hw, HISTORY)
-        self.unknown(g, where, SCURVE_1D + SCURVE_2D + SCURVE_EXTRA_1D + ("history",))
+        self.stability(g, where, n)
+        self.unknown(g, where, SCURVE_1D + SCURVE_2D + SCURVE_EXTRA_1D + STABILITY + ("history",))
         return n or 0
+
+    def stability(self, g, where, n):
+        """Stability from data (Third round): floquet_multipliers (n, d) complex, largest modulus
+        first, NaN-padded; stable_from_data (n,) int8 in {-1, 0, 1}; both or neither."""
+        present = [name for name in STABILITY if name in g]
+        if not present:
+            return
+        if len(present) == 1:
+            self.problem(where, f"'{present[0]}' without '{({*STABILITY} - {present[0]}).pop()}'")
+            return
+        d = g["floquet_multipliers"]
+        if not isinstance(d, h5py.Dataset) or d.ndim != 2 or (n is not None and d.shape[0] != n):
+            self.problem(f"{where}/floquet_multipliers", f"shape {getattr(d, 'shape', '?')}, want (n, d) with n = {n}")
+        elif not np.issubdtype(d.dtype, np.complexfloating):
+            self.problem(f"{where}/floquet_multipliers", f"dtype {d.dtype}, want complex")
+        else:
+            mod = np.abs(d[()])
+            filled = np.nan_to_num(mod, nan=-1.0)
+            if np.any(np.diff(filled, axis=1) > 1e-12 * np.maximum(filled[:, :-1], 1.0)):
+                self.problem(f"{where}/floquet_multipliers", "not ordered by modulus, largest first (NaN last)")
+        v = self.vector(g, where, "stable_from_data", n, kind="int")
+        if v is not None and not np.isin(v, (-1, 0, 1)).all():
+            self.problem(f"{where}/stable_from_data", "values other than 1, 0, -1")
 
     def sweeps(self, g):
         for name in g:
@@ -261,8 +286,9 @@ class _Checker:
                     v = self.vector(c, where, d, m)
                     if d == "time":
                         self.non_decreasing(v, f"{where}/time")
-                known += FRC_MEASURED_1D + ("force_amplitude_measured",)
+                known += FRC_MEASURED_1D + ("force_amplitude_measured",) + STABILITY
                 self.vector(c, where, "force_amplitude_measured", m, required=False)
+                self.stability(c, where, m)
             self.unknown(c, where, known)
 
     def backbone(self, g):
@@ -277,7 +303,8 @@ class _Checker:
         self.matrix(g, where, "force_harmonics", m, required=False)
         self.hypot_of(g["response_amplitude"][()] if "response_amplitude" in g else None, x, where,
                       "response_amplitude")
-        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics"))
+        self.stability(g, where, m)
+        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics") + STABILITY)
 
     def manifold(self, g):
         where = "/manifold"

@@ -406,10 +406,13 @@ def reference(
     overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing output file."),
     frf: Optional[Path] = typer.Option(None, "--frf", help="Also draw the linear drive-point FRF |X/F| [m/N] of the model (PNG)."),
     with_backbone: bool = typer.Option(False, "--backbone", help="Also compute the backbone (phase resonance: the response's fundamental lagging the force by 90 deg) over the config's amplitude range, --points points; writes /backbone/."),
+    score_path: Optional[Path] = typer.Option(None, "--score", help="Instead, score a results file's stability from data (stability:) against this config's model: the model's Floquet multipliers of each measured orbit (its variational equation over one period); writes nothing."),
 ):
     """Harmonic balance of the config's model: S-curves at its frequencies, FRCs at --force levels,
-    the backbone with --backbone."""
+    the backbone with --backbone; with --score, the model's Floquet multipliers against a run's."""
     cfg = _load(config)
+    if score_path is not None:
+        return _score_stability(cfg, score_path)
     if harmonics < 1:
         _fail("--harmonics: must be >= 1")
     if points < 2:
@@ -433,6 +436,19 @@ def reference(
         from .plots import plot_frf
 
         typer.echo(f"wrote {plot_frf(cfg, frf)}")
+
+
+def _score_stability(cfg, results: Path) -> None:
+    from .compare import score_stability
+    from .reference.harmonic_balance import Model
+    from .store import ResultsError, read_curves, read_results
+
+    res = read_results(results, require_scurves=False)
+    runs = [s for _, s in sorted(res.scurves.items())] + list(read_curves(results).values())
+    got = score_stability(Model.from_config(cfg), runs)
+    if got is None:
+        raise ResultsError(f"{results}: no stability from data to score (run with a stability: section)")
+    typer.echo(f"{results}: {got.text()}")
 
 
 # ----------------------------------------------------------------------------- plot

@@ -35,6 +35,56 @@ class StrategyScore:
     force_error_max: float
     x3_error_median: float        # |X3 / X3_model - 1| where |X3_model| > 1 % X_f (nan if none)
     statuses: list = field(default_factory=list)
+    stability: object = None      # a StabilityScore when the runs estimated stability from data
+
+
+LABEL_MARGIN = 0.01   # points whose model |mu| is within this of 1 are not scored for their label
+
+
+@dataclass
+class StabilityScore:
+    """Stability from data against the model's Floquet multipliers of the same measured orbits."""
+
+    points: int
+    estimated: int
+    scored: int            # points whose model |mu| is more than LABEL_MARGIN from 1
+    right: int             # ... labelled as the model labels them
+    error_median: float    # | |mu| estimated - |mu| model | of the dominant multiplier, estimated points
+    error_p90: float
+
+    def text(self) -> str:
+        return (f"stability from data: {self.estimated} of {self.points} points estimated, labels right at "
+                f"{self.right} of {self.scored} (model |mu| more than {LABEL_MARGIN:g} from 1), dominant |mu| error "
+                f"{self.error_median:.4f} median, {self.error_p90:.4f} 90th percentile")
+
+
+def score_stability(model: Model, runs) -> "StabilityScore | None":
+    """Score the runs' stability_from_data / floquet_multipliers (S-curves or curves) against the
+    model's multipliers of each measured orbit (its variational equation over one period,
+    harmonic_balance.floquet_multipliers); None when no run has the estimate."""
+    from .reference.harmonic_balance import floquet_multipliers
+
+    points = estimated = scored = right = 0
+    errors = []
+    for run in runs:
+        labels = getattr(run, "stable_from_data", None)
+        if labels is None:
+            continue
+        freqs = np.broadcast_to(np.asarray(run.frequency_hz, dtype=float), (len(labels),))
+        for j, label in enumerate(labels):
+            points += 1
+            true = float(np.max(np.abs(floquet_multipliers(model, run.response_harmonics[j], run.force_harmonics[j],
+                                                           2.0 * math.pi * freqs[j]))))
+            if label >= 0:
+                estimated += 1
+                errors.append(abs(float(np.nanmax(np.abs(run.floquet_multipliers[j]))) - true))
+            if abs(true - 1.0) > LABEL_MARGIN:
+                scored += 1
+                right += int(label == int(true <= 1.0))
+    if not points:
+        return None
+    e = np.asarray(errors) if errors else np.array([np.nan])
+    return StabilityScore(points, estimated, scored, right, float(np.median(e)), float(np.percentile(e, 90)))
 
 
 DENSE_POINTS = 300  # longer S-curves are scored against a spline through this many model points
@@ -83,6 +133,7 @@ def score(model, strategy, curves, wall) -> StrategyScore:
         force_error_median=float(np.median(err)), force_error_max=float(np.max(err)),
         x3_error_median=float(np.median(x3)) if x3.size else float("nan"),
         statuses=[s.status for s in curves],
+        stability=score_stability(model, curves),
     )
 
 
@@ -161,6 +212,14 @@ def markdown_table(scores, n_frequencies: int, findings=()) -> str:
             f"{mmss(paper) if paper else '-'} | {sc.invasiveness_median:.3g} | {sc.invasiveness_max:.3g} | "
             f"{sc.force_error_median:.2%} | {sc.force_error_max:.2%} | {x3} | {duration_text(sc.wall_time_s)} |"
         )
+    stab = [sc for sc in scores if sc.stability is not None]
+    if stab:
+        lines += ["", "| strategy | stability estimated | labels right (model \\|mu\\| > 0.01 from 1) | dominant \\|mu\\| error median | 90th percentile |",
+                  "|---|---|---|---|---|"]
+        for sc in stab:
+            st = sc.stability
+            lines.append(f"| {sc.strategy} | {st.estimated} / {st.points} | {st.right} / {st.scored} | "
+                         f"{st.error_median:.4f} | {st.error_p90:.4f} |")
     for f in findings or ():
         lines.append("")
         lines.append(

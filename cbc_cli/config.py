@@ -305,6 +305,15 @@ class Target(_Model):
         return self
 
 
+class Stability(_Model):
+    """Stability from data (``stability:``): at every converged point the rig is perturbed and the
+    open-loop Floquet multipliers of the measured orbit are estimated from the recorded response
+    and force, without the model (docs: Stability from data). ``stability: {}`` uses the defaults."""
+
+    perturbation: float = Field(0.02, gt=0.0, le=0.2, description="rms size of the reference's random move each period, relative to the point's X_f [-]")
+    periods: int = Field(20, ge=4, le=1000, description="periods recorded per point [periods] (the rig time each estimate adds)")
+
+
 # Defaults per strategy (the unset keys of a phase-locked loop; measured in tests/test_defaults.py)
 PLL_LMS_PERIODS = 0.75       # the PLL's LMS phase detector settles (2/mu samples) in this many periods
 PLL_INTERVAL_PERIODS = 2     # its steady-state test every 2 periods (a lock settles in tens, not hundreds)
@@ -353,6 +362,7 @@ class Config(_Model):
     experiment: Experiment = Field(description="frequencies, sampling, harmonics, noise")
     rig: Hardware = Field(default_factory=Hardware, description="the rig's hardware beyond the paper's ideal one (an extension of DESIGN.md's schema; omitted: ideal)")
     target: Optional[Target] = Field(None, description="a real-time target (helic-daq protocol v3) to run on; absent: the simulated rig, in-process")
+    stability: Optional[Stability] = Field(None, description="estimate each converged point's Floquet multipliers from data (absent: no estimate)")
     output: Optional[str] = Field(None, min_length=1, description="results file; default results/<name>.h5")
 
     @model_validator(mode="after")

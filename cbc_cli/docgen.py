@@ -182,7 +182,7 @@ def config_models() -> list[tuple[str, type[BaseModel]]]:
     models = [("(top level)", cfg.Config), ("system", cfg.System), ("system.modes[]", cfg.Mode),
               ("controller", cfg.Controller), ("strategy", cfg.Strategy), ("experiment", cfg.Experiment),
               ("experiment.frequencies (range form)", cfg.FrequencyRange), ("rig", cfg.Hardware),
-              ("target", cfg.Target)]
+              ("target", cfg.Target), ("stability", cfg.Stability)]
     for name, term in TERMS.items():
         models.append((f"system.nonlinearity[] (type: {name})", term))
     return models

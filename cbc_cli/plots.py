@@ -42,6 +42,7 @@ def plot_scurves(ax, scurves, config=None, reference=True, label_strategy=False)
         color = STRATEGY_COLORS.get(s.strategy, "tab:blue") if label_strategy or n == 1 else cmap(norm(s.frequency_hz))
         label = f"{s.strategy} {s.frequency_hz:.4g} Hz" if label_strategy else f"{s.frequency_hz:.4g} Hz"
         ax.plot(s.response_amplitude * 1e3, s.force_amplitude, ".-", ms=3, lw=1, color=color, label=label, zorder=3)
+        mark_unstable_from_data(ax, s, s.response_amplitude * 1e3, s.force_amplitude, first=j == 0)
         if reference and config is not None and s.frequency_hz not in drawn_reference:
             from .reference.api import reference_scurve
 
@@ -56,6 +57,27 @@ def plot_scurves(ax, scurves, config=None, reference=True, label_strategy=False)
     ax.set_xlabel("response amplitude $X_f$ [mm]")
     ax.set_ylabel("force amplitude $F_f$ [N]")
     ax.grid(alpha=0.3)
+
+
+UNSTABLE_DATA_COLOR = "crimson"   # points whose Floquet multipliers, estimated from data, leave the unit circle
+
+
+def mark_unstable_from_data(ax, run, xs, ys, first=True) -> None:
+    """A cross on each point that stability from data labels unstable (stable_from_data = 0), and a
+    small grey ring on each it could not estimate (-1), when the run has the estimate."""
+    labels = getattr(run, "stable_from_data", None)
+    if labels is None or not len(labels):
+        return
+    labels = np.asarray(labels)
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    bad = labels == 0
+    if bad.any():
+        ax.plot(xs[bad], ys[bad], "x", ms=6, mew=1.6, color=UNSTABLE_DATA_COLOR, zorder=4,
+                label="unstable (Floquet multipliers from data)" if first else None)
+    none = labels < 0
+    if none.any():
+        ax.plot(xs[none], ys[none], "o", ms=6, mfc="none", mew=0.8, color="0.5", zorder=4,
+                label="stability not estimated" if first else None)
 
 
 def plot_history(ax, scurves, most=4, by_strategy=False):
@@ -431,6 +453,7 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
             ax.plot(c.folds["frequency_hz"], np.asarray(c.folds["response_amplitude"]) * 1e3, "x", ms=8, mew=2,
                     color="k", label="folds (measured)")
         axp.plot(c.frequency_hz, c.phase_lag_deg, "o-", ms=3, lw=1.0, color=color, label=c.strategy)
+        mark_unstable_from_data(ax, c, c.frequency_hz, c.response_amplitude * 1e3)
         for frc in manifold_frcs:
             if abs(frc.force_amplitude - c.set_force) <= 1e-9 * c.set_force:
                 plot_frc(ax, frc.frequency_hz, frc.response_amplitude, frc.stable, CURVE_COLORS["manifold"],

@@ -7,7 +7,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from .results import duration_text, real_time_factor
+from .results import duration_text, real_time_factor, stability_words
 
 
 def mmss(seconds: float) -> str:
@@ -100,6 +100,8 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
             note = (note + "; " if note else "") + f"{s.unconverged} point(s) without steady state{floor}"
         if s.saturated:
             note = (note + "; " if note else "") + f"amplifier saturated on {s.saturated} sample(s)"
+        if s.stability:
+            note = (note + "; " if note else "") + f"stability from data: {s.stability}"
         rows.append((i, [str(i), f"{s.frequency_hz:.4g}", s.status, str(s.points), mmss(s.experiment_time_s),
                          duration_text(s.wall_time_s), inv, note], s.status != "complete" or (note and note != "resumed")))
     shown = rows
@@ -295,8 +297,10 @@ def print_curve_summary(cfg, curve, out):
         cells += [span(curve.force_amplitude, "{:.3g}")]
     cells += [mmss(curve.experiment_time_s), duration_text(curve.wall_time_s)]
     table.add_row(*cells)
-    if curve.message:
-        table.caption = curve.message
+    words = stability_words(curve.stable_from_data, curve.bifurcations)
+    caption = "; ".join(m for m in (curve.message, f"stability from data: {words}" if words else "") if m)
+    if caption:
+        table.caption = caption
     console.print(table)
     factor = curve.experiment_time_s / curve.wall_time_s if curve.wall_time_s > 0 else float("nan")
     per_point = curve.experiment_time_s / curve.points if curve.points else float("nan")

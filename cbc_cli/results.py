@@ -46,13 +46,16 @@ class SCurve:
     converged: Optional[np.ndarray] = None    # (n,) 1 where the steady-state test passed
     saturated: Optional[np.ndarray] = None    # (n,) samples the amplifier clipped while reaching the point
     steady_state_indicator: Optional[np.ndarray] = None  # (n,) lowest Fig. 10 indicator of the point's waits [m]
+    floquet_multipliers: Optional[np.ndarray] = None  # (n, d) complex: stability from data, largest |mu| first, NaN-padded
+    stable_from_data: Optional[np.ndarray] = None     # (n,) int8: 1 stable, 0 unstable, -1 not estimated
     history: Optional[History] = None
     message: str = ""                # why the S-curve ended, when not complete
     lost_packets: Optional[int] = None        # a remote target: stream datagrams lost
     recaptured_periods: Optional[int] = None  # ... and the periods measured again because of them
+    bifurcations: Optional[str] = None        # stability from data: JSON list of the crossings found
 
     ATTRS = ("frequency_hz", "strategy", "status", "experiment_time_s", "wall_time_s", "message",
-             "lost_packets", "recaptured_periods")
+             "lost_packets", "recaptured_periods", "bifurcations")
 
     @property
     def points(self) -> int:
@@ -78,6 +81,7 @@ class Summary:
     message: str
     noise_floor: float = float("nan")   # median lowest indicator of the points that never converged [m]
     saturated: int = 0                  # amplifier-clipped samples over the S-curve
+    stability: str = ""                 # stability from data, in a few words (empty without it)
 
 
 def summarise(s: SCurve) -> Summary:
@@ -89,7 +93,22 @@ def summarise(s: SCurve) -> Summary:
     saturated = int(s.saturated.sum()) if s.saturated is not None and s.saturated.size else 0
     return Summary(s.frequency_hz, s.strategy, s.status, s.points, s.experiment_time_s, s.wall_time_s,
                    float(s.invasiveness.max()) if s.points else float("nan"), unconverged, s.message,
-                   floor, saturated)
+                   floor, saturated, stability_words(getattr(s, "stable_from_data", None),
+                                                     getattr(s, "bifurcations", None)))
+
+
+def stability_words(labels, bifurcations) -> str:
+    """'12 of 40 unstable, 38 estimated; fold at point 26' from stable_from_data and bifurcations."""
+    if labels is None:
+        return ""
+    import json
+
+    labels = np.asarray(labels)
+    text = f"{int((labels == 0).sum())} of {labels.size} unstable, {int((labels >= 0).sum())} estimated"
+    found = json.loads(bifurcations) if bifurcations else []
+    if found:
+        text += "; " + ", ".join(f"{b['type'].replace('_', ' ')} at point {b['point']}" for b in found)
+    return text
 
 
 def duration_text(seconds: float) -> str:
@@ -139,6 +158,9 @@ class Curve:
     folds: Optional[dict] = None          # arclength: frequency_hz, response_amplitude, force_amplitude at the folds
     lost_packets: Optional[int] = None        # a remote target: stream datagrams lost
     recaptured_periods: Optional[int] = None  # ... and the periods measured again because of them
+    floquet_multipliers: Optional[np.ndarray] = None  # (m, d) complex: stability from data
+    stable_from_data: Optional[np.ndarray] = None     # (m,) int8
+    bifurcations: Optional[str] = None                # JSON list of the crossings found
 
     @property
     def points(self) -> int:

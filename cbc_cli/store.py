@@ -62,6 +62,7 @@ def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
 
 
 CURVE_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s", "message")
+STABILITY_DATASETS = ("floquet_multipliers", "stable_from_data")   # written with stability: only
 LINK_ATTRS = ("lost_packets", "recaptured_periods")   # written for runs on a remote target only
 CURVE_DATASETS = ("frequency_hz", "response_amplitude", "phase_lag_deg", "time", "response_harmonics",
                   "force_harmonics")
@@ -76,6 +77,11 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
             group.attrs[name] = int(getattr(curve, name))
     for name in CURVE_DATASETS:
         _dataset(group, name, np.asarray(getattr(curve, name), dtype=float))
+    for name in STABILITY_DATASETS:
+        if getattr(curve, name) is not None:
+            _dataset(group, name, np.asarray(getattr(curve, name)))
+    if curve.bifurcations is not None:
+        group.attrs["bifurcations"] = curve.bifurcations
     if curve.kind == "backbone":
         _dataset(group, "force_amplitude", np.asarray(curve.force_amplitude, dtype=float))
     else:
@@ -101,6 +107,8 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
                  response_harmonics=data.get("response_harmonics", np.zeros((m, nb))),
                  force_harmonics=data.get("force_harmonics", np.zeros((m, nb))), stable=stable, set_force=set_force,
                  message=_text(a.get("message", "")),
+                 **{n: group[n][()] for n in STABILITY_DATASETS if n in group},
+                 **({"bifurcations": _text(a["bifurcations"])} if "bifurcations" in a else {}),
                  **{n: int(a[n]) for n in LINK_ATTRS if n in a})
 
 
@@ -143,7 +151,7 @@ def read_scurve(group: h5py.Group) -> SCurve:
     for name in SCurve.ATTRS:
         if name in group.attrs:
             v = group.attrs[name]
-            kwargs[name] = (_text(v) if name in ("strategy", "status", "message")
+            kwargs[name] = (_text(v) if name in ("strategy", "status", "message", "bifurcations")
                             else int(v) if name in LINK_ATTRS else float(v))
     kwargs.setdefault("message", "")
     kwargs.setdefault("experiment_time_s", 0.0)
@@ -544,7 +552,9 @@ def read_summaries(path) -> tuple[str, dict[int, Summary]]:
                 experiment_time_s=float(a.get("experiment_time_s", 0.0)), wall_time_s=float(a.get("wall_time_s", 0.0)),
                 points=int(g["response_amplitude"].shape[0]) if "response_amplitude" in g else 0,
                 **{name: (g[name][()] if name in g else None)
-                   for name in ("invasiveness", "converged", "steady_state_indicator", "saturated")})
+                   for name in ("invasiveness", "converged", "steady_state_indicator", "saturated",
+                                "stable_from_data")},
+                bifurcations=_text(a["bifurcations"]) if "bifurcations" in a else None)
             out[index] = summarise(view)
     return config, out
 

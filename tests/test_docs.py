@@ -56,7 +56,7 @@ def test_schema_covers_every_key_and_rejects_unknown_ones(tmp_path):
     schema = json.loads(out.read_text())
     defs = schema["$defs"]
     assert schema["additionalProperties"] is False and set(schema["properties"]) == {
-        "name", "system", "controller", "strategy", "experiment", "rig", "target", "output"}
+        "name", "system", "controller", "strategy", "experiment", "rig", "target", "stability", "output"}
     for _, model in docgen.config_models():
         d = schema if model.__name__ == "Config" else defs[model.__name__]
         assert set(d["properties"]) == set(model.model_fields), model.__name__

@@ -28,8 +28,8 @@ from ..analysis.harmonics import fundamental_amplitude
 from ..kernels import status
 from ..kernels.codes import MODE_FIXED, MODE_LMS, MODE_UNCORRECTED
 
-__all__ = ["MODE_FIXED", "MODE_LMS", "MODE_UNCORRECTED", "LinkLost", "PeriodHistory", "Rig", "RigError", "Segment",
-           "status"]
+__all__ = ["MODE_FIXED", "MODE_LMS", "MODE_UNCORRECTED", "LinkLost", "PeriodHistory", "Recording", "Rig", "RigError",
+           "Segment", "status"]
 
 # period budget of one wait for steady state, in intervals of interval_periods
 MAX_INTERVALS_PER_WAIT = 100
@@ -95,6 +95,26 @@ class Segment:
         return scatter > NOT_PERIODIC_FRACTION * float(np.max(fundamental_amplitude(last)))
 
 
+class Recording:
+    """Samples recorded by :meth:`Rig.record`: the phase of each sample [rad] (w t of the loop's
+    reference), the measured displacement [m] and velocity [m/s], and the force that acted over
+    the sample [N]; ``dt`` [s] and ``omega`` [rad/s]; ``segments`` the indices where runs of
+    consecutive samples start, and the end (``[0, n]`` without a gap; a remote target's lost
+    datagrams start a new run)."""
+
+    __slots__ = ("phase", "x", "v", "f", "dt", "omega", "segments")
+
+    def __init__(self, phase, x, v, f, dt, omega, segments):
+        self.phase, self.x, self.v, self.f = phase, x, v, f
+        self.dt, self.omega = float(dt), float(omega)
+        self.segments = np.asarray(segments, dtype=np.int64)
+
+    @property
+    def periods(self) -> float:
+        """The rig time recorded, in excitation periods."""
+        return self.x.size * self.dt * self.omega / (2.0 * np.pi)
+
+
 class PeriodHistory:
     """Growing per-period arrays of one S-curve, written in place by the rig (Fig. 12's data)."""
 
@@ -137,6 +157,12 @@ class Rig:
         """Run whole periods until the stop rule fires (ramp: X*1s rate [m/s])."""
         raise NotImplementedError
 
+    def record(self, mode: int, perturbations: np.ndarray) -> Recording:
+        """Run one period per row of ``perturbations`` ((P, 2K+1) coefficients [m], added to the
+        reference for that period; the LMS held still) and return the samples (a
+        :class:`Recording`). The reference is left as it was."""
+        raise NotImplementedError
+
     def wait_steady(self, mode: int) -> Segment:
         """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""
         return self.run(mode, self.wait_budget)
@@ -172,6 +198,17 @@ class Rig:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def reference_coefficients(rig, mode: int) -> np.ndarray:
+    """The reference a target follows, as coefficients [X0, X1s, X1c, ...]: the fundamental from
+    ``reference`` and, in MODE_FIXED, the other harmonics from ``reference_nf`` (in MODE_LMS the
+    target's LMS synthesises them, eq. 22)."""
+    c = np.zeros(2 * rig.harmonics + 1)
+    if mode == MODE_FIXED:
+        c[:] = rig.reference_nf
+    c[1], c[2] = rig.reference[0], rig.reference[1]
+    return c
 
 
 def wait_budget(strategy) -> int:

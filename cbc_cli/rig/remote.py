@@ -28,13 +28,14 @@ import numpy as np
 
 from ..kernels.fourier import zoh_correct
 from . import protocol as p
-from .base import (MODE_FIXED, MODE_LMS, LinkLost, PeriodHistory, Rig, RigError, Segment, runaway_limit,
-                   status, wait_budget)
+from .base import (MODE_LMS, LinkLost, PeriodHistory, Recording, Rig, RigError, Segment, reference_coefficients,
+                   runaway_limit, status, wait_budget)
 
 REQUIRED = ("freq", "target_coeffs", "forcing_coeffs", "ctrl_kp", "ctrl_kd", "arm", "safety")
 HEALTH = ("overruns", "tick_timeouts", "clock_jitter")
 STREAMED = ("x", "f", "phase", "cmd_epoch", "out")
-X, F, PHASE, EPOCH, OUT, INDEX = range(6)  # columns of the host's records (INDEX: the sample index)
+X, F, PHASE, EPOCH, OUT, V = range(6)  # columns of the host's records (V when the target streams it)
+INDEX = -1                             # ... and the sample index, last
 LMS_PARAMS = ("lms_mu",)
 RECEIVE_BUFFER = 1 << 23
 # the interpreter's thread switch while a rig is open [s]: the stream's reader thread is served
@@ -270,6 +271,9 @@ def check_target(link: Link, config) -> None:
     missing = [n for n in STREAMED if n not in link.sources]
     if missing:
         raise RigError(f"{link.where}: the target streams no source {missing[0]!r} (it has {', '.join(link.sources)})")
+    if config.stability is not None and "v" not in link.sources:
+        raise RigError(f"{link.where}: stability: needs the velocity, and the target streams no source 'v' "
+                       f"(it has {', '.join(link.sources)})")
 
 
 class RemoteRig(Rig):
@@ -301,7 +305,8 @@ class RemoteRig(Rig):
         self.stream = None
         self._sent: dict = {}
         self._epoch = 0.0
-        self._pending = np.zeros((0, len(STREAMED) + 1))
+        self.streamed = STREAMED + (("v",) if config.stability is not None else ())
+        self._pending = np.zeros((0, len(self.streamed) + 1))
         self._origin: Optional[int] = None
         self._used: Optional[int] = None      # sample index of the last record of the last period used
         self.idle_samples = 0
@@ -315,9 +320,9 @@ class RemoteRig(Rig):
             self.dt = 1.0 / self.sample_rate
             # the projection's first call loads numba's cached zoh_correct and LAPACK (~0.3 s): before
             # the target runs for us, not during the first wait, where the rig would idle through it
-            self._project(np.zeros((4, len(STREAMED) + 1)), 0.1, np.empty(2 * self.harmonics + 1),
+            self._project(np.zeros((4, len(self.streamed) + 1)), 0.1, np.empty(2 * self.harmonics + 1),
                           np.empty(2 * self.harmonics + 1))
-            self.stream = Stream(self.link)
+            self.stream = Stream(self.link, self.streamed)
             self._start()
         except BaseException:
             self.close()
@@ -470,11 +475,7 @@ class RemoteRig(Rig):
         self._set("freq", self.frequency_hz)
 
     def _reference_series(self, mode: int) -> np.ndarray:
-        c = np.zeros(2 * self.harmonics + 1)
-        if mode == MODE_FIXED:
-            c[:] = self.reference_nf
-        c[1], c[2] = self.reference[0], self.reference[1]
-        return p.fourier_series(c)
+        return p.fourier_series(reference_coefficients(self, mode))
 
     def _align(self) -> None:
         """Hold a reference command until, sent, it lands where the excitation's phase is zero
@@ -587,6 +588,36 @@ class RemoteRig(Rig):
             point[nb:2 * nb] = out_f[written - n:written].mean(axis=0)
             point[2 * nb] = out_r[written - n:written].mean()
         return Segment(int(code), self.history, start, written, lowest, 0, point)
+
+    def record(self, mode: int, perturbations: np.ndarray) -> Recording:
+        """:meth:`Rig.record` on the target: one reference command per row of ``perturbations``,
+        each sent a whole cycle of records after the one before (the landing's latency shifts every
+        row alike, so a row costs one cycle of rig time); every record from the first command on is
+        kept, as the estimate needs consecutive samples. A gap in the sample indices (datagrams
+        lost) starts a new segment (``Recording.segments``): the estimate takes no step across it."""
+        pert = np.atleast_2d(np.asarray(perturbations, dtype=float))
+        base = reference_coefficients(self, mode)
+        cycle = 1.0 / (self.frequency_hz * self.dt)
+        buf = self._pending if len(self._pending) else self._records()
+        start = int(buf[-1, INDEX])
+        kept = []
+        for j, row in enumerate(pert):
+            c = base.copy()
+            c[:row.size] += row
+            self._set("target_coeffs", p.fourier_series(c))
+            due = start + (j + 1) * cycle
+            while True:
+                buf = self._records()
+                self._guard(buf[:, X])
+                kept.append(buf)
+                if int(buf[-1, INDEX]) >= due:
+                    break
+        self._set("target_coeffs", self._reference_series(mode))
+        self._pending = np.zeros((0, len(self.streamed) + 1))
+        rec = np.concatenate(kept)
+        gaps = np.nonzero(np.diff(rec[:, INDEX]) != 1.0)[0] + 1
+        return Recording(2.0 * math.pi * rec[:, PHASE], rec[:, X].copy(), rec[:, V].copy(), rec[:, F].copy(), self.dt,
+                         2.0 * math.pi * self.frequency_hz, np.r_[0, gaps, len(rec)])
 
     def _project(self, period: np.ndarray, delta: float, out_x: np.ndarray, out_f: np.ndarray) -> None:
         """One period's coefficients of x and of the force (least squares at the recorded phases;

@@ -12,7 +12,8 @@ from ..config import Config
 from ..kernels import loop
 from ..kernels import pll as pll_kernel
 from ..nonlinearity import pack, total_derivatives
-from .base import PeriodHistory, Rig, Segment, runaway_limit, wait_budget
+from .base import MODE_LMS, PeriodHistory, Recording, Rig, Segment, reference_coefficients, runaway_limit, wait_budget
+from .protocol import fourier_series
 
 # RK4 phase advance per integration step [rad] at the fastest plant rate (convergence study
 # in tests/test_kernels.py: halving the step changes the identified force by < 1e-5)
@@ -138,6 +139,41 @@ class SimulatedRig(Rig):
         self.history.n += written
         return Segment(int(code), self.history, start, written, float(self._stats[0]), int(self._stats[1]),
                        self._point.copy())
+
+    def record(self, mode: int, perturbations: np.ndarray) -> Recording:
+        """:meth:`Rig.record` on the simulated plant: the target's per-sample loop
+        (:func:`cbc_cli.kernels.target.run_samples`, the same sensors, delay, amplifier and RK4) from
+        this rig's state, one call per period with the reference's Fourier series plus that
+        period's perturbation, the LMS running on (as on a target); the periods are the loop's own
+        (its counters carry on after)."""
+        from ..kernels import target as tk
+
+        pert = np.atleast_2d(np.asarray(perturbations, dtype=float))
+        omega, dt = self.settings[loop.S_OMEGA], self.dt
+        spp = 2.0 * math.pi / (omega * dt)
+        origin = self.settings[loop.S_PHASE_ORIGIN]
+        i0, p0 = int(self.counters[0]), int(self.counters[1])
+        bounds = [i0] + [int(math.ceil(origin + (p0 + j) * spp)) for j in range(1, pert.shape[0] + 1)]
+        base = reference_coefficients(self, mode)
+        control = np.zeros(tk.N_CONTROL)
+        control[tk.C_FREQ] = omega / (2.0 * math.pi)
+        control[tk.C_KP], control[tk.C_KD] = self.settings[loop.S_KP], self.settings[loop.S_KD]
+        control[tk.C_MU] = self.settings[loop.S_MU] if mode == MODE_LMS else 0.0
+        control[tk.C_ARMED] = 1.0
+        weights = self.weights if mode == MODE_LMS else np.zeros(2 * self.harmonics + 1)
+        forcing = np.zeros(2 * tk.SERIES + 1)
+        out = np.empty((bounds[-1] - i0, tk.N_VALUES))
+        for j in range(pert.shape[0]):
+            coeffs = base.copy()
+            coeffs[:pert.shape[1]] += pert[j]
+            control[tk.C_PHASE] = (((bounds[j] - origin) * omega * dt) / (2.0 * math.pi)) % 1.0
+            tk.run_samples(self.plant, self.poly, self.terms, self.settings, self.options, control, self.state,
+                           bounds[j], self.delay_line, self.drift, fourier_series(coeffs, tk.SERIES), forcing,
+                           weights, out[bounds[j] - i0:bounds[j + 1] - i0])
+        self.counters[0] = bounds[-1]
+        self.counters[1] = p0 + pert.shape[0]
+        return Recording(2.0 * math.pi * out[:, 5], out[:, 0].copy(), out[:, 1].copy(), out[:, 2].copy(), dt, omega,
+                         [0, out.shape[0]])
 
     def retune(self, frequency_hz: float) -> None:
         """Change the excitation frequency between two calls with the phase continuous: the next

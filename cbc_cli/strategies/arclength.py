@@ -84,6 +84,7 @@ class Arclength(CurveStrategy):
 
     name = "arclength"
     kind = "frc"
+    stability_unavailable = ""
 
     def expected_points(self, config):
         s = config.strategy
@@ -363,6 +364,8 @@ class Arclength(CurveStrategy):
     # -- bookkeeping ---------------------------------------------------------------------------
     def _take(self, points, p, stable, on_point, total):
         points.add(p.x, p.f, p.frequency_hz, p.time, stable)
+        if self.probe is not None:
+            self.probe.measure(self.rig, p.x, True, self.mode)
         if on_point is not None:
             on_point(len(points), max(total, len(points)))
 

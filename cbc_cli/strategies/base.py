@@ -14,6 +14,7 @@ from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..config import Config
 from ..results import History, SCurve
 from ..rig import MODE_LMS, MODE_UNCORRECTED, LinkLost, Rig, RigError, Segment, open_rig, status
+from .stability import joined_message, probe_for, stability_fields
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -64,6 +65,8 @@ class Recorder:
                         ("reference", "time", "corrections", "converged", "saturated", "indicator")}
         self._saturated = 0
         self._indicator = math.inf
+        self.probe = None     # a StabilityProbe (stability:), measuring each point on ``rig`` after it is recorded
+        self.rig = None
 
     def add_segment(self, seg: Segment) -> None:
         """A wait (or ramp) on the way to the next point: its clipped samples and lowest check."""
@@ -83,6 +86,8 @@ class Recorder:
         c["indicator"].append(self._indicator if self._indicator < math.inf else math.nan)
         self._saturated = 0
         self._indicator = math.inf
+        if self.probe is not None:
+            self.probe.measure(self.rig, x, converged)
 
     def add_periods(self, seg: Segment) -> None:
         """Every period of a ramp as a point (swept CBC), with its own clipped samples; points
@@ -103,6 +108,8 @@ class Recorder:
         c["indicator"].extend(indicator)
         self._saturated = 0
         self._indicator = math.inf
+        if self.probe is not None:
+            self.probe.skip(n, "swept CBC records its points during the ramp, with no steady point to perturb")
 
     def add_steady_point(self, seg: Segment, t: float, corrections=0) -> None:
         """The point of a steady segment: the means of its last buffer_periods periods."""
@@ -125,13 +132,14 @@ class Recorder:
         x = np.concatenate(self.x) if self.x else np.zeros((0, self.nb))
         f = np.concatenate(self.f) if self.f else np.zeros((0, self.nb))
         c = self.columns
+        amplitude = fundamental_amplitude(x)
         return SCurve(
             frequency_hz=float(frequency_hz),
             strategy=strategy,
             status=status_text,
             experiment_time_s=float(experiment_time),
             wall_time_s=float(wall),
-            response_amplitude=fundamental_amplitude(x),
+            response_amplitude=amplitude,
             force_amplitude=fundamental_amplitude(f),
             reference_amplitude=c["reference"].array(float),
             invasiveness=invasiveness(f),
@@ -143,8 +151,9 @@ class Recorder:
             saturated=c["saturated"].array(np.int64),
             steady_state_indicator=c["indicator"].array(float),
             history=self.history(rig),
-            message=message,
+            message=joined_message(message, self.probe),
             **link_counters(rig),
+            **stability_fields(self.probe, x.shape[0], amplitude),
         )
 
 
@@ -168,6 +177,8 @@ class ContinuationStrategy:
         rig.seed(seed)
         recorder = Recorder(config.experiment.harmonics, config.strategy.interval_periods,
                             config.strategy.buffer_periods)
+        recorder.rig = rig
+        recorder.probe = probe_for(config, stability_seed(seed, frequency_hz), getattr(self, "mode", None))
         start = time.perf_counter()
         try:
             if config.strategy.tol_convergence == "auto":
@@ -184,8 +195,15 @@ class ContinuationStrategy:
             raise Interrupted(scurve) from None
         finally:
             rig.close()   # leaves the rig safe on every exit path (a target disarmed and zeroed)
+        if recorder.probe is not None:
+            recorder.probe.fit()   # the multipliers, from the recordings (after the rig is left safe)
         return recorder.scurve(rig, frequency_hz, self.name, status_text, rig.time,
                                time.perf_counter() - start, self.records_corrections, message)
+
+
+def stability_seed(seed: int, frequency_hz: float) -> int:
+    """The perturbations' seed of an S-curve or curve: from the rig's seed and the frequency."""
+    return int(np.random.SeedSequence([int(seed), int(round(1e3 * float(frequency_hz)))]).generate_state(1)[0])
 
 
 def link_counters(rig) -> dict:

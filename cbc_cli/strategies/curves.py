@@ -13,7 +13,8 @@ from ..analysis.harmonics import fundamental_amplitude, phase_lag_deg
 from ..config import Config
 from ..results import Curve
 from ..rig import LinkLost, RigError
-from .base import link_counters
+from .base import link_counters, stability_seed
+from .stability import joined_message, probe_for, stability_fields
 
 ProgressCallback = Callable[[int, int], None]
 CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points
@@ -76,7 +77,8 @@ class FoldTracker:
         if self.extreme is None or (new.at[0] - accepted[self.extreme].at[0]) * self.travel > 0.0:
             self.extreme = len(accepted) - 1
         elif (accepted[self.extreme].at[0] - new.at[0]) * self.travel > self.move:
-            self._vertex(*accepted[self.extreme - 1:self.extreme + 2])
+            if self.extreme >= 1:   # a curve that turns at its first point has no vertex to fit
+                self._vertex(*accepted[self.extreme - 1:self.extreme + 2])
             offset = len(points) - len(accepted)
             for k in range(offset + self.extreme + 1, len(points)):
                 points.stable[k] = not points.stable[offset + self.extreme]
@@ -104,6 +106,9 @@ class CurveStrategy:
 
     name: ClassVar[str]
     kind: ClassVar[str]   # "frc" or "backbone"
+    # why stability from data cannot run on this strategy's rig ("" when it can)
+    stability_unavailable: ClassVar[str] = ("the phase-locked loop drives the force directly: there is no "
+                                            "controlled reference to perturb (not implemented)")
 
     def expected_points(self, config: Config) -> int:
         return config.strategy.max_points
@@ -122,12 +127,19 @@ class CurveStrategy:
         start = time.perf_counter()
         self.rig = None
         self.extras = {}
+        self.probe = probe_for(config, stability_seed(seed, config.experiment.frequency_list[0]),
+                               unavailable=self.stability_unavailable)
 
         def snapshot(status="interrupted", message="running"):
             rig_time = self.rig.time if self.rig is not None else 0.0
+            probe = self.probe
+            if probe is not None and len(probe.labels) < len(points):
+                probe.skip(len(points) - len(probe.labels), probe.unavailable or "not measured")
             curve = points.curve(self.kind, self.name, status, rig_time, time.perf_counter() - start,
-                                 message=message, **self.extras)
+                                 message=joined_message(message, probe), **self.extras)
             for name, value in link_counters(self.rig).items():
+                setattr(curve, name, value)
+            for name, value in stability_fields(probe, len(points), curve.frequency_hz).items():
                 setattr(curve, name, value)
             return curve
 

@@ -1,0 +1,249 @@
+"""Floquet multipliers of a controlled orbit from measured data, without the model.
+
+A converged CBC point is perturbed (the reference's harmonics 0..PERTURBED_HARMONICS moved by a
+random amount each period) and ``periods`` periods of samples are recorded: the displacement x,
+the velocity v (a vibrometer measures both) and the force f that acted over each sample. For a
+structure with one mode at the drive point, (x, v) is its whole state and the force is held
+over a sample (zero-order hold), so the sampled plant is exactly
+
+    s[n+1] = G(s[n], f[n], theta_n),   s = (x, v)
+
+whatever the controller does; linearised about the periodic orbit it is a *periodic* linear
+map of the deviations, ds[n+1] = Phi(theta_n) ds[n] + Gamma(theta_n) df[n], whose coefficients
+are smooth periodic functions of the phase theta. The controller enters only through the
+measured df: the fit is of the open-loop plant (Barton 2017's idea, applied at the sample rate).
+Each coefficient is a Fourier series in theta of order ``order`` (the linearised stiffness
+k + 3 k3 x0(theta)^2 of a cubic has harmonics 0 and 2 of a near-sinusoidal orbit); the orbit
+itself (x0, v0, f0 as Fourier series of harmonic ORBIT_HARMONICS, fitted to the same samples)
+is subtracted first. The monodromy is the product of Phi over one period (the last, fractional
+sample by a fractional matrix power), its eigenvalues the multipliers.
+
+Why at the sample rate and with the state measured: a fit of per-period Fourier coefficients
+(the slow flow) averages over the period and is biased by ~0.01 in |mu| on the stable branch;
+an ARX of x alone (two lags) is an equation-error fit whose regressors are the noisy outputs,
+biased at a signal-to-noise ratio of ~10. Here the regressors are the state itself; the
+perturbation moves the reference (which the loop follows), not the force (which the loop
+rejects: a force perturbation of a few per cent moves x by ~1e-8 m under kd = 400 N s/m), so
+the deviations stay ~100x above a vibrometer's noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+PERTURBED_HARMONICS = 1     # the reference's fundamental is moved, each period at random (not its mean)
+ORBIT_HARMONICS = 10        # the orbit subtracted: Fourier series of this harmonic
+DEFAULT_ORDER = 4           # Fourier order of the periodic coefficients
+SETTLE_PERIODS = 1          # periods after the first perturbation not fitted (the jump's transient)
+FIT_RESIDUAL_LIMIT = 0.95   # one-step residual / deviation step above this: nothing but noise is fitted
+SIMULATION_LIMIT = 0.3      # the fitted model run over a period misses the deviation by more: not one mode
+SNR_LIMIT = 5.0             # the deviation's rms under this many times the fit's residual: too small for the noise
+INSTRUMENT_LAG = 2          # instruments: the regressors this many samples earlier (white sensor noise: no bias)
+UNIT_MARGIN = 0.0           # |mu| <= 1 + margin: stable
+
+
+@dataclass
+class Estimate:
+    """The multipliers of one point (largest modulus first) or why there are none."""
+
+    multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=complex))
+    reason: str = ""
+    residual: float = math.nan      # one-step residual relative to the deviations' increments
+    simulation: float = math.nan    # the model run freely over a period: rms error / rms deviation
+    deviation: float = math.nan     # rms displacement deviation / X_f
+
+    @property
+    def ok(self) -> bool:
+        return self.multipliers.size > 0
+
+    @property
+    def label(self) -> int:
+        """1 stable, 0 unstable, -1 not estimated."""
+        if not self.ok:
+            return -1
+        return int(np.max(np.abs(self.multipliers)) <= 1.0 + UNIT_MARGIN)
+
+
+def perturbations(rng: np.random.Generator, periods: int, amplitude: float,
+                  harmonics: int = PERTURBED_HARMONICS) -> np.ndarray:
+    """(periods, 2 harmonics + 1) reference offsets [m]: independent Gaussian sine and cosine
+    coefficients of harmonics 1..``harmonics`` (the mean untouched), new each period, with an rms
+    of ``amplitude`` [m] over the period (each coefficient's std is the amplitude / sqrt(H))."""
+    nb = 2 * harmonics + 1
+    out = rng.standard_normal((periods, nb)) * (amplitude / math.sqrt(harmonics))
+    out[:, 0] = 0.0
+    return out
+
+
+def _basis(theta: np.ndarray, order: int) -> np.ndarray:
+    """(n, 2 order + 1): 1, cos k theta, sin k theta."""
+    cols = [np.ones_like(theta)]
+    for k in range(1, order + 1):
+        cols.append(np.cos(k * theta))
+        cols.append(np.sin(k * theta))
+    return np.stack(cols, axis=1)
+
+
+def _orbit(theta, signals, harmonics):
+    """The periodic part of each signal (least-squares Fourier series in theta)."""
+    B = _basis(theta, harmonics)
+    coef, *_ = np.linalg.lstsq(B, np.column_stack(signals), rcond=None)
+    return B @ coef
+
+
+def estimate(phase, x, v, f, dt: float, omega: float, fit_from: int = 0, order: int = DEFAULT_ORDER,
+             amplitude: Optional[float] = None, state_lags: int = 1, force_lags=(0,),
+             instrument_lag: int = INSTRUMENT_LAG, segments=None) -> Estimate:
+    """Multipliers of the open-loop orbit from samples (phase [rad], x [m], v [m/s], f [N]) at dt
+    [s] and angular frequency omega [rad/s]; samples before ``fit_from`` only serve the orbit.
+    ``amplitude``: X_f [m], for the relative deviation reported."""
+    theta = np.asarray(phase, dtype=float)
+    x, v, f = (np.asarray(a, dtype=float) for a in (x, v, f))
+    n = theta.size
+    nb = 2 * order + 1
+    if not np.isfinite(np.column_stack([x, v, f])).all():
+        return Estimate(reason="the recording holds non-finite samples")
+    fitted = n - 1 - fit_from
+    params = (2 * state_lags + len(force_lags) + 1) * nb
+    if fitted < 10 * params:
+        return Estimate(reason=f"{fitted} samples fitted, too few for {params} coefficients per state (order {order})")
+    orbit = _orbit(theta, (x, v, f), ORBIT_HARMONICS)
+    dx, dv, df = x - orbit[:, 0], v - orbit[:, 1], f - orbit[:, 2]
+    first = fit_from + max(state_lags - 1, force_lags[0] if force_lags[0] > 0 else 0)
+    last = n - 1 - max(-min(force_lags), 0)   # f[n+1] needs a next sample
+    rows = np.arange(first, last)
+    if segments is not None:   # no step across a gap in the samples, nor a lag or an instrument
+        seg = np.zeros(n, dtype=np.int64)
+        for b in np.asarray(segments)[1:-1]:
+            seg[int(b):] += 1
+        reach = instrument_lag + max(state_lags - 1, 0) + max(max(force_lags), 0)
+        rows = rows[(seg[rows + 1] == seg[rows]) & (seg[np.maximum(rows - reach, 0)] == seg[rows]) & (rows >= reach)]
+    B = _basis(theta[rows], order)
+    blocks = []
+    for j in range(state_lags):
+        blocks += [B * dx[rows - j, None], B * dv[rows - j, None]]
+    for j in force_lags:
+        blocks.append(B * df[rows - j, None])
+    blocks.append(B)
+    regressors = np.concatenate(blocks, axis=1)
+    targets = np.column_stack([dx[rows + 1], dv[rows + 1]])
+    scale = np.linalg.norm(regressors, axis=0)
+    scale[scale == 0] = 1.0
+    if instrument_lag:
+        # instrumental variables: the same regressors `instrument_lag` samples earlier, whose
+        # measurement noise is independent of this step's (white noise): no errors-in-variables bias
+        ok = rows >= instrument_lag + max(state_lags - 1, 0) + max(max(force_lags), 0)
+        rows_i = rows[ok] - instrument_lag
+        Bi = _basis(theta[rows_i], order)
+        iblocks = []
+        for j in range(state_lags):
+            iblocks += [Bi * dx[rows_i - j, None], Bi * dv[rows_i - j, None]]
+        for j in force_lags:
+            iblocks.append(Bi * df[rows_i - j, None])
+        iblocks.append(B[ok])
+        Z = np.concatenate(iblocks, axis=1) / scale
+        coef = np.linalg.lstsq(Z.T @ (regressors[ok] / scale), Z.T @ targets[ok], rcond=None)[0]
+    else:
+        coef, *_ = np.linalg.lstsq(regressors / scale, targets, rcond=None)
+    coef = coef / scale[:, None]
+    resid = targets - regressors @ coef
+    step = targets - np.column_stack([dx[rows], dv[rows]])
+    rel = float(np.sqrt((resid[:, 0] ** 2).sum() / max((step[:, 0] ** 2).sum(), 1e-300)))
+    deviation = float(np.sqrt(np.mean(dx[rows] ** 2)))
+    noise = float(np.sqrt(np.mean(resid[:, 0] ** 2)))
+    est = Estimate(residual=rel, deviation=deviation / amplitude if amplitude else math.nan)
+    if rel > FIT_RESIDUAL_LIMIT or deviation < SNR_LIMIT * noise:
+        est.reason = (f"the perturbation is too small for the noise (deviation rms {deviation:.3g} m, one-step "
+                      f"residual {noise:.3g} m, {100 * rel:.0f} % of the deviations' steps)")
+        return est
+    if state_lags == 1:
+        est.simulation = _simulation_error(coef, B, regressors, rows, dx, dv, nb, int(round(2.0 * math.pi / (omega * dt))))
+        if est.simulation > SIMULATION_LIMIT:
+            est.reason = (f"the fitted one-mode model does not follow the response over a period (simulation error "
+                          f"{100 * est.simulation:.0f} % of the deviation): more than one mode at the drive point, or "
+                          "the perturbation too large for a linear model")
+            return est
+    # the free dynamics: the state lags' coefficient functions, as a companion map of dimension 2L
+    d = 2 * state_lags
+    spp = 2.0 * math.pi / (omega * dt)
+    whole = int(math.floor(spp))
+    th = omega * dt * np.arange(whole + 1)
+    Bt = _basis(th, order)
+    P = np.zeros((whole + 1, d, d))
+    for j in range(d):
+        cj = coef[j * nb:(j + 1) * nb]        # (nb, 2): the j-th state regressor's functions
+        P[:, 0:2, j] = Bt @ cj
+    for j in range(2, d):
+        P[:, j, j - 2] = 1.0
+    M = np.eye(d)
+    for k in range(whole):
+        M = P[k] @ M
+    frac = spp - whole
+    if frac > 1e-9:   # the last, fractional sample: P^frac by P's eigenvalues (principal branch)
+        lam, vec = np.linalg.eig(P[whole])
+        if abs(np.linalg.det(vec)) > 1e-12:
+            M = np.real_if_close((vec * lam.astype(complex) ** frac) @ np.linalg.inv(vec)) @ M
+        else:   # defective: first order in (P - I), which is O(w dt)
+            M = (np.eye(d) + frac * (P[whole] - np.eye(d))) @ M
+    mult = np.linalg.eigvals(np.asarray(M, dtype=complex) if np.iscomplexobj(M) else M)
+    est.multipliers = mult[np.argsort(-np.abs(mult))].astype(complex)
+    return est
+
+
+def _simulation_error(coef, B, regressors, rows, dx, dv, nb, period):
+    """The fitted model run freely over windows of one period, from the measured deviation at each
+    window's start and driven by the measured force: rms error of x against the measured
+    deviation's rms. A one-step fit can be good while the state is not (x, v) (a second mode at the
+    drive point); over a period the error shows."""
+    Axx, Axv = B @ coef[0:nb, 0], B @ coef[nb:2 * nb, 0]
+    Avx, Avv = B @ coef[0:nb, 1], B @ coef[nb:2 * nb, 1]
+    drive = regressors[:, 2 * nb:] @ coef[2 * nb:]          # (rows, 2): force and offset terms
+    starts = np.arange(0, rows.size - period, period)
+    starts = starts[rows[starts + period - 1] - rows[starts] == period - 1]   # windows across a gap left out
+    if not starts.size:
+        return math.inf
+    x, v = dx[rows[starts]], dv[rows[starts]]
+    err = ref = 0.0
+    for k in range(period):   # every window at once
+        i = starts + k
+        x, v = Axx[i] * x + Axv[i] * v + drive[i, 0], Avx[i] * x + Avv[i] * v + drive[i, 1]
+        meas = dx[rows[i] + 1]
+        err += float(np.sum((x - meas) ** 2))
+        ref += float(np.sum(meas ** 2))
+    return math.sqrt(err / ref) if ref > 0 else math.inf
+
+
+# ----------------------------------------------------------------------------- bifurcations
+
+def bifurcations(multipliers, labels, values) -> list[dict]:
+    """Where the dominant multiplier leaves the unit circle between two estimated neighbours:
+    through +1 (a fold: real, positive), through -1 (period doubling: real, negative) or as a
+    complex pair (Neimark-Sacker). ``values``: the continuation parameter at each point (X_f of
+    an S-curve, the frequency of a curve); each crossing reported at the point where the
+    dominant |mu| comes closest to 1 of the two, and interpolated between them."""
+    mult = np.asarray(multipliers)
+    labels = np.asarray(labels)
+    values = np.asarray(values, dtype=float)
+    ok = np.nonzero(labels >= 0)[0]
+    out = []
+    for a, b in zip(ok[:-1], ok[1:]):
+        if labels[a] == labels[b]:
+            continue
+        unstable = a if labels[a] == 0 else b
+        row = mult[unstable]
+        row = row[np.isfinite(row)]
+        mu = row[np.argmax(np.abs(row))]
+        if abs(mu.imag) > 1e-3 * abs(mu) and np.sum(np.abs(row) > 1.0) >= 2:
+            kind = "neimark_sacker"
+        else:
+            kind = "fold" if mu.real > 0 else "period_doubling"
+        ra = float(np.max(np.abs(mult[a][np.isfinite(mult[a])]))) - 1.0
+        rb = float(np.max(np.abs(mult[b][np.isfinite(mult[b])]))) - 1.0
+        t = ra / (ra - rb) if ra != rb else 0.5
+        out.append({"type": kind, "point": int(a if abs(ra) <= abs(rb) else b), "between": [int(a), int(b)],
+                    "value": float(values[a] + t * (values[b] - values[a]))})
+    return out

@@ -1,0 +1,126 @@
+"""Stability from data at each converged point (``stability:``): perturb, record, estimate.
+
+After a point is recorded the rig runs ``periods`` periods more with the reference's fundamental
+moved at random each period (``perturbation`` x X_f rms, :func:`cbc_cli.analysis.floquet.perturbations`)
+and returns the samples (:meth:`cbc_cli.rig.base.Rig.record`, so a remote target serves too); the
+open-loop multipliers come from :func:`cbc_cli.analysis.floquet.estimate`. The reference is put
+back and the strategy goes on; the rig time is the run's.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Optional
+
+import numpy as np
+
+from ..analysis import floquet
+from ..analysis.harmonics import fundamental_amplitude
+
+DIMENSION = 2   # multipliers stored per point: the one-mode state (x, v)
+
+
+class StabilityProbe:
+    """Collects the multipliers, labels and reasons of one S-curve's or curve's points."""
+
+    def __init__(self, settings, seed: int, mode: Optional[int] = None, unavailable: str = ""):
+        self.settings = settings
+        self.mode = mode
+        self.rng = np.random.default_rng(seed)
+        self.unavailable = unavailable      # why no point can be estimated on this rig (one line)
+        self.multipliers: list[np.ndarray] = []
+        self.labels: list[int] = []
+        self.reasons: list[str] = []
+        self.periods = 0.0
+        self._pending: dict = {}            # point index -> (Recording, X_f): recorded, not yet fitted
+
+    def measure(self, rig, x, converged: bool = True, mode: Optional[int] = None) -> None:
+        """The point just recorded (its response coefficients ``x``): perturb and record. The fit
+        waits until the results are asked for (:meth:`arrays`): a free-running target does not wait
+        for the host, and a fit between two points would cost it rig time."""
+        mode = self.mode if mode is None else mode
+        if self.unavailable:
+            return self._skip(self.unavailable)
+        if not converged:
+            return self._skip("the point did not converge")
+        amplitude = float(fundamental_amplitude(np.asarray(x)))
+        pert = floquet.perturbations(self.rng, self.settings.periods, self.settings.perturbation * amplitude)
+        saved = rig.reference.copy()
+        try:
+            rec = rig.record(mode, pert)
+        finally:
+            rig.reference[:] = saved
+        self.periods += rec.periods
+        self._pending[len(self.labels)] = (rec, amplitude)
+        self.multipliers.append(np.full(DIMENSION, np.nan + 0j))
+        self.labels.append(-1)
+        self.reasons.append("")
+
+    def fit(self) -> None:
+        """Estimate every point recorded and not yet fitted."""
+        for j, (rec, amplitude) in sorted(self._pending.items()):
+            est = floquet.estimate(rec.phase, rec.x, rec.v, rec.f, rec.dt, rec.omega, amplitude=amplitude,
+                                   segments=rec.segments)
+            if est.ok:
+                row = np.full(DIMENSION, np.nan + 0j)
+                row[:min(DIMENSION, est.multipliers.size)] = est.multipliers[:DIMENSION]
+                self.multipliers[j], self.labels[j] = row, est.label
+            else:
+                self.reasons[j] = est.reason
+        self._pending.clear()
+
+    def _skip(self, reason: str) -> None:
+        self.multipliers.append(np.full(DIMENSION, np.nan + 0j))
+        self.labels.append(-1)
+        self.reasons.append(reason)
+
+    def skip(self, count: int, reason: str) -> None:
+        """``count`` points that cannot be estimated (a ramp's periods: swept CBC)."""
+        for _ in range(count):
+            self._skip(reason)
+
+    # -- results ---------------------------------------------------------------------------------
+    def arrays(self, n: int):
+        """(floquet_multipliers (n, d) complex, stable_from_data (n,) int8) of the last ``n`` points."""
+        self.fit()
+        mult = np.array(self.multipliers[-n:] if n else [], dtype=complex).reshape(-1, DIMENSION)
+        labels = np.array(self.labels[-n:] if n else [], dtype=np.int8)
+        return mult, labels
+
+    def message(self) -> str:
+        """The points not estimated and why, grouped (the S-curve's message)."""
+        reasons = [r for r in self.reasons if r]
+        if not reasons:
+            return ""
+        counts: dict[str, int] = {}
+        for r in reasons:
+            counts[r] = counts.get(r, 0) + 1
+        parts = [f"{c} point(s): {r}" for r, c in sorted(counts.items(), key=lambda kv: -kv[1])]
+        return f"stability from data: {len(reasons)} of {len(self.labels)} point(s) not estimated ({'; '.join(parts)})"
+
+
+def probe_for(config, seed: int, mode: Optional[int] = None, unavailable: str = "") -> Optional[StabilityProbe]:
+    """A probe when the config asks for stability from data, else None."""
+    if config.stability is None:
+        return None
+    return StabilityProbe(config.stability, seed, mode, unavailable)
+
+
+def joined_message(message: str, probe: Optional[StabilityProbe]) -> str:
+    if probe is not None:
+        probe.fit()
+    extra = probe.message() if probe is not None else ""
+    return "; ".join(m for m in (message, extra) if m)
+
+
+def stability_fields(probe: Optional[StabilityProbe], n: int, values) -> dict:
+    """The S-curve's or curve's stability fields (none without a probe)."""
+    if probe is None:
+        return {}
+    mult, labels = probe.arrays(n)
+    if mult.shape[0] != n:   # a point recorded without a measure call (never expected): pad
+        pad = n - mult.shape[0]
+        mult = np.vstack([mult, np.full((pad, DIMENSION), np.nan + 0j)])
+        labels = np.concatenate([labels, np.full(pad, -1, dtype=np.int8)])
+    return {"floquet_multipliers": mult, "stable_from_data": labels,
+            "bifurcations": json.dumps(floquet.bifurcations(mult, labels, values)) if n else "[]"}

@@ -1,0 +1,225 @@
+"""Stability from data (stability:): Floquet multipliers of each measured orbit, estimated on the
+rig from the recorded response and force, scored against the model linearised about the same
+*measured* orbit (its variational equation over one period, harmonic_balance.floquet_multipliers).
+
+Bars (the issue's): on the ideal one-mode rig every point whose true dominant |mu| is more than
+0.01 from 1 labelled right, the dominant |mu| within 0.01 (median) and 0.03 (90th percentile),
+>= 90 % of points estimated; the fold by mu -> +1 within one step of the geometric fold; at most
+30 extra periods per point on average. The systems are held out (not the shipped beam).
+"""
+
+import json
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from cbc_cli.cli import app
+from cbc_cli.compare import score_stability
+from cbc_cli.config import ConfigError, load_config, parse_config
+from cbc_cli.reference.harmonic_balance import Model, floquet_multipliers
+from cbc_cli.strategies import get
+from cbc_cli.strategies.curves import CURVES
+
+from .helpers import CONFIGS, assert_layout, shared_checker_output
+
+HELD = [
+    {"mass": 1.7, "natural_frequency": 64.0, "damping_ratio": 0.006,
+     "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 1.2e11}}]},
+    {"mass": 0.8, "natural_frequency": 91.0, "damping_ratio": 0.004,
+     "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 1.0e11}},
+                      {"type": "quadratic_damping", "coefficient": 10.0}]},
+]
+
+
+def config(system, strategy="stepped", frequencies=(66.0,), stability=None, top=4e-4, step=2e-5, **experiment):
+    data = {"name": "held", "system": system, "controller": {"kp": 0.0, "kd": 400.0},
+            "strategy": {"type": strategy, "amplitude_start": 1e-5, "amplitude_stop": top, "amplitude_step": step},
+            "experiment": {"frequencies": list(frequencies), **experiment}}
+    if stability is not None:
+        data["stability"] = stability
+    return parse_config(data)
+
+
+def truth(cfg, run, j, frequency_hz):
+    mult = floquet_multipliers(Model.from_config(cfg), run.response_harmonics[j], run.force_harmonics[j],
+                               2 * math.pi * frequency_hz)
+    return float(np.max(np.abs(mult)))
+
+
+def geometric_folds(s) -> list:
+    """Where the S-curve's force turns as X_f grows (dF_f/dX_f changes sign): point indices."""
+    d = np.sign(np.diff(s.force_amplitude))
+    return [int(j) + 1 for j in np.nonzero(d[1:] != d[:-1])[0]]
+
+
+@pytest.fixture(scope="module")
+def ideal():
+    """Held-out one-mode systems on the ideal rig: stepped and offline S-curves with stability."""
+    out = []
+    for system, freqs in ((HELD[0], (62.0, 66.0)), (HELD[1], (94.0,))):
+        for strategy in ("stepped", "offline"):
+            cfg = config(system, strategy, freqs, stability={})
+            for f in freqs:
+                out.append((cfg, get(strategy).run(cfg, f)))
+    return out
+
+
+def test_ideal_rig_labels_and_moduli_within_the_bars(ideal):
+    errors, scored, right, estimated, points = [], 0, 0, 0, 0
+    for cfg, s in ideal:
+        assert s.status == "complete"
+        assert s.floquet_multipliers.shape == (s.points, 2) and s.stable_from_data.dtype == np.int8
+        for j in range(s.points):
+            true = truth(cfg, s, j, s.frequency_hz)
+            label = int(s.stable_from_data[j])
+            points += 1
+            if label >= 0:
+                estimated += 1
+                errors.append(abs(float(np.nanmax(np.abs(s.floquet_multipliers[j]))) - true))
+            if abs(true - 1.0) > 0.01:
+                scored += 1
+                right += label == int(true <= 1.0)
+    # measured here: 150 points, all estimated, 147 scored and labelled right, median 0.0006, p90 0.003
+    assert right == scored and scored > 100
+    assert estimated >= 0.9 * points
+    assert np.median(errors) < 0.01 and np.percentile(errors, 90) < 0.03
+
+
+def test_the_fold_by_mu_through_plus_one_within_one_step_of_the_geometric_fold(ideal):
+    checked = 0
+    for cfg, s in ideal:
+        found = [b for b in json.loads(s.bifurcations) if b["type"] == "fold"]
+        geometric = geometric_folds(s)
+        assert len(found) == len(geometric), (s.frequency_hz, found, geometric)
+        for b, g in zip(found, geometric):
+            assert min(abs(k - g) for k in b["between"]) <= 1, (b, g)
+            checked += 1
+        # a fold's multiplier is real and crosses +1: the points either side straddle the unit circle
+        for b in found:
+            a, c = b["between"]
+            assert {int(s.stable_from_data[a]), int(s.stable_from_data[c])} == {0, 1}
+    assert checked >= 3
+
+
+def test_extra_rig_time_per_point_at_most_30_periods():
+    # the same S-curve with and without the estimate: 20 periods recorded a point; the next
+    # point's wait is not longer for it (measured: 15.5 extra periods a point on average)
+    plain = config(HELD[0])
+    with_stability = config(HELD[0], stability={})
+    a = get("stepped").run(plain, 66.0)
+    b = get("stepped").run(with_stability, 66.0)
+    assert a.points == b.points
+    extra = (b.experiment_time_s - a.experiment_time_s) * 66.0 / b.points
+    assert 10.0 < extra <= 30.0, extra
+
+
+def test_arclength_curve_estimates_and_folds(tmp_path):
+    cfg = parse_config({"system": HELD[0], "strategy": {"type": "arclength", "force_amplitude": 1.0},
+                        "experiment": {"frequencies": [62.0, 73.6]}, "stability": {}})
+    c = CURVES["arclength"]().run(cfg)
+    assert c.status == "complete" and c.stable_from_data.shape == (c.points,)
+    got = score_stability(Model.from_config(cfg), [c])
+    assert got.right == got.scored and got.estimated == got.points and got.error_median < 0.01
+    folds = [b for b in json.loads(c.bifurcations) if b["type"] == "fold"]
+    assert len(folds) == 2
+    # against the curve's geometric folds (the frequency's turns): within a step in frequency
+    steps = np.abs(np.diff(c.frequency_hz))
+    for b, f in zip(sorted(folds, key=lambda b: -b["value"]), sorted(c.folds["frequency_hz"], reverse=True)):
+        assert abs(b["value"] - f) <= steps[max(b["between"][0] - 1, 0):b["between"][1] + 1].max()
+
+
+def test_swept_and_pll_points_are_not_estimated_with_the_reason():
+    cfg = config(HELD[0], "swept", stability={}, top=1.5e-4)
+    s = get("swept").run(cfg, 66.0)
+    assert (s.stable_from_data == -1).all() and "swept CBC records its points during the ramp" in s.message
+    pll = parse_config({"system": HELD[0], "strategy": {"type": "pll", "force_amplitude": 0.5, "phase_start": 30.0,
+                                                        "phase_stop": 60.0, "phase_step": 10.0},
+                        "experiment": {"frequencies": [63.5]}, "stability": {}})
+    c = CURVES["pll"]().run(pll)
+    assert c.points and (c.stable_from_data == -1).all() and "no controlled reference to perturb" in c.message
+
+
+def test_bad_points_get_minus_one_with_the_reason_and_the_run_goes_on():
+    # a perturbation far below the sensor's noise: every point -1, said so, the S-curve complete
+    cfg = config(HELD[0], stability={"perturbation": 1e-4}, top=1e-4, measurement_noise=1e-7)
+    s = get("stepped").run(cfg, 66.0)
+    assert s.status == "complete" and s.points == 5
+    assert (s.stable_from_data == -1).all() and "too small for the noise" in s.message
+    assert np.isnan(s.floquet_multipliers).all()
+    # too few samples for the model's coefficients: 4 periods of 30 samples (2 kHz at 66 Hz) for
+    # 36 coefficients a state (10 samples each wanted)
+    cfg = config(HELD[0], stability={"periods": 4}, top=3e-5, sample_rate=2000.0, harmonics=3)
+    s = get("stepped").run(cfg, 66.0)
+    assert (s.stable_from_data == -1).all() and "too few for" in s.message
+
+
+def test_six_mode_rig_declines_rather_than_mislabels():
+    # The drive point's (x, v) is not the state of the six-mode beam: modes 2 (31.8 Hz, 2 kg) and
+    # 4 (170.9 Hz) add their compliance there, and no one-mode periodic model fits. Fitted anyway
+    # the labels came out right at 1 of 8 unstable points (measured); the check that the fitted
+    # model follows the response over a period (simulation error 0.5-1.0 here, <= 0.12 on one mode)
+    # declines every point instead. The issue's bar (labels right at >= 90 %) is not met.
+    cfg = load_config(CONFIGS / "beam-six-modes-rig.yaml")
+    cfg = parse_config({**yaml.safe_load(cfg.to_yaml()), "stability": {},
+                        "strategy": {"type": "stepped", "amplitude_start": 2e-4, "amplitude_stop": 3e-4,
+                                     "amplitude_step": 5e-5}})
+    s = get("stepped").run(cfg, 83.25)
+    assert s.status == "complete"
+    assert (s.stable_from_data == -1).all() and "more than one mode at the drive point" in s.message
+
+
+def test_config_and_layout(tmp_path):
+    for bad, needle in (({"perturbation": 0.0}, "stability.perturbation"), ({"periods": 2}, "stability.periods"),
+                        ({"order": 4}, "stability.order")):
+        with pytest.raises(ConfigError, match=needle):
+            config(HELD[0], stability=bad)
+    path = tmp_path / "held.yaml"
+    cfg = config(HELD[0], stability={})
+    path.write_text(cfg.to_yaml())
+    out = tmp_path / "held.h5"
+    runner = CliRunner()
+    res = runner.invoke(app, ["run", str(path), "-o", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert re.search(r"stability from data: \d+ of 20 unstable, 20 estimated; fold at point", res.output), res.output
+    assert_layout(out)
+    code, text = shared_checker_output(out)
+    assert code == 0, text
+    score = runner.invoke(app, ["reference", str(path), "--score", str(out)])
+    assert score.exit_code == 0 and re.search(r"labels right at (\d+) of \1 ", score.output), score.output
+    png = tmp_path / "held.png"
+    assert runner.invoke(app, ["plot", str(out), "-o", str(png)]).exit_code == 0 and png.stat().st_size > 10_000
+    plain = tmp_path / "plain.h5"
+    write = runner.invoke(app, ["run", str(path), "-o", str(plain), "--quiet"])
+    assert write.exit_code == 0
+    nothing = runner.invoke(app, ["reference", str(CONFIGS / "beam-cubic-stepped.yaml"), "--score",
+                                  str(tmp_path / "missing.h5")])
+    assert nothing.exit_code == 2 and nothing.output.startswith("error: ")
+
+
+def test_through_the_target(tmp_path):
+    """The same estimate on a protocol-v3 target (cbc target serve at 5x real time): the rig
+    seam's record() over the stream."""
+    cfg = config(HELD[0], stability={}, step=4e-5)
+    path = tmp_path / "held.yaml"
+    path.write_text(cfg.to_yaml())
+    server = subprocess.Popen([sys.executable, "-m", "cbc_cli.cli", "target", "serve", str(path), "--port", "0",
+                               "--pace", "5"], stdout=subprocess.PIPE, text=True)
+    try:
+        port = int(re.search(r":(\d+) ", server.stdout.readline()).group(1))
+        out = tmp_path / "remote.h5"
+        res = CliRunner().invoke(app, ["run", str(path), "--target", f"127.0.0.1:{port}", "-o", str(out), "--quiet"])
+        assert res.exit_code == 0, res.output
+    finally:
+        server.terminate()
+        server.wait(10)
+    from cbc_cli.store import read_results
+
+    s = read_results(out).scurves[0]
+    got = score_stability(Model.from_config(cfg), [s])
+    assert got.estimated == got.points and got.right == got.scored and got.error_median < 0.01, got
