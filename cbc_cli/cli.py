@@ -84,9 +84,10 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
 def _warnings(cfg, lms: bool = False) -> list[str]:
     """Settings that are valid but likely to disappoint (printed by validate and run; ``lms``:
     also the LMS step against its stable bound, which needs the compiled kernels)."""
+    from .design.pll import configured_warnings as pll_warnings
     from .design.tune import configured_warnings
 
-    out = configured_warnings(cfg, lms=lms)
+    out = configured_warnings(cfg, lms=lms) + pll_warnings(cfg)
     s, exp = cfg.strategy, cfg.experiment
     if exp.measurement_noise > 0 and s.type != "swept" and s.tol_convergence != "auto":
         from .analysis.steady_state import pass_probability, tolerance_for_pass
@@ -276,16 +277,23 @@ def check(
 
 
 def _tune_pll(cfg, json_out, output, plot_path):
-    """cbc tune for a PLL config: there is no CBC controller; the PI law's closed-form design."""
-    from .strategies.pll import pll_design
+    """cbc tune for a PLL config: no CBC controller; the PI law's closed-form design, the recommended
+    settings, and the periods a point takes, predicted by rehearsing stretches of the curve."""
+    from .design.pll import tune_pll, with_settings
 
     if plot_path is not None:
         _fail("--plot: the (kd, mu) plane is CBC's; a pll or backbone config has no CBC controller")
-    d = pll_design(cfg)
+    if output is not None:
+        from .store import check_writable
+
+        check_writable(output)
+    typer.echo("tune: rehearsing stretches of the curve on the model", err=True)
+    report = tune_pll(cfg)
+    d, rec = report.design, report.recommended
     if json_out:
         import json
 
-        typer.echo(json.dumps({"pll": d}, indent=1))
+        typer.echo(json.dumps(report.as_json(), indent=1))
     else:
         typer.echo(f"phase-locked loop at {d['frequency_hz']:g} Hz (no CBC controller: kd, kp and the unfolding do "
                    "not apply)")
@@ -296,14 +304,19 @@ def _tune_pll(cfg, json_out, output, plot_path):
                    f"ki = {d['ki']:.4g} rad/s^2 per rad" + (" (configured: pll_kp/pll_ki override)"
                                                            if d["configured"] else ""))
         typer.echo(f"  step boost: {d['boost_periods']} periods at {d['boost_factor']:.3g}x the drive's step")
+        typer.echo("recommended: " + ", ".join(f"{k} = {v:g}" for k, v in rec.items()))
+        where = ", ".join(f"{t:g}: {p:.0f}" for t, p in report.stretches)
+        typer.echo(f"predicted: {report.predicted_periods_per_point:.0f} periods a point with the recommendation "
+                   f"(stretches rehearsed on the model at {where}); configured settings: "
+                   + (f"{report.configured_periods_per_point:.0f}" if report.configured_periods_per_point == report.configured_periods_per_point
+                      else "no lock within the wait budget"))
+    for line in report.warnings:
+        typer.echo(f"warning: {line}", err=True)
     if output is not None:
-        import yaml
-
-        data = cfg.resolved()
-        data["strategy"].update(pll_kp=d["kp"], pll_ki=d["ki"])
         output.parent.mkdir(parents=True, exist_ok=True)
-        output.write_text(yaml.safe_dump(data, sort_keys=False))
-        typer.echo(f"wrote {output}")
+        output.write_text("# tuned by cbc tune: the phase-locked loop's LMS step, waits, tolerances and PI gains\n"
+                          + with_settings(cfg, rec).to_yaml())
+        typer.echo(f"wrote {output}", err=True)
 
 
 # ----------------------------------------------------------------------------- schema

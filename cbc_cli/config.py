@@ -146,6 +146,8 @@ class Strategy(_Model):
     tol_invasiveness_rel: float = Field(0.01, gt=0.0, description="... or max|F_nf| / F_f < this [-]")
     max_corrections: int = Field(20, ge=0, description="offline: corrections per point at most")
     lms_step: Optional[float] = Field(None, gt=0.0, description="LMS mu [-]; default 10/sample_rate")
+    lms_extrapolation: bool = Field(False, description="stepped: start each point's LMS weights on the straight line through the last two points' (a secant along the S-curve), so that the LMS has only the curve's bend to follow")
+    first_point_periods: int = Field(0, ge=0, le=100000, description="stepped: the points before the weights can be predicted (the first; the first two with lms_extrapolation) run this many periods before their steady-state test, while the LMS converges from zero [periods]")
     # pll and arclength: the force held; pll: the phase lag stepped; backbone: the force stepped at 90 deg
     force_amplitude: Optional[float] = Field(None, gt=0.0, description="excitation force held [N] (pll, arclength)")
     phase_start: Optional[float] = Field(None, description="phase lag of the response behind the force at the first point [deg] (pll)")

@@ -53,3 +53,56 @@ def test_validate_names_the_defaults_it_chose(tmp_path):
     explicit = {**MINIMAL_PLL, "strategy": {**MINIMAL_PLL["strategy"], "lms_step": 0.01}}
     assert "lms_step" not in parse_config(explicit).chosen_defaults
     assert parse_config(explicit).lms_step == 0.01
+
+
+def _tune(tmp_path, data, *args):
+    import json
+
+    import yaml
+
+    path = tmp_path / "in.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "tuned.yaml"
+    res = CliRunner().invoke(app, ["tune", str(path), "--json", "-o", str(out), *args])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    return doc["pll"], out, res
+
+
+def test_tune_predicts_the_periods_a_point_of_its_own_recommendation(tmp_path):
+    """cbc tune on pll and backbone configs: the periods per point it predicts (rehearsing four
+    stretches of three points on the model, the lock from rest of each not counted) against the
+    run of the config it writes (its steps: every point but the first, the lock from rest).
+    Measured: pll 38.7 predicted against 36.7 run, backbone 31.0 against 26.0; the issue's bar 25 %."""
+    from cbc_cli.config import load_config
+
+    for data in (MINIMAL_PLL, MINIMAL_BACKBONE):
+        doc, out, _ = _tune(tmp_path, data)
+        assert set(doc["recommended"]) == {"lms_step", "interval_periods", "buffer_periods", "tol_convergence",
+                                           "phase_tolerance", "pll_kp", "pll_ki"}
+        cfg = load_config(out)
+        assert cfg.lms_step == doc["recommended"]["lms_step"] and cfg.strategy.pll_kp == doc["recommended"]["pll_kp"]
+        curve = get_curve(cfg.strategy.type).run(cfg)
+        assert curve.status == "complete", curve.message
+        steps = np.diff(np.asarray(curve.time)) * curve.frequency_hz[1:]
+        measured = float(np.mean(steps))
+        assert abs(doc["predicted_periods_per_point"] / measured - 1.0) <= 0.25, (doc["predicted_periods_per_point"], measured)
+
+
+def test_a_pll_setting_that_cannot_lock_is_warned_before_the_run(tmp_path):
+    """The issue's case: a PLL with the CBC loop's LMS step 1e-3 stops at its second point; tune and
+    validate say so before the run, naming the setting and the value that works."""
+    import yaml
+
+    slow = {**MINIMAL_PLL, "strategy": {**MINIMAL_PLL["strategy"], "lms_step": 1e-3}}
+    doc, _, res = _tune(tmp_path, slow)
+    assert doc["configured_periods_per_point"] is None
+    assert "warning: strategy.lms_step = 0.001: the rehearsal on the model did not lock" in res.stderr
+    assert "lms_step = 0.0205 would" in res.stderr
+    path = tmp_path / "slow.yaml"
+    path.write_text(yaml.safe_dump(slow))
+    out = CliRunner().invoke(app, ["validate", str(path)]).output
+    assert "# warning: strategy.lms_step = 0.001" in out
+    # and the run goes as configured (and fails where the rehearsal said)
+    curve = get_curve("pll").run(parse_config(slow))
+    assert curve.status == "diverged" and "no lock within" in curve.message

@@ -363,7 +363,7 @@ def test_run_warnings_check_a_long_campaign_at_a_few_frequencies(monkeypatch):
     """cbc run/validate check the unfolding (harmonic balance) at no more than CHECK_FREQUENCIES of
     a campaign's frequencies, its ends included (a 400-frequency campaign spent 13 s there), and
     still name the folding ones: kd = 10 N s/m folds the beam's S-curves above ~81 Hz."""
-    import cbc_cli.design.tune as tune_mod
+    import cbc_cli.design.checks as tune_mod
     from cbc_cli.reference.harmonic_balance import HarmonicBalance
 
     seen = set()

@@ -4,6 +4,16 @@ from ..rig import MODE_LMS, MODE_UNCORRECTED
 from .base import ContinuationStrategy, diverged_message, failed, register, step_amplitudes
 
 
+def run_for(rig, mode: int, periods: int):
+    """``periods`` periods with the steady-state test off (a first point's LMS convergence)."""
+    tol = rig.tolerance
+    rig.tolerance = 0.0
+    try:
+        return rig.run(mode, periods)
+    finally:
+        rig.tolerance = tol
+
+
 class _StepAtSteadyState(ContinuationStrategy):
     """Sequential continuation on X*_f: wait for steady state (Fig. 10), record, step."""
 
@@ -18,10 +28,23 @@ class _StepAtSteadyState(ContinuationStrategy):
         return seg
 
     def identify(self, rig, recorder, on_point):
+        s = rig.config.strategy
         amplitudes = step_amplitudes(rig.config)
+        extrapolate = s.lms_extrapolation and self.mode == MODE_LMS
+        converged = []   # the LMS weights at each point
         for j, amplitude in enumerate(amplitudes):
+            if extrapolate and len(converged) >= 2:
+                share = (amplitude - amplitudes[j - 1]) / (amplitudes[j - 1] - amplitudes[j - 2])
+                rig.weights[:] = converged[-1] + share * (converged[-1] - converged[-2])
             rig.reference[0] = amplitude
+            if s.first_point_periods and j < (2 if extrapolate else 1) and self.mode == MODE_LMS:
+                first = run_for(rig, self.mode, s.first_point_periods)   # the LMS from zero
+                recorder.add_segment(first)
+                if failed(first, s.buffer_periods):
+                    return "diverged", diverged_message(rig, first)
             seg = self.settle(rig, recorder)
+            if extrapolate:
+                converged.append(rig.weights.copy())
             if failed(seg, rig.config.strategy.buffer_periods):
                 return "diverged", diverged_message(rig, seg)
             if on_point is not None:
