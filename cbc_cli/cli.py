@@ -396,7 +396,8 @@ def tune(
     if output is not None and report.recommended is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
         tuned = with_settings(cfg, report.recommended.settings)
-        output.write_text(f"# {config} tuned by cbc tune: kd, kp, lms_step, interval_periods, buffer_periods\n"
+        output.write_text(f"# {config} tuned by cbc tune: kd, kp, lms_step, interval_periods, buffer_periods "
+                          "(stepped: lms_extrapolation, first_point_periods)\n"
                           + tuned.to_yaml())
         typer.echo(f"wrote {output}", err=True)
     if plot_path is not None:

@@ -216,7 +216,9 @@ def print_tune(report):
     s = rec.settings
     p, v = rec.summary("predicted"), rec.summary("verified")
     console.print(f"recommended: kd {s.kd:.4g} N s/m, kp {s.kp:g} N/m, lms_step {s.lms_step:.4g}, interval_periods "
-                  f"{s.interval_periods}, buffer_periods {s.buffer_periods}")
+                  f"{s.interval_periods}, buffer_periods {s.buffer_periods}"
+                  + (f", lms_extrapolation true, first_point_periods {s.first_point_periods}"
+                     if s.lms_extrapolation else ""))
     freqs = ", ".join(f"{f:g}" for f in sorted(rec.predicted))
     console.print(f"  predicted at {freqs} Hz: {p['experiment_time_s']:.1f} s, force error {_pct(p['force_error_median'])} "
                   f"median / {_pct(p['force_error_max'])} max, max|F_nf| {p['invasiveness_max']:.3g} N")

@@ -106,3 +106,28 @@ def test_a_pll_setting_that_cannot_lock_is_warned_before_the_run(tmp_path):
     # and the run goes as configured (and fails where the rehearsal said)
     curve = get_curve("pll").run(parse_config(slow))
     assert curve.status == "diverged" and "no lock within" in curve.message
+
+
+def test_every_strategy_completes_from_a_minimal_config():
+    """The system, the strategy's own keys and the frequencies a user would pick (near the beam's
+    resonance and above it), nothing else: every S-curve strategy completes at 80 and 86 Hz and
+    arclength CBC across 76-90 Hz at 1 N. Measured (forcing error against harmonic balance, median /
+    max): offline 0.002 / 0.010 % at 80 Hz; stepped 0.56 / 2.7 %, uncorrected 0.023 / 0.31 %, swept
+    1.0 / 10.6 % there (Table 3's settings; cbc tune designs better ones)."""
+    from cbc_cli.compare import score_scurve
+    from cbc_cli.strategies import get
+
+    for strategy in ("offline", "stepped", "swept", "uncorrected"):
+        for f in (80.0, 86.0):
+            cfg = parse_config({"system": SYSTEM, "experiment": {"frequencies": [f]},
+                                "strategy": {"type": strategy, "amplitude_start": 1e-5, "amplitude_stop": 5e-4}})
+            s = get(strategy).run(cfg, f)
+            assert s.status == "complete", (strategy, f, s.message)
+            assert s.points == 50 or (strategy == "swept" and s.points > 900), (strategy, s.points)
+            if strategy == "offline":
+                err = score_scurve(Model.from_config(cfg), s)[0]
+                assert np.median(err) < 1e-3 and err.max() < 5e-3
+    cfg = parse_config({"system": SYSTEM, "experiment": {"frequencies": [76.0, 90.0]},
+                        "strategy": {"type": "arclength", "force_amplitude": 1.0}})
+    curve = get_curve("arclength").run(cfg)
+    assert curve.status == "complete" and curve.points > 40, curve.message

@@ -239,13 +239,18 @@ def test_tune_gives_the_lock_design_and_writes_it(tmp_path):
 
     res = runner.invoke(app, ["tune", str(CONFIGS / "beam-cubic-pll.yaml"), "--json"])
     assert res.exit_code == 0, res.output
-    d = json.loads(res.output)["pll"]
+    d = json.loads(res.stdout)["pll"]
     delta = 0.0035 * 2 * math.pi * 78.3
     assert (d["kp"], d["ki"]) == pytest.approx(pi_gains(delta, 0.02, 1e-4), rel=1e-12)
     assert d["amplitude_time_constant_periods"] == pytest.approx(77.0 / delta, rel=1e-9)
     out = tmp_path / "tuned.yaml"
     assert runner.invoke(app, ["tune", str(CONFIGS / "beam-cubic-pll.yaml"), "-o", str(out)]).exit_code == 0
+    # -o writes the recommendation: the defaults' LMS step (0.0205 here, the config has 0.02) and
+    # the closed-form gains for it
     tuned = load_config(out)
-    assert tuned.strategy.pll_kp == pytest.approx(d["kp"]) and tuned.strategy.pll_ki == pytest.approx(d["ki"])
+    rec = d["recommended"]
+    assert tuned.lms_step == rec["lms_step"] == pytest.approx(0.0205)
+    kp, ki = pi_gains(delta, rec["lms_step"], 1e-4)
+    assert tuned.strategy.pll_kp == pytest.approx(kp, rel=1e-3) and tuned.strategy.pll_ki == pytest.approx(ki, rel=1e-3)
     bad = runner.invoke(app, ["tune", str(CONFIGS / "beam-cubic-pll.yaml"), "--plot", str(tmp_path / "p.png")])
     assert bad.exit_code == 2 and "no CBC controller" in bad.output and not (tmp_path / "p.png").exists()

@@ -99,3 +99,26 @@ def test_unstable_loop_ends_scurve_as_diverged(kd):
     assert s.status == "diverged"
     assert "t =" in s.message
     assert s.points < 50
+
+
+def test_weights_extrapolation_is_exact_for_polynomials_and_off_by_default():
+    """stepped's lms_extrapolation: Lagrange's polynomial through the last weights (two: the
+    secant, exact for a straight line; three: exact for a parabola); and off (the default) the
+    S-curve is the same to the bit as before the option existed (a config that says false)."""
+    import numpy as np
+
+    from cbc_cli.strategies import get
+    from cbc_cli.strategies.stepped import extrapolated
+
+    a = np.array([1.0, 2.0, 4.0])
+    line = [np.array([3.0 * x + 1.0, -x]) for x in a[:2]]
+    assert np.allclose(extrapolated(a[:2], line, 7.0), [22.0, -7.0], rtol=0, atol=1e-12)
+    parabola = [np.array([x * x - 2.0 * x]) for x in a]
+    assert np.allclose(extrapolated(a, parabola, 5.5), [5.5 ** 2 - 11.0], rtol=0, atol=1e-12)
+    base = beam_config("stepped", amplitude_stop=1e-4)
+    plain = get("stepped").run(base, 83.25)
+    off = get("stepped").run(base.with_strategy("stepped", lms_extrapolation=False, first_point_periods=0), 83.25)
+    assert np.array_equal(plain.force_harmonics, off.force_harmonics) and plain.experiment_time_s == off.experiment_time_s
+    on = get("stepped").run(base.with_strategy("stepped", lms_extrapolation=True, first_point_periods=30), 83.25)
+    assert on.status == "complete" and on.points == plain.points
+    assert not np.array_equal(on.force_harmonics, plain.force_harmonics)

@@ -433,3 +433,49 @@ def test_run_warns_where_the_lms_cannot_follow_a_harmonic(tmp_path):
     assert res.exit_code == 0
     for f in bad:
         assert f"{f:g} Hz: Re S <= 0 at harmonic(s)" in res.output, res.output
+
+
+# the issue's case: the beam (k3 3e11, amplitude to 5e-4 m) with one sample of delay, where the
+# plain recommendation waited 20 periods a point (24.4 s for 80 and 84 Hz) against offline's 21.6 s
+DELAYED = ("name: delayed\n" + BEAM_STEPPED.replace("amplitude_stop: 1.0e-4", "amplitude_stop: 5.0e-4")
+           .replace("[83.25]", "FREQUENCIES") + "rig:\n  delay_samples: 1\n")
+
+
+def _beats_offline(tmp_path, frequencies, *options):
+    path = tmp_path / "delayed.yaml"
+    path.write_text(DELAYED.replace("FREQUENCIES", str(list(frequencies))))
+    res = runner.invoke(app, ["tune", str(path), "--json", "-o", str(tmp_path / "tuned.yaml"), *options])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    rec, table3 = load_config(tmp_path / "tuned.yaml"), load_config(path)
+    times, errors = {"stepped": 0.0, "offline": 0.0}, []
+    for f in frequencies:
+        stepped = simulate(rec, f, "stepped")
+        times["stepped"] += stepped["experiment_time_s"]
+        times["offline"] += simulate(table3, f, "offline")["experiment_time_s"]
+        errors.append((stepped["force_error_median"], stepped["force_error_max"]))
+    print(frequencies, doc["recommended"], times, errors)
+    return doc, times, errors
+
+
+def test_secant_recommendation_beats_offline_at_80_and_84_hz(tmp_path):
+    """The LMS weights started on the secant through the last two points' (lms_extrapolation) and
+    the first two points' wait (first_point_periods): the recommendation reaches offline's accuracy
+    (0.1 % median, 0.5 % max force error, max|F_nf| <= 0.01 N) in less time than offline CBC with
+    Table 3's settings. Measured: 20.1 s against 21.6 s, 0.0074 % / 0.080 %, max|F_nf| 0.0082 N."""
+    doc, times, errors = _beats_offline(tmp_path, (80.0, 84.0))
+    assert doc["recommended"]["lms_extrapolation"] is True and doc["recommended"]["first_point_periods"] > 0
+    assert times["stepped"] <= times["offline"]
+    assert all(m <= 1e-3 and x <= 5e-3 for m, x in errors)
+    assert doc["recommended_verified"]["invasiveness_max"] <= 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("frequencies", [(78.0, 82.0), (88.0, 90.0)])
+def test_force_error_target_beats_offline_at_more_frequencies(tmp_path, frequencies):
+    """The issue's measure (force error only, max|F_nf| relaxed to 0.05 N): measured 14.5 s against
+    21.3 s at 78/82 Hz and 12.6 s against 14.8 s at 88/90 Hz. With the default max|F_nf| <= 0.01 N
+    the recommendation there is slower than offline (37.5 s, 16.9 s): see the closing note."""
+    doc, times, errors = _beats_offline(tmp_path, frequencies, "--target-invasiveness", "0.05")
+    assert times["stepped"] <= times["offline"]
+    assert all(m <= 1e-3 and x <= 5e-3 for m, x in errors)

@@ -112,7 +112,7 @@ def floquet_along(loop: Loop, scm: ModelScurve, count: int = ORBIT_POINTS) -> fl
 def settings_of(config) -> Settings:
     s = config.strategy
     return Settings(float(config.controller.kd), float(config.controller.kp), float(config.lms_step),
-                    int(s.interval_periods), int(s.buffer_periods))
+                    int(s.interval_periods), int(s.buffer_periods), bool(s.lms_extrapolation), int(s.first_point_periods))
 
 
 def design_frequency(config, frequency_hz: float, scm: Optional[ModelScurve] = None) -> FrequencyDesign:

@@ -21,13 +21,23 @@ CALIBRATION_PERIODS = 50   # tol_convergence 'auto' (rig: strategies.base.calibr
 
 @dataclass(frozen=True)
 class Settings:
-    """What the design chooses: gains [N/m, N s/m], LMS step, steady-state test [periods]."""
+    """What the design chooses: gains [N/m, N s/m], LMS step, steady-state test [periods], and for
+    stepped CBC the LMS weights' secant prediction and the first points' wait [periods]."""
 
     kd: float
     kp: float
     lms_step: float
     interval_periods: int
     buffer_periods: int
+    lms_extrapolation: bool = False
+    first_point_periods: int = 0
+
+    def as_dict(self) -> dict:
+        out = {"kd": self.kd, "kp": self.kp, "lms_step": self.lms_step, "interval_periods": self.interval_periods,
+               "buffer_periods": self.buffer_periods}
+        if self.lms_extrapolation or self.first_point_periods:
+            out.update(lms_extrapolation=self.lms_extrapolation, first_point_periods=self.first_point_periods)
+        return out
 
 
 @dataclass
@@ -328,9 +338,16 @@ def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
         lin_x, lin_f, lin_e = _Superposed(rx), _Superposed(rf), _Superposed(re_)
         now = 0
         linear_error = np.zeros(plan.points, dtype=complex)
+        weights = []   # the LMS weights at each point's end, as phasors: the response's plus the error left
+        unpredicted = 2 if s.lms_extrapolation else 1
         for j in range(plan.points):
             if j > 0:
-                error -= plan.rig[j] - plan.rig[j - 1]
+                if s.lms_extrapolation and j >= 2:
+                    # the weights start on the secant through the last two points' (strategies.stepped)
+                    share = (plan.reference[j] - plan.reference[j - 1]) / (plan.reference[j - 1] - plan.reference[j - 2])
+                    error = weights[-1] + share * (weights[-1] - weights[-2]) - plan.rig[j]
+                else:
+                    error -= plan.rig[j] - plan.rig[j - 1]
                 error[1] = 0.0
             for sup in (lin_x, lin_f, lin_e):
                 sup.add(now, steps[j], bins[j])
@@ -343,9 +360,14 @@ def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
                 nonlinear = coefficients_of(T[None, :] * e0[None, :] * decay[None, :] ** p[:, None])
                 return lin_x.at(start + p - 1) - target + nonlinear
 
-            wait = _wait(ctx, s, deviation, tol)
+            first = s.first_point_periods if j < unpredicted else 0
+            if first:   # the LMS converges from zero with the test off, then the test runs
+                wait = first + _wait(ctx, s, lambda p, f=first, dev=deviation: dev(p + f), tol)
+            else:
+                wait = _wait(ctx, s, deviation, tol)
             now += wait
             error = e0 * decay ** wait
+            weights.append(plan.rig[j] + error)
             forces[j] = G * S * error
             # the linear part's force error: the point is the mean of the last buffer periods
             window = now - 1 - np.arange(min(s.buffer_periods, wait))

@@ -28,6 +28,14 @@ MU_MARGIN = 1.0 / 3.0
 SEARCH_FREQUENCIES = 4      # the recommendation searches at most this many of the config's frequencies
 SEARCH_KD = 7               # kd values between the margins (log-spaced), with the configured one
 SEARCH_MU = (1.0, 0.6, 0.35, 0.15)   # fractions of the capped step mu_max / 3
+# stepped with the LMS weights' secant prediction (lms_extrapolation): only the curve's bend is left
+# for the LMS, so shorter waits; the first two points wait FIRST_WAIT_TAUS LMS time constants first.
+# The prediction models the secant's LMS lag but not how it also spares the loop's transient (it
+# put the beam's force error at 0.55 % median with interval 10 where the simulation gave 0.019 %),
+# so these candidates are ranked by predicted time and judged by their simulation alone. Interval
+# 5 was simulated too: 0.95 % max at the first points after the start (the target is 0.5 %).
+SEARCH_WAITS_EXTRAPOLATED = ((10, 2), (10, 3), (15, 2))
+FIRST_WAIT_TAUS = 10.0
 SEARCH_WAITS = ((10, 5), (10, 2), (15, 2), (20, 2), (30, 2), (40, 2))  # (interval, buffer) [periods]
 VERIFY_CANDIDATES = 5       # simulated in order of predicted time until one meets the target (per pass)
 BOUND_ORBITS = 3            # orbits per S-curve for the mu bound while searching
@@ -85,7 +93,9 @@ def search_frequencies(config) -> list[float]:
 def with_settings(config, s: Settings):
     """The config with the design's gains, LMS step and steady-state test."""
     strategy = config.strategy.model_copy(update={"lms_step": s.lms_step, "interval_periods": s.interval_periods,
-                                                   "buffer_periods": s.buffer_periods})
+                                                   "buffer_periods": s.buffer_periods,
+                                                   "lms_extrapolation": s.lms_extrapolation,
+                                                   "first_point_periods": s.first_point_periods})
     controller = config.controller.model_copy(update={"kd": s.kd, "kp": s.kp})
     return config.model_copy(update={"strategy": strategy, "controller": controller})
 
@@ -114,6 +124,18 @@ def fastest_waits(contexts: dict, kd: float, kp: float, mu: float, target: Targe
         if cand.meets(target):
             return cand
     return None
+
+
+def first_point_wait(loop, frequencies, mu: float) -> int:
+    """first_point_periods: FIRST_WAIT_TAUS of the slowest LMS weights' e-folding time (harmonics
+    0 and 2..H) at the frequencies, in periods."""
+    from .bounds import time_constants
+
+    slowest = 0.0
+    for f in frequencies:
+        tau = time_constants(loop, f, mu)[1]
+        slowest = max(slowest, float(np.max(np.delete(tau, 1)[np.isfinite(np.delete(tau, 1))], initial=0.0)))
+    return int(math.ceil(FIRST_WAIT_TAUS * slowest))
 
 
 def _round(value: float, digits: int, up: bool) -> float:
@@ -147,6 +169,7 @@ def recommend(config, designs: dict, contexts: dict, target: Target, progress=No
     s_cfg = config.strategy
     waits = sorted(set(SEARCH_WAITS) | {(s_cfg.interval_periods, min(s_cfg.buffer_periods, s_cfg.interval_periods))})
     candidates = []
+    secant = []   # lms_extrapolation candidates: their time predicted, their accuracy taken from the simulation
     for n, kd in enumerate(sorted(set(kds))):
         loop = base.with_gains(kd=kd)
         bound = min(min(lms_bounds(loop, contexts[f].scm, BOUND_PERIODS, BOUND_ORBITS)[:2]) for f in freqs)
@@ -166,22 +189,64 @@ def recommend(config, designs: dict, contexts: dict, target: Target, progress=No
                 feasible_here += cand.meets(target)
                 if feasible_here >= 2:  # the fastest and one fallback: longer waits only cost time
                     break
+            first = first_point_wait(loop, freqs, mu)
+            for interval, buffer in SEARCH_WAITS_EXTRAPOLATED:
+                s = Settings(float(kd), kp, float(mu), int(interval), int(buffer), True, first)
+                cand = Candidate(s, {f: predict(contexts[f], s, "stepped") for f in freqs})
+                candidates.append(cand)
+                secant.append(cand)
     # the prediction is exact for the linear loop's part and leaves the nonlinear harmonics' LMS lag
     # up to ~4x low at large mu (README, cbc tune): candidates are first taken with margins on the
     # target, then without, and each is simulated before it is recommended
     tried = []
+
+    def verify(cand):
+        if progress is not None:
+            progress(f"simulating kd = {cand.settings.kd:.4g}, mu = {cand.settings.lms_step:.3g}, "
+                     f"interval {cand.settings.interval_periods}, buffer {cand.settings.buffer_periods}"
+                     + (f", extrapolated weights, first points {cand.settings.first_point_periods} periods"
+                        if cand.settings.lms_extrapolation else ""))
+        cand.verified = {f: simulate(with_settings(config, cand.settings), f, "stepped") for f in freqs}
+        tried.append(cand)
+        return cand.meets(target, "verified")
+
+    plain = None
     for margin in (PREDICTION_MARGIN, Target(1.0, 1.0, 1.0)):
         strict = Target(target.median * margin.median, target.max * margin.max, target.invasiveness * margin.invasiveness)
-        feasible = sorted((c for c in candidates if c.meets(strict) and all(c is not t for t in tried)), key=lambda c: c.time_s)
+        feasible = sorted((c for c in candidates if c.meets(strict) and all(c is not t for t in tried)
+                           and all(c is not e for e in secant)), key=lambda c: c.time_s)
         for cand in feasible[:VERIFY_CANDIDATES]:
-            if progress is not None:
-                progress(f"simulating kd = {cand.settings.kd:.4g}, mu = {cand.settings.lms_step:.3g}, "
-                         f"interval {cand.settings.interval_periods}, buffer {cand.settings.buffer_periods}")
-            cfg = with_settings(config, cand.settings)
-            cand.verified = {f: simulate(cfg, f, "stepped") for f in freqs}
-            tried.append(cand)
-            if cand.meets(target, "verified"):
-                return cand, candidates, ""
+            if verify(cand):
+                plain = cand
+                break
+        if plain is not None:
+            break
+    # the secant's candidates, shortest waits first while they can still beat the plain one, at two
+    # anchors: the plain one's gains and step, and the configured kd at its largest step searched
+    anchors = []
+    if plain is not None:
+        anchors.append((plain.settings.kd, plain.settings.lms_step))
+    configured = [c for c in secant if c.settings.kd == float(config.controller.kd)]
+    if configured:
+        top = max(c.settings.lms_step for c in configured)
+        anchors.append((float(config.controller.kd), top))
+    if not anchors and secant:
+        fastest = min(secant, key=lambda c: c.time_s).settings
+        anchors.append((fastest.kd, fastest.lms_step))
+    limit = sum(r["experiment_time_s"] for r in plain.verified.values()) if plain is not None else math.inf
+    found = None
+    for kd0, mu0 in dict.fromkeys(anchors):
+        pool = [c for c in secant if c.settings.kd == kd0 and c.settings.lms_step == mu0]
+        for cand in sorted(pool, key=lambda c: (c.settings.interval_periods, -c.settings.buffer_periods)):
+            if cand.time_s >= limit:
+                break
+            if verify(cand):
+                found, limit = cand, sum(r["experiment_time_s"] for r in cand.verified.values())
+                break
+    if found is not None:
+        return found, candidates, ""
+    if plain is not None:
+        return plain, candidates, ""
     if not tried:
         return None, candidates, ("no setting within the margins is predicted to reach the target (longest waits "
                                   f"tried: interval {max(w[0] for w in waits)} periods)")

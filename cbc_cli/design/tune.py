@@ -73,14 +73,15 @@ class TuneReport:
                "configured": {"kd": self.config.controller.kd, "kp": self.config.controller.kp,
                               "lms_step": self.config.lms_step,
                               "interval_periods": self.config.strategy.interval_periods,
-                              "buffer_periods": self.config.strategy.buffer_periods},
+                              "buffer_periods": self.config.strategy.buffer_periods,
+                              "lms_extrapolation": self.config.strategy.lms_extrapolation,
+                              "first_point_periods": self.config.strategy.first_point_periods},
                "target": {"force_error_median": self.target.median, "force_error_max": self.target.max,
                           "invasiveness_max": self.target.invasiveness},
                "warnings": self.warnings}
         if self.recommended is not None:
             s = self.recommended.settings
-            out["recommended"] = {"kd": s.kd, "kp": s.kp, "lms_step": s.lms_step,
-                                  "interval_periods": s.interval_periods, "buffer_periods": s.buffer_periods}
+            out["recommended"] = s.as_dict()
             out["recommended_predicted"] = self.recommended.summary("predicted")
             out["recommended_verified"] = self.recommended.summary("verified")
             out["recommended_frequencies_hz"] = sorted(self.recommended.predicted)

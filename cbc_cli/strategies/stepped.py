@@ -1,7 +1,20 @@
 """Stepped CBC (paper section 3.2) and the uncorrected baseline: X*1s := X*1s + h at steady state."""
 
+import numpy as np
+
 from ..rig import MODE_LMS, MODE_UNCORRECTED
 from .base import ContinuationStrategy, diverged_message, failed, register, step_amplitudes
+
+
+def extrapolated(at, weights, amplitude):
+    """The LMS weights at ``amplitude`` on the polynomial through the last points' (two: the
+    secant; three: a parabola), by Lagrange's formula."""
+    at = np.asarray(at, dtype=float)
+    out = np.zeros_like(weights[0])
+    for i, (a, w) in enumerate(zip(at, weights)):
+        others = np.delete(at, i)
+        out += w * float(np.prod((amplitude - others) / (a - others)))
+    return out
 
 
 def run_for(rig, mode: int, periods: int):
@@ -34,8 +47,7 @@ class _StepAtSteadyState(ContinuationStrategy):
         converged = []   # the LMS weights at each point
         for j, amplitude in enumerate(amplitudes):
             if extrapolate and len(converged) >= 2:
-                share = (amplitude - amplitudes[j - 1]) / (amplitudes[j - 1] - amplitudes[j - 2])
-                rig.weights[:] = converged[-1] + share * (converged[-1] - converged[-2])
+                rig.weights[:] = extrapolated(amplitudes[j - len(converged[-3:]):j], converged[-3:], amplitude)
             rig.reference[0] = amplitude
             if s.first_point_periods and j < (2 if extrapolate else 1) and self.mode == MODE_LMS:
                 first = run_for(rig, self.mode, s.first_point_periods)   # the LMS from zero
