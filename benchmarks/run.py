@@ -6,6 +6,7 @@ formed from timings taken in this same run, side by side.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import platform
@@ -349,6 +350,52 @@ def manifold_figures(add, tmp: Path):
     add("")
 
 
+def identify_stability_figures(add, tmp: Path):
+    """`cbc identify` as a whole process on make run's stepped campaign (best of 3) with its
+    parameters against the config's, and one held-out S-curve run with and without `stability: {}`:
+    rig time (the periods each estimate adds, target <= 30 a point), whole-process wall, the labels
+    against the model's multipliers of the same orbits."""
+    import yaml
+
+    from cbc_cli.compare import score_stability
+    from cbc_cli.config import load_config, parse_config
+    from cbc_cli.reference.harmonic_balance import Model
+    from cbc_cli.store import read_results
+
+    add("## Identification and stability from data (whole processes)")
+    add("")
+    cfg = load_config(ROOT / "configs" / "beam-cubic-manifold.yaml")
+    path = write_config(tmp / "identify.yaml", cfg)
+    out = tmp / "identify.h5"
+    process_time([CBC, "run", str(path), "-o", str(out), "--force", "--quiet"], repeats=1)
+    t_id = process_time([CBC, "identify", str(out), "--json"], repeats=3)
+    doc = json.loads(subprocess.run([CBC, "identify", str(out), "--json"], check=True, capture_output=True,
+                                    text=True).stdout)
+    p = doc["parameters"]
+    truth = {"mass": 1.0, "natural_frequency": 78.3, "damping_ratio": 0.0035, "polynomial_stiffness.3": 3.0e11}
+    errs = ", ".join(f"{k} {100 * (p[k]['value'] / v - 1):+.3f} %" for k, v in truth.items())
+    add(f"- `cbc identify` of make run's campaign ({doc['points']} points, terms chosen: "
+        f"{', '.join(doc['terms'])}): {t_id:.2f} s whole process; {errs}.")
+    held = {"name": "held", "system": {"mass": 1.7, "natural_frequency": 64.0, "damping_ratio": 0.006,
+                                       "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 1.2e11}}]},
+            "strategy": {"type": "stepped", "amplitude_start": 1e-5, "amplitude_stop": 4e-4, "amplitude_step": 2e-5},
+            "experiment": {"frequencies": [66.0]}}
+    rows = {}
+    for name, data in (("plain", held), ("stability", {**held, "stability": {}})):
+        cfg_path = tmp / f"held-{name}.yaml"
+        cfg_path.write_text(yaml.safe_dump(data))
+        res = tmp / f"held-{name}.h5"
+        wall = process_time([CBC, "run", str(cfg_path), "-o", str(res), "--force", "--quiet"], repeats=3)
+        rows[name] = (wall, read_results(res).scurves[0])
+    (w0, s0), (w1, s1) = rows["plain"], rows["stability"]
+    extra = (s1.experiment_time_s - s0.experiment_time_s) * 66.0 / s1.points
+    got = score_stability(Model.from_config(parse_config(held)), [s1])
+    add(f"- Stability from data on a held-out stepped S-curve ({s1.points} points, 66 Hz): rig time "
+        f"{s0.experiment_time_s:.2f} -> {s1.experiment_time_s:.2f} s, **{extra:.1f} extra periods a point** (target "
+        f"<= 30); whole process {w0:.2f} -> {w1:.2f} s (the fits run after the S-curve); {got.text()}.")
+    add("")
+
+
 def target_figures(add):
     """`cbc target serve` on loopback: S-curves through the wire against in-process (rig time,
     the link's idle time, accuracy against harmonic balance), the stream's throughput per pace."""
@@ -501,6 +548,7 @@ def main():
         add(f"- warm `cbc run` of one S-curve: {t_run:.2f} s whole process (target < 2 s).")
         add("")
         manifold_figures(add, tmp)
+        identify_stability_figures(add, tmp)
 
         add("## Campaigns as users see them (whole process, default workers)")
         add("")
