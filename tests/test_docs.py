@@ -67,7 +67,9 @@ def test_schema_covers_every_key_and_rejects_unknown_ones(tmp_path):
         for section, value in data.items():
             assert section in schema["properties"], (path, section)
             if isinstance(value, dict):
-                ref = schema["properties"][section].get("$ref") or schema["properties"][section]["allOf"][0]["$ref"]
+                prop = schema["properties"][section]   # a $ref, or (an optional section) inside allOf / anyOf
+                ref = prop.get("$ref") or next(p["$ref"] for p in prop.get("allOf", []) + prop.get("anyOf", [])
+                                                if "$ref" in p)
                 known = defs[ref.rsplit("/", 1)[1]]["properties"]
                 assert set(value) <= set(known), (path, section, set(value) - set(known))
     printed = runner.invoke(app, ["schema"]).output

@@ -26,6 +26,8 @@ def main():
         tmp = Path(tmp)
         cbc("run", "configs/beam-cubic-stepped.yaml", "-o", tmp / "stepped.h5", "--quiet")
         cbc("plot", tmp / "stepped.h5", "-o", OUT / "scurve-stepped.png")
+        cbc("run", "configs/beam-cubic-stability.yaml", "-o", tmp / "stability.h5", "--quiet")
+        cbc("plot", tmp / "stability.h5", "-o", OUT / "stability.png")
         man = tmp / "manifold.h5"
         cbc("run", "configs/beam-cubic-manifold.yaml", "-o", man, "--quiet")
         cbc("sweep", "configs/beam-cubic-manifold.yaml", "--force", "1.0", "-o", man)
