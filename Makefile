@@ -53,8 +53,10 @@ batch: $(BATCH_TARGETS)
 $(BATCH_TARGETS): batch/%: % $(STAMP)
 	$(CBC) run $< --force --workers $(WORKERS) --quiet
 
+# the benchmarks (benchmarks/RESULTS.md), then the studies marked slow (kept out of make test's 10 minutes)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python -m pytest -q -m slow
 
 # the paper's study: every config under configs/paper/ (in parallel), then the report
 PAPER_CONFIGS := $(wildcard configs/paper/*.yaml)

@@ -124,6 +124,7 @@ def test_modal_interaction_is_visible_against_the_single_mode_model(six_mode_run
     assert np.median(err_single) > 5 * np.median(err_six)
 
 
+@pytest.mark.slow   # 17 s: make bench runs it (make test keeps under 10 minutes on a cold cache)
 def test_six_mode_frc_has_folds_and_floquet_stability():
     model = Model.from_config(six_mode_config())
     curve = frc(model, 1.0, (80.0, 90.0), harmonics=5)

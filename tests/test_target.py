@@ -219,6 +219,7 @@ def _scored(cfg, curve):
     assert np.median(err) <= 0.005 and err.max() <= 0.02, (curve.strategy, np.median(err), err.max())
 
 
+@pytest.mark.slow   # 13 s: make bench runs it (make test keeps under 10 minutes on a cold cache)
 def test_arclength_frc_through_the_target(tmp_path):
     cfg = shipped("beam-cubic-arclength")
     arc = _through_target(tmp_path, cfg)
