@@ -279,7 +279,7 @@ def check(
 def _tune_pll(cfg, json_out, output, plot_path):
     """cbc tune for a PLL config: no CBC controller; the PI law's closed-form design, the recommended
     settings, and the periods a point takes, predicted by rehearsing stretches of the curve."""
-    from .design.pll import tune_pll, with_settings
+    from .design.pll import tune_pll
 
     if plot_path is not None:
         _fail("--plot: the (kd, mu) plane is CBC's; a pll or backbone config has no CBC controller")
@@ -315,7 +315,7 @@ def _tune_pll(cfg, json_out, output, plot_path):
     if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
         output.write_text("# tuned by cbc tune: the phase-locked loop's LMS step, waits, tolerances and PI gains\n"
-                          + with_settings(cfg, rec).to_yaml())
+                          + cfg.with_strategy(cfg.strategy.type, **rec).to_yaml())
         typer.echo(f"wrote {output}", err=True)
 
 
@@ -579,8 +579,7 @@ def identify(
     from . import identify as ident_mod
 
     ident = ident_mod.identify(results, terms=terms, mass=mass)
-    cfg = ident_mod.gather(results)[1]
-    tuned = ident_mod.config_from(ident, cfg, results) if output is not None else None
+    tuned = ident_mod.identified_config(ident) if output is not None or plot_path is not None else None
     if json_out:
         import json
 
@@ -591,7 +590,7 @@ def identify(
         print_identified(ident, results)
     for line in ident.warnings:
         typer.echo(f"warning: {line}", err=True)
-    if tuned is not None:
+    if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
         output.write_text(f"# the system identified by cbc identify from {results} "
                           f"(residual {100 * ident.residual_rms:.3g} % rms)\n" + tuned.to_yaml())
@@ -599,8 +598,7 @@ def identify(
     if plot_path is not None:
         from .plots import plot_identified
 
-        typer.echo(f"wrote {plot_identified(ident, tuned or ident_mod.config_from(ident, cfg, results), plot_path)}",
-                   err=True)
+        typer.echo(f"wrote {plot_identified(ident, tuned, plot_path)}", err=True)
 
 
 # ----------------------------------------------------------------------------- import

@@ -37,6 +37,7 @@ from typing import Optional
 
 import numpy as np
 
+from .analysis.harmonics import fundamental_amplitude
 from .errors import InputError
 
 LINEAR = ("mass", "damping", "stiffness")
@@ -84,11 +85,11 @@ class Points:
 
     @property
     def response_amplitude(self) -> np.ndarray:
-        return np.hypot(self.X[:, 1], self.X[:, 2])
+        return fundamental_amplitude(self.X)
 
     @property
     def force_amplitude(self) -> np.ndarray:
-        return np.hypot(self.F[:, 1], self.F[:, 2])
+        return fundamental_amplitude(self.F)
 
     @property
     def frequency_hz(self) -> np.ndarray:
@@ -116,26 +117,26 @@ def gather(path, fundamental_only: bool = False) -> tuple[Points, object]:
 
     res = read_results(path, require_scurves=False)
     cfg = res.model_config()
-    groups = []   # (name, kind, strategy, omega, X, F)
+    groups = []   # (name, kind, omega, X, F)
     for i, s in sorted(res.scurves.items()):
         if s.points == 0 or s.response_harmonics is None:
             continue
         keep = np.ones(s.points, dtype=bool)
         if s.converged is not None and s.strategy not in ("swept",):
             keep &= np.asarray(s.converged) != 0
-        groups.append((f"scurves/{i}", "scurve", s.strategy, np.full(s.points, 2 * math.pi * s.frequency_hz)[keep],
+        groups.append((f"scurves/{i}", "scurve", np.full(s.points, 2 * math.pi * s.frequency_hz)[keep],
                        s.response_harmonics[keep], s.force_harmonics[keep]))
     for name, c in read_curves(path).items():
         if c.points:
-            groups.append((name, "backbone" if c.kind == "backbone" else "frc", c.strategy,
+            groups.append((name, "backbone" if c.kind == "backbone" else "frc",
                            2 * math.pi * np.asarray(c.frequency_hz, dtype=float), c.response_harmonics, c.force_harmonics))
-    groups = [g for g in groups if g[3].size]
+    groups = [g for g in groups if g[2].size]
     if not groups:
         raise IdentifyError(f"{path}: no measured points (no S-curve, /frc/<j> or /backbone curve with points)")
-    nb = max(np.shape(g[4])[1] for g in groups)
+    nb = max(np.shape(g[3])[1] for g in groups)
     nb = 3 if fundamental_only else nb
     omegas, Xs, Fs, rows, gidx, names, kinds = [], [], [], [], [], [], []
-    for j, (name, kind, strategy, w, X, F) in enumerate(groups):
+    for j, (name, kind, w, X, F) in enumerate(groups):
         r = np.zeros((w.size, nb), dtype=bool)
         r[:, :min(nb, np.shape(X)[1])] = True
         omegas.append(w), Xs.append(_pad(X, nb)), Fs.append(_pad(F, nb)), rows.append(r)
@@ -268,18 +269,10 @@ class Regressors:
         self._grid = {}
 
     def _time(self, n_time):
+        from .reference.harmonic_balance import time_grid
+
         if n_time not in self._grid:
-            H = self.pts.harmonics
-            tau = 2.0 * math.pi * np.arange(n_time) / n_time
-            q = np.empty((n_time, self.nb))
-            dq = np.empty((n_time, self.nb))
-            q[:, 0], dq[:, 0] = 1.0, 0.0
-            for k in range(1, H + 1):
-                q[:, 2 * k - 1], q[:, 2 * k] = np.sin(k * tau), np.cos(k * tau)
-                dq[:, 2 * k - 1], dq[:, 2 * k] = k * np.cos(k * tau), -k * np.sin(k * tau)
-            wts = np.full(self.nb, 2.0 / n_time)
-            wts[0] = 1.0 / n_time
-            self._grid[n_time] = (q, dq, (q * wts))
+            self._grid[n_time] = time_grid(self.pts.harmonics, n_time)
         return self._grid[n_time]
 
     def column(self, cand: Candidate, clearance=None) -> np.ndarray:
@@ -395,8 +388,11 @@ def fit_terms(reg: Regressors, terms, mass=None, refine=True) -> Fit:
 
         lo, hi = grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]
         if hi > lo:
-            opt = minimize_scalar(lambda d: solve(float(d))[3] if solve(float(d))[1] is not None else np.inf,
-                                  bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * top})
+            def rss(d):
+                out = solve(float(d))
+                return out[3] if out[1] is not None else np.inf
+
+            opt = minimize_scalar(rss, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6 * top})
             if opt.fun <= scores[j]:
                 best = float(opt.x)
     keys, theta, cov, rss, problem, A = solve(best)
@@ -477,6 +473,8 @@ class Identified:
     tried: list = field(default_factory=list)   # auto: the term sets tried and their residuals, best first
     backbone: Optional[dict] = None
     model_error: Optional[dict] = None
+    source: object = None            # the results file's path
+    source_config: object = None     # its parsed config (None for imported data)
 
     @property
     def natural_frequency(self) -> float:
@@ -620,7 +618,7 @@ def identify(path, terms=("auto",), mass: Optional[float] = None, fundamental_on
     if mass is not None:
         warnings.append(f"mass: given ({mass:g} kg), not identified")
     ident = Identified(m, c, k, params, [key for t in fit.terms for key in t.keys], _nonlinearity(fit), pts.n,
-                       fit.residual_rms, warnings, mass is not None, pts, tried)
+                       fit.residual_rms, warnings, mass is not None, pts, tried, source=path, source_config=cfg)
     ident.backbone = _backbone_properties(pts, m)
     if model_error:
         ident.model_error = _model_error(ident, cfg)
@@ -680,41 +678,32 @@ def _backbone_properties(pts: Points, mass: float) -> Optional[dict]:
             "damping_ratio": (fq[order] / (2.0 * mass * w[order] ** 2 * X[order])).tolist()}
 
 
-def identified_config(ident: Identified, cfg, source_path) -> dict:
-    """The file's own config with ``system:`` replaced (a new one around the data when the file
-    has none: stepped CBC over the measured amplitudes at the measured frequencies)."""
-    from .config import safe_load
+def identified_config(ident: Identified):
+    """The identified config, validated: the results file's own config with ``system:`` replaced
+    (a new one around the data when the file has none: stepped CBC over the measured amplitudes at
+    the measured frequencies). cbc reference, tune and run accept it."""
+    from pathlib import Path
+
+    from .config import parse_config, safe_load
 
     system = ident.system()
+    cfg = ident.source_config
     if cfg is not None:
         data = safe_load(cfg.to_yaml())
         data["system"] = system
         data.pop("target", None)
         data.pop("output", None)
         data["name"] = f"{cfg.name or 'identified'}-identified"
-        return data
+        return parse_config(data)
     pts = ident.pts
     X = pts.response_amplitude
     freqs = sorted({float(f"{f:.6g}") for f in pts.frequency_hz})
     lo, hi = float(np.min(X)), float(np.max(X))
     step = (hi - lo) / 49 if hi > lo else lo
-    return {"name": f"{_stem(source_path)}-identified", "system": system,
-            "strategy": {"type": "stepped", "amplitude_start": _round(lo), "amplitude_stop": _round(hi),
-                         "amplitude_step": _round(step)},
-            "experiment": {"frequencies": freqs[:50]}}
-
-
-def _stem(path) -> str:
-    from pathlib import Path
-
-    return Path(path).stem
-
-
-def config_from(ident: Identified, cfg, source_path):
-    """The identified config, validated (a Config)."""
-    from .config import parse_config
-
-    return parse_config(identified_config(ident, cfg, source_path))
+    return parse_config({"name": f"{Path(ident.source).stem}-identified", "system": system,
+                         "strategy": {"type": "stepped", "amplitude_start": _round(lo), "amplitude_stop": _round(hi),
+                                      "amplitude_step": _round(step)},
+                         "experiment": {"frequencies": freqs[:50]}})
 
 
 def _model_error(ident: Identified, cfg) -> Optional[dict]:

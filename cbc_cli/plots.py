@@ -492,7 +492,7 @@ def plot_identified(ident, config, out) -> Path:
     from .reference.harmonic_balance import HarmonicBalanceError, Model, backbone, frc, scurve
 
     pts = ident.pts
-    model = Model(ident.mass, ident.damping, ident.stiffness, tuple(config.system.nonlinearity))
+    model = Model.from_config(config)   # the identified system's
     H = min(max(pts.harmonics, 5), 9)
     kinds = set(pts.kinds)
     panels = [k for k in ("scurve", "frc", "backbone") if k in kinds]

@@ -1,7 +1,7 @@
 """Floquet multipliers of a controlled orbit from measured data, without the model.
 
-A converged CBC point is perturbed (the reference's harmonics 0..PERTURBED_HARMONICS moved by a
-random amount each period) and ``periods`` periods of samples are recorded: the displacement x,
+A converged CBC point is perturbed (the reference's fundamental moved by a random amount each
+period) and ``periods`` periods of samples are recorded: the displacement x,
 the velocity v (a vibrometer measures both) and the force f that acted over each sample. For a
 structure with one mode at the drive point, (x, v) is its whole state and the force is held
 over a sample (zero-order hold), so the sampled plant is exactly
@@ -38,7 +38,6 @@ import numpy as np
 PERTURBED_HARMONICS = 1     # the reference's fundamental is moved, each period at random (not its mean)
 ORBIT_HARMONICS = 10        # the orbit subtracted: Fourier series of this harmonic
 DEFAULT_ORDER = 4           # Fourier order of the periodic coefficients
-SETTLE_PERIODS = 1          # periods after the first perturbation not fitted (the jump's transient)
 FIT_RESIDUAL_LIMIT = 0.95   # one-step residual / deviation step above this: nothing but noise is fitted
 SIMULATION_LIMIT = 0.3      # the fitted model run over a period misses the deviation by more: not one mode
 SNR_LIMIT = 5.0             # the deviation's rms under this many times the fit's residual: too small for the noise
@@ -95,61 +94,45 @@ def _orbit(theta, signals, harmonics):
     return B @ coef
 
 
-def estimate(phase, x, v, f, dt: float, omega: float, fit_from: int = 0, order: int = DEFAULT_ORDER,
-             amplitude: Optional[float] = None, state_lags: int = 1, force_lags=(0,),
-             instrument_lag: int = INSTRUMENT_LAG, segments=None) -> Estimate:
+def _regressors(theta, dx, dv, df, rows, order: int) -> np.ndarray:
+    """The rows' regressors: each of dx, dv, df at the row times the Fourier basis in the phase
+    (the coefficient functions of Phi and Gamma), and the basis itself (the orbit's remainder)."""
+    B = _basis(theta[rows], order)
+    return np.concatenate([B * dx[rows, None], B * dv[rows, None], B * df[rows, None], B], axis=1)
+
+
+def estimate(phase, x, v, f, dt: float, omega: float, order: int = DEFAULT_ORDER,
+             amplitude: Optional[float] = None, segments=None) -> Estimate:
     """Multipliers of the open-loop orbit from samples (phase [rad], x [m], v [m/s], f [N]) at dt
-    [s] and angular frequency omega [rad/s]; samples before ``fit_from`` only serve the orbit.
-    ``amplitude``: X_f [m], for the relative deviation reported."""
+    [s] and angular frequency omega [rad/s]; ``segments``: where runs of consecutive samples start
+    (no step is taken across a gap); ``amplitude``: X_f [m], for the relative deviation reported."""
     theta = np.asarray(phase, dtype=float)
     x, v, f = (np.asarray(a, dtype=float) for a in (x, v, f))
     n = theta.size
     nb = 2 * order + 1
     if not np.isfinite(np.column_stack([x, v, f])).all():
         return Estimate(reason="the recording holds non-finite samples")
-    fitted = n - 1 - fit_from
-    params = (2 * state_lags + len(force_lags) + 1) * nb
-    if fitted < 10 * params:
-        return Estimate(reason=f"{fitted} samples fitted, too few for {params} coefficients per state (order {order})")
+    params = 4 * nb
+    if n - 1 < 10 * params:
+        return Estimate(reason=f"{n - 1} samples fitted, too few for {params} coefficients per state (order {order})")
     orbit = _orbit(theta, (x, v, f), ORBIT_HARMONICS)
     dx, dv, df = x - orbit[:, 0], v - orbit[:, 1], f - orbit[:, 2]
-    first = fit_from + max(state_lags - 1, force_lags[0] if force_lags[0] > 0 else 0)
-    last = n - 1 - max(-min(force_lags), 0)   # f[n+1] needs a next sample
-    rows = np.arange(first, last)
-    if segments is not None:   # no step across a gap in the samples, nor a lag or an instrument
+    rows = np.arange(INSTRUMENT_LAG, n - 1)
+    if segments is not None:   # no step across a gap in the samples, nor an instrument
         seg = np.zeros(n, dtype=np.int64)
         for b in np.asarray(segments)[1:-1]:
             seg[int(b):] += 1
-        reach = instrument_lag + max(state_lags - 1, 0) + max(max(force_lags), 0)
-        rows = rows[(seg[rows + 1] == seg[rows]) & (seg[np.maximum(rows - reach, 0)] == seg[rows]) & (rows >= reach)]
-    B = _basis(theta[rows], order)
-    blocks = []
-    for j in range(state_lags):
-        blocks += [B * dx[rows - j, None], B * dv[rows - j, None]]
-    for j in force_lags:
-        blocks.append(B * df[rows - j, None])
-    blocks.append(B)
-    regressors = np.concatenate(blocks, axis=1)
+        rows = rows[(seg[rows + 1] == seg[rows]) & (seg[rows - INSTRUMENT_LAG] == seg[rows])]
+    regressors = _regressors(theta, dx, dv, df, rows, order)
     targets = np.column_stack([dx[rows + 1], dv[rows + 1]])
     scale = np.linalg.norm(regressors, axis=0)
     scale[scale == 0] = 1.0
-    if instrument_lag:
-        # instrumental variables: the same regressors `instrument_lag` samples earlier, whose
-        # measurement noise is independent of this step's (white noise): no errors-in-variables bias
-        ok = rows >= instrument_lag + max(state_lags - 1, 0) + max(max(force_lags), 0)
-        rows_i = rows[ok] - instrument_lag
-        Bi = _basis(theta[rows_i], order)
-        iblocks = []
-        for j in range(state_lags):
-            iblocks += [Bi * dx[rows_i - j, None], Bi * dv[rows_i - j, None]]
-        for j in force_lags:
-            iblocks.append(Bi * df[rows_i - j, None])
-        iblocks.append(B[ok])
-        Z = np.concatenate(iblocks, axis=1) / scale
-        coef = np.linalg.lstsq(Z.T @ (regressors[ok] / scale), Z.T @ targets[ok], rcond=None)[0]
-    else:
-        coef, *_ = np.linalg.lstsq(regressors / scale, targets, rcond=None)
-    coef = coef / scale[:, None]
+    # instrumental variables: the same regressors INSTRUMENT_LAG samples earlier, whose measurement
+    # noise is independent of this step's (white noise): no errors-in-variables bias
+    Z = _regressors(theta, dx, dv, df, rows - INSTRUMENT_LAG, order)
+    Z[:, 3 * nb:] = regressors[:, 3 * nb:]   # the orbit's remainder is its own instrument
+    Z /= scale
+    coef = np.linalg.lstsq(Z.T @ (regressors / scale), Z.T @ targets, rcond=None)[0] / scale[:, None]
     resid = targets - regressors @ coef
     step = targets - np.column_stack([dx[rows], dv[rows]])
     rel = float(np.sqrt((resid[:, 0] ** 2).sum() / max((step[:, 0] ** 2).sum(), 1e-300)))
@@ -160,26 +143,19 @@ def estimate(phase, x, v, f, dt: float, omega: float, fit_from: int = 0, order: 
         est.reason = (f"the perturbation is too small for the noise (deviation rms {deviation:.3g} m, one-step "
                       f"residual {noise:.3g} m, {100 * rel:.0f} % of the deviations' steps)")
         return est
-    if state_lags == 1:
-        est.simulation = _simulation_error(coef, B, regressors, rows, dx, dv, nb, int(round(2.0 * math.pi / (omega * dt))))
-        if est.simulation > SIMULATION_LIMIT:
-            est.reason = (f"the fitted one-mode model does not follow the response over a period (simulation error "
-                          f"{100 * est.simulation:.0f} % of the deviation): more than one mode at the drive point, or "
-                          "the perturbation too large for a linear model")
-            return est
-    # the free dynamics: the state lags' coefficient functions, as a companion map of dimension 2L
-    d = 2 * state_lags
+    B = _basis(theta[rows], order)
+    est.simulation = _simulation_error(coef, B, regressors, rows, dx, dv, nb, int(round(2.0 * math.pi / (omega * dt))))
+    if est.simulation > SIMULATION_LIMIT:
+        est.reason = (f"the fitted one-mode model does not follow the response over a period (simulation error "
+                      f"{100 * est.simulation:.0f} % of the deviation): more than one mode at the drive point, or "
+                      "the perturbation too large for a linear model")
+        return est
+    # the free dynamics: Phi(theta) = [[a_xx, a_xv], [a_vx, a_vv]] over one period
     spp = 2.0 * math.pi / (omega * dt)
     whole = int(math.floor(spp))
-    th = omega * dt * np.arange(whole + 1)
-    Bt = _basis(th, order)
-    P = np.zeros((whole + 1, d, d))
-    for j in range(d):
-        cj = coef[j * nb:(j + 1) * nb]        # (nb, 2): the j-th state regressor's functions
-        P[:, 0:2, j] = Bt @ cj
-    for j in range(2, d):
-        P[:, j, j - 2] = 1.0
-    M = np.eye(d)
+    Bt = _basis(omega * dt * np.arange(whole + 1), order)
+    P = np.stack([Bt @ coef[0:nb], Bt @ coef[nb:2 * nb]], axis=2)   # (samples, row, column)
+    M = np.eye(2)
     for k in range(whole):
         M = P[k] @ M
     frac = spp - whole
@@ -188,8 +164,8 @@ def estimate(phase, x, v, f, dt: float, omega: float, fit_from: int = 0, order: 
         if abs(np.linalg.det(vec)) > 1e-12:
             M = np.real_if_close((vec * lam.astype(complex) ** frac) @ np.linalg.inv(vec)) @ M
         else:   # defective: first order in (P - I), which is O(w dt)
-            M = (np.eye(d) + frac * (P[whole] - np.eye(d))) @ M
-    mult = np.linalg.eigvals(np.asarray(M, dtype=complex) if np.iscomplexobj(M) else M)
+            M = (np.eye(2) + frac * (P[whole] - np.eye(2))) @ M
+    mult = np.linalg.eigvals(M)
     est.multipliers = mult[np.argsort(-np.abs(mult))].astype(complex)
     return est
 

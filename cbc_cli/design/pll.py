@@ -64,15 +64,6 @@ def recommended_settings(config) -> dict:
             "pll_kp": float(f"{kp:.4g}"), "pll_ki": float(f"{ki:.4g}")}
 
 
-def with_settings(config, settings: dict):
-    """A copy of the config with these strategy settings."""
-    from ..config import parse_config
-
-    data = config.resolved()
-    data["strategy"].update(settings)
-    return parse_config(data)
-
-
 def _model_frequencies(config, targets) -> list[float]:
     """The frequency [Hz] at which the model's curve reaches each target (lag of the FRC at its
     force, or the backbone's force at 90 deg): harmonic balance, interpolated."""
@@ -96,6 +87,7 @@ def _model_frequencies(config, targets) -> list[float]:
 def rehearse(config, stretches: int = REHEARSED):
     """[(start target, periods per point or nan)] of the stretches, and the lines of those that
     failed (one each)."""
+    from ..config import parse_config
     from ..strategies import get_curve
 
     strategy = get_curve(config.strategy.type)
@@ -114,8 +106,6 @@ def rehearse(config, stretches: int = REHEARSED):
         data["strategy"].update(change)
         data["experiment"]["frequencies"] = [f]
         data.pop("stability", None)
-        from ..config import parse_config
-
         stretch = parse_config(data)
         curve = get_curve(config.strategy.type).run(stretch, seed=i)
         label = a[0] if config.strategy.type == "pll" else a[1]
@@ -171,7 +161,7 @@ def tune_pll(config) -> PllTune:
 
     design = pll_design(config)
     rec = recommended_settings(config)
-    recommended = with_settings(config, rec)
+    recommended = config.with_strategy(config.strategy.type, **rec)
     rec_stretches, rec_failed = rehearse(recommended)
     predicted = float(np.nanmean([p for _, p in rec_stretches])) if rec_stretches else math.nan
     warnings = [f"the recommended settings did not lock {line}" for line in rec_failed]

@@ -11,7 +11,7 @@ import numpy as np
 
 from .sampled import Loop
 from .predict import Settings, predict
-from .bounds import lms_bounds
+from .bounds import lms_bounds, time_constants
 
 # the accuracy targets of the recommendation: offline CBC's (force error against the model)
 TARGET_MEDIAN = 0.001
@@ -129,8 +129,6 @@ def fastest_waits(contexts: dict, kd: float, kp: float, mu: float, target: Targe
 def first_point_wait(loop, frequencies, mu: float) -> int:
     """first_point_periods: FIRST_WAIT_TAUS of the slowest LMS weights' e-folding time (harmonics
     0 and 2..H) at the frequencies, in periods."""
-    from .bounds import time_constants
-
     slowest = 0.0
     for f in frequencies:
         tau = time_constants(loop, f, mu)[1]

@@ -74,6 +74,22 @@ class Model:
         return -D * D * dH
 
 
+def time_grid(harmonics: int, n_time: int):
+    """The AFT grid of one period: the basis q (n_time, 2H+1) at tau = 2 pi j / n_time, its
+    derivative dq/dtau, and the projection (n_time, 2H+1) with samples @ projection = coefficients."""
+    nb = 2 * harmonics + 1
+    tau = 2.0 * math.pi * np.arange(n_time) / n_time
+    q = np.empty((n_time, nb))
+    dq = np.empty((n_time, nb))
+    q[:, 0], dq[:, 0] = 1.0, 0.0
+    for k in range(1, harmonics + 1):
+        q[:, 2 * k - 1], q[:, 2 * k] = np.sin(k * tau), np.cos(k * tau)
+        dq[:, 2 * k - 1], dq[:, 2 * k] = k * np.cos(k * tau), -k * np.sin(k * tau)
+    weights = np.full(nb, 2.0 / n_time)
+    weights[0] = 1.0 / n_time
+    return q, dq, q * weights
+
+
 class HarmonicBalance:
     """Residual and Jacobian of harmonic balance for a :class:`Model` with H harmonics."""
 
@@ -89,21 +105,8 @@ class HarmonicBalance:
         self.n_time = max(int(n_time), 4 * self.harmonics + 4)
         nb = 2 * self.harmonics + 1
         self.nb = nb
-        tau = 2.0 * math.pi * np.arange(self.n_time) / self.n_time
-        q = np.empty((self.n_time, nb))
-        dq = np.empty((self.n_time, nb))  # d q / d tau
-        q[:, 0] = 1.0
-        dq[:, 0] = 0.0
-        for k in range(1, self.harmonics + 1):
-            q[:, 2 * k - 1] = np.sin(k * tau)
-            q[:, 2 * k] = np.cos(k * tau)
-            dq[:, 2 * k - 1] = k * np.cos(k * tau)
-            dq[:, 2 * k] = -k * np.sin(k * tau)
-        weights = np.full(nb, 2.0 / self.n_time)
-        weights[0] = 1.0 / self.n_time
-        self.q = q
-        self.dq = dq
-        self.project = (q * weights).T  # (nb, n_time): time samples -> coefficients
+        self.q, self.dq, project = time_grid(self.harmonics, self.n_time)
+        self.project = project.T  # (nb, n_time): time samples -> coefficients
         self.nf = np.array([0] + list(range(3, nb)), dtype=int)
 
     # -- pieces -------------------------------------------------------------------------

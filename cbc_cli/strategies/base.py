@@ -14,7 +14,7 @@ from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..config import Config
 from ..results import History, SCurve
 from ..rig import MODE_LMS, MODE_UNCORRECTED, LinkLost, Rig, RigError, Segment, open_rig, status
-from .stability import joined_message, probe_for, stability_fields
+from .stability import probe_for, stability_results
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -133,6 +133,7 @@ class Recorder:
         f = np.concatenate(self.f) if self.f else np.zeros((0, self.nb))
         c = self.columns
         amplitude = fundamental_amplitude(x)
+        message, stability = stability_results(self.probe, amplitude, message)
         return SCurve(
             frequency_hz=float(frequency_hz),
             strategy=strategy,
@@ -151,9 +152,9 @@ class Recorder:
             saturated=c["saturated"].array(np.int64),
             steady_state_indicator=c["indicator"].array(float),
             history=self.history(rig),
-            message=joined_message(message, self.probe),
+            message=message,
             **link_counters(rig),
-            **stability_fields(self.probe, x.shape[0], amplitude),
+            **stability,
         )
 
 

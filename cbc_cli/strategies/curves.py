@@ -14,7 +14,7 @@ from ..config import Config
 from ..results import Curve
 from ..rig import LinkLost, RigError
 from .base import link_counters, stability_seed
-from .stability import joined_message, probe_for, stability_fields
+from .stability import probe_for, stability_results
 
 ProgressCallback = Callable[[int, int], None]
 CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points
@@ -130,22 +130,21 @@ class CurveStrategy:
         self.probe = probe_for(config, stability_seed(seed, config.experiment.frequency_list[0]),
                                unavailable=self.stability_unavailable)
 
-        def snapshot(status="interrupted", message="running"):
+        def snapshot(status="interrupted", message="running", final=True):
             rig_time = self.rig.time if self.rig is not None else 0.0
             probe = self.probe
             if probe is not None and len(probe.labels) < len(points):
                 probe.skip(len(points) - len(probe.labels), probe.unavailable or "not measured")
+            message, stability = stability_results(probe, np.array(points.frequency), message, fit=final)
             curve = points.curve(self.kind, self.name, status, rig_time, time.perf_counter() - start,
-                                 message=joined_message(message, probe), **self.extras)
-            for name, value in link_counters(self.rig).items():
-                setattr(curve, name, value)
-            for name, value in stability_fields(probe, len(points), curve.frequency_hz).items():
+                                 message=message, **self.extras)
+            for name, value in {**link_counters(self.rig), **stability}.items():
                 setattr(curve, name, value)
             return curve
 
         def save():
             if checkpoint is not None and len(points) and len(points) % CHECKPOINT_POINTS == 0:
-                checkpoint(snapshot())
+                checkpoint(snapshot(final=False))   # the fits wait for the end: the target runs on
 
         try:
             status, message = self.measure(config, points, on_point, save, seed)

@@ -45,19 +45,13 @@ class StabilityProbe:
             return self._skip("the point did not converge")
         amplitude = float(fundamental_amplitude(np.asarray(x)))
         pert = floquet.perturbations(self.rng, self.settings.periods, self.settings.perturbation * amplitude)
-        saved = rig.reference.copy()
-        try:
-            rec = rig.record(mode, pert)
-        finally:
-            rig.reference[:] = saved
+        rec = rig.record(mode, pert)   # leaves the reference as it was (Rig.record)
         self.periods += rec.periods
         self._pending[len(self.labels)] = (rec, amplitude)
-        self.multipliers.append(np.full(DIMENSION, np.nan + 0j))
-        self.labels.append(-1)
-        self.reasons.append("")
+        self._skip("")
 
     def fit(self) -> None:
-        """Estimate every point recorded and not yet fitted."""
+        """Estimate every point recorded and not yet fitted (their label -1 until then)."""
         for j, (rec, amplitude) in sorted(self._pending.items()):
             est = floquet.estimate(rec.phase, rec.x, rec.v, rec.f, rec.dt, rec.omega, amplitude=amplitude,
                                    segments=rec.segments)
@@ -80,12 +74,10 @@ class StabilityProbe:
             self._skip(reason)
 
     # -- results ---------------------------------------------------------------------------------
-    def arrays(self, n: int):
-        """(floquet_multipliers (n, d) complex, stable_from_data (n,) int8) of the last ``n`` points."""
-        self.fit()
-        mult = np.array(self.multipliers[-n:] if n else [], dtype=complex).reshape(-1, DIMENSION)
-        labels = np.array(self.labels[-n:] if n else [], dtype=np.int8)
-        return mult, labels
+    def arrays(self):
+        """(floquet_multipliers (n, d) complex, stable_from_data (n,) int8) of the points so far."""
+        mult = np.array(self.multipliers, dtype=complex).reshape(-1, DIMENSION)
+        return mult, np.array(self.labels, dtype=np.int8)
 
     def message(self) -> str:
         """The points not estimated and why, grouped (the S-curve's message)."""
@@ -106,21 +98,16 @@ def probe_for(config, seed: int, mode: Optional[int] = None, unavailable: str = 
     return StabilityProbe(config.stability, seed, mode, unavailable)
 
 
-def joined_message(message: str, probe: Optional[StabilityProbe]) -> str:
-    if probe is not None:
-        probe.fit()
-    extra = probe.message() if probe is not None else ""
-    return "; ".join(m for m in (message, extra) if m)
-
-
-def stability_fields(probe: Optional[StabilityProbe], n: int, values) -> dict:
-    """The S-curve's or curve's stability fields (none without a probe)."""
+def stability_results(probe: Optional[StabilityProbe], values, message: str, fit: bool = True):
+    """(the run's message with the points not estimated added, the S-curve's or curve's stability
+    fields) — fitting what is still pending unless ``fit`` is False (a checkpoint mid-run: a fit
+    there would cost a free-running target rig time); ``values``: the continuation parameter of
+    each point, for the bifurcations. Without a probe: the message as it is and no fields."""
     if probe is None:
-        return {}
-    mult, labels = probe.arrays(n)
-    if mult.shape[0] != n:   # a point recorded without a measure call (never expected): pad
-        pad = n - mult.shape[0]
-        mult = np.vstack([mult, np.full((pad, DIMENSION), np.nan + 0j)])
-        labels = np.concatenate([labels, np.full(pad, -1, dtype=np.int8)])
-    return {"floquet_multipliers": mult, "stable_from_data": labels,
-            "bifurcations": json.dumps(floquet.bifurcations(mult, labels, values)) if n else "[]"}
+        return message, {}
+    if fit:
+        probe.fit()
+    mult, labels = probe.arrays()
+    message = "; ".join(m for m in (message, probe.message()) if m)
+    return message, {"floquet_multipliers": mult, "stable_from_data": labels,
+                     "bifurcations": json.dumps(floquet.bifurcations(mult, labels, values))}
