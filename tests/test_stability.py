@@ -159,19 +159,86 @@ def test_bad_points_get_minus_one_with_the_reason_and_the_run_goes_on():
     assert (s.stable_from_data == -1).all() and "too few for" in s.message
 
 
-def test_six_mode_rig_declines_rather_than_mislabels():
-    # The drive point's (x, v) is not the state of the six-mode beam: modes 2 (31.8 Hz, 2 kg) and
-    # 4 (170.9 Hz) add their compliance there, and no one-mode periodic model fits. Fitted anyway
-    # the labels came out right at 1 of 8 unstable points (measured); the check that the fitted
-    # model follows the response over a period (simulation error 0.5-1.0 here, <= 0.12 on one mode)
-    # declines every point instead. The issue's bar (labels right at >= 90 %) is not met.
+def six_mode_rig(frequency_hz, **strategy):
     cfg = load_config(CONFIGS / "beam-six-modes-rig.yaml")
-    cfg = parse_config({**yaml.safe_load(cfg.to_yaml()), "stability": {},
-                        "strategy": {"type": "stepped", "amplitude_start": 2e-4, "amplitude_stop": 3e-4,
-                                     "amplitude_step": 5e-5}})
+    data = {**yaml.safe_load(cfg.to_yaml()), "stability": {}}
+    data["experiment"]["frequencies"] = [frequency_hz]
+    data["strategy"].update(strategy)
+    return parse_config(data)
+
+
+def score_six_modes(cfg, s):
+    """(scored, right, estimated, errors) against the six-mode model linearised about each measured orbit."""
+    scored = right = estimated = 0
+    errors = []
+    for j in range(s.points):
+        true = truth(cfg, s, j, s.frequency_hz)
+        label = int(s.stable_from_data[j])
+        if label >= 0:
+            estimated += 1
+            errors.append(abs(float(np.nanmax(np.abs(s.floquet_multipliers[j]))) - true))
+        if abs(true - 1.0) > 0.01:
+            scored += 1
+            right += label == int(true <= 1.0)
+    return scored, right, estimated, errors
+
+
+def test_the_structure_receptance_finds_the_six_modes_at_small_amplitude():
+    # The one-mode model declines the six-mode beam ((x, v) is not its state); the structure's
+    # receptance comes from the five smallest-amplitude points by vector fitting. Against the
+    # config's modes: measured within 0.8 % in frequency (mode 1, 6.2 Hz, has 1.5 of its periods in
+    # a recording), mode 3's damping ratio -11 %; bars 1.5 % and 25 %.
+    from cbc_cli.analysis import floquet
+
+    cfg = six_mode_rig(83.25, amplitude_start=1e-5, amplitude_stop=5e-5)
+    recorded = []
+    original = floquet.receptance
+
+    def spy(recordings, omega):
+        recorded.append(original(recordings, omega))
+        return recorded[-1]
+
+    floquet.receptance = spy
+    try:
+        s = get("stepped").run(cfg, 83.25)
+    finally:
+        floquet.receptance = original
+    assert s.status == "complete" and len(recorded) == 1
+    modes = recorded[0].modes()
+    for mode in cfg.system.modes:
+        f, zeta = min(modes, key=lambda m: abs(m[0] - mode.natural_frequency))
+        assert abs(f / mode.natural_frequency - 1) < 0.015, (mode, modes)
+        if mode.natural_frequency == 78.3:
+            assert abs(zeta / mode.damping_ratio - 1) < 0.25, (mode, zeta)
+    assert (s.stable_from_data == 1).all()   # small amplitude: the linear beam, stable
+
+
+def test_six_mode_rig_with_vibrometer_noise_labels_right():
+    # The issue's six-mode bar: the shipped six-mode rig (vibrometer noise 1e-8 m and 1e-5 m/s, a
+    # 16-bit ADC, a sample of delay, the amplifier) at 83.25 Hz. The stable points' dominant
+    # multiplier is mode 1's (6.2 Hz: |mu| = 0.996, within 0.01 of 1, not scored); the 16 scored are
+    # the unstable ones between the folds. Measured: 50 of 50 estimated, 15 of 16 right (the wrong
+    # one at true |mu| 1.025, beside the upper fold), |mu| error 0.0049 median, 0.0095 p90.
+    cfg = six_mode_rig(83.25)
     s = get("stepped").run(cfg, 83.25)
-    assert s.status == "complete"
-    assert (s.stable_from_data == -1).all() and "more than one mode at the drive point" in s.message
+    scored, right, estimated, errors = score_six_modes(cfg, s)
+    assert s.status == "complete" and estimated == s.points
+    assert scored >= 10 and right >= 0.9 * scored, (right, scored)
+    assert np.median(errors) < 0.01 and np.percentile(errors, 90) < 0.03
+    assert s.floquet_multipliers.shape[1] > 2     # the structure's modes, each with its pair
+
+
+@pytest.mark.slow
+def test_six_mode_rig_at_more_frequencies():
+    # 82, 84 and 85 Hz (measured: 20/20, 18/19 at 85 Hz; medians 0.0014-0.0019)
+    scored = right = 0
+    for f in (82.0, 84.0, 85.0):
+        cfg = six_mode_rig(f)
+        s = get("stepped").run(cfg, f)
+        a, b, estimated, errors = score_six_modes(cfg, s)
+        scored, right = scored + a, right + b
+        assert estimated == s.points and np.median(errors) < 0.01
+    assert right >= 0.9 * scored, (right, scored)
 
 
 def test_config_and_layout(tmp_path):

@@ -18,6 +18,12 @@ itself (x0, v0, f0 as Fourier series of harmonic ORBIT_HARMONICS, fitted to the 
 is subtracted first. The monodromy is the product of Phi over one period (the last, fractional
 sample by a fractional matrix power), its eigenvalues the multipliers.
 
+Where (x, v) is not the state — several modes at the drive point, found by the check that the
+fitted model follows the response over a period — :func:`estimate_structure` takes over: the
+linear structure's receptance (identified once per curve from its smallest-amplitude points by
+:func:`receptance`, vector fitting) with the nonlinearity's periodic stiffness, fitted at each
+point, as feedback at the drive point.
+
 Why at the sample rate and with the state measured: a fit of per-period Fourier coefficients
 (the slow flow) averages over the period and is biased by ~0.01 in |mu| on the stable branch;
 an ARX of x alone (two lags) is an equation-error fit whose regressors are the noisy outputs,
@@ -54,6 +60,7 @@ class Estimate:
     residual: float = math.nan      # one-step residual relative to the deviations' increments
     simulation: float = math.nan    # the model run freely over a period: rms error / rms deviation
     deviation: float = math.nan     # rms displacement deviation / X_f
+    several_modes: bool = False     # declined because (x, v) is not the state: the structure's model may serve
 
     @property
     def ok(self) -> bool:
@@ -149,6 +156,7 @@ def estimate(phase, x, v, f, dt: float, omega: float, order: int = DEFAULT_ORDER
         est.reason = (f"the fitted one-mode model does not follow the response over a period (simulation error "
                       f"{100 * est.simulation:.0f} % of the deviation): more than one mode at the drive point, or "
                       "the perturbation too large for a linear model")
+        est.several_modes = True
         return est
     # the free dynamics: Phi(theta) = [[a_xx, a_xv], [a_vx, a_vv]] over one period
     spp = 2.0 * math.pi / (omega * dt)
@@ -191,6 +199,212 @@ def _simulation_error(coef, B, regressors, rows, dx, dv, nb, period):
         err += float(np.sum((x - meas) ** 2))
         ref += float(np.sum(meas ** 2))
     return math.sqrt(err / ref) if ref > 0 else math.inf
+
+
+# ----------------------------------------------------------------------------- several modes
+
+STRUCTURE_POINTS = 5        # the structure's receptance from this many of the smallest-amplitude points
+STRUCTURE_POLES = 10        # vector fitting starts from this many pole pairs, log-spaced over the band
+STRUCTURE_BAND = (0.05, 5.0)  # ... from this to this many times the excitation frequency
+STRUCTURE_ITERATIONS = 8    # vector fitting's pole relocations
+STRUCTURE_RESIDUAL_LIMIT = 0.3   # the point's fit misses more than this share of the deviation: declined
+
+
+@dataclass
+class Receptance:
+    """The linear structure seen at the drive point, at the sample rate: x[n] = sum_j Re/Im parts of
+    w_j[n] weighted by ``residues``, w_j[n+1] = p_j w_j[n] + u[n] (one complex pole p_j per pair,
+    upper half plane), identified by :func:`receptance`; ``residual``: the fit's rms error relative
+    to the deviations'."""
+
+    poles: np.ndarray
+    residues: np.ndarray      # (2 pairs,): the weights of Re w_j and Im w_j
+    dt: float
+    residual: float = math.nan
+
+    def modes(self) -> list[tuple[float, float]]:
+        """(natural frequency [Hz], damping ratio) of each pole pair."""
+        s = np.log(self.poles.astype(complex)) / self.dt
+        return [(float(abs(v) / (2.0 * math.pi)), float(-v.real / abs(v))) for v in s]
+
+    def filter(self, y: np.ndarray) -> np.ndarray:
+        """The structure's displacement response [m] to the force y [N] held over each sample, from rest."""
+        out = np.zeros(y.size)
+        for j, w in enumerate(_pole_responses(self.poles, y)):
+            out += self.residues[2 * j] * w.real + self.residues[2 * j + 1] * w.imag
+        return out
+
+
+def _deviations(rec):
+    """(dx, df, theta) of each run of consecutive samples of a recording: the orbit (a Fourier
+    series of harmonic ORBIT_HARMONICS fitted to the whole recording) subtracted."""
+    orbit = _orbit(rec.phase, (rec.x, rec.f), ORBIT_HARMONICS)
+    dx, df = np.asarray(rec.x) - orbit[:, 0], np.asarray(rec.f) - orbit[:, 1]
+    bounds = np.asarray(rec.segments if rec.segments is not None else [0, dx.size])
+    return [(dx[a:b], df[a:b], np.asarray(rec.phase)[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b - a > 1]
+
+
+def _pole_responses(poles, y):
+    """w_j[n] = p_j w_j[n-1] + y[n-1], w_j[0] = 0, for each pole (complex arrays)."""
+    from scipy.signal import lfilter
+
+    yc = np.asarray(y, dtype=complex)
+    return [lfilter([0.0, 1.0], [1.0, -p], yc) for p in poles]
+
+
+def _split(ws):
+    return [c for w in ws for c in (w.real, w.imag)]
+
+
+def _nuisance(poles, theta):
+    """Columns every run fits for itself: each pole's free response from the run's start (the
+    state the run begins in) and a Fourier series in the phase (what of the orbit the whole
+    recording's series left: it drifts as the LMS adapts)."""
+    n = theta.size
+    k = np.arange(n)
+    cols = _split([p ** k for p in poles])
+    cols += list(_basis(theta, ORBIT_HARMONICS).T)
+    return cols
+
+
+def _solve(M, y):
+    scale = np.linalg.norm(M, axis=0)
+    scale[scale == 0] = 1.0
+    return np.linalg.lstsq(M / scale, y, rcond=None)[0] / scale
+
+
+def receptance(recordings, omega: float) -> Receptance:
+    """The drive point's receptance from recordings at small amplitude (where the structure is
+    linear: u = f), by vector fitting in the time domain (Gustavsen's pole relocation, discrete
+    form): x = sum_j r_j w_j(f) - sum_j c_j w_j(x) is linear in r and c; the zeros of
+    1 + sum_j c_j w_j are the next poles (unstable ones reflected into the unit circle). The last
+    poles' residues by least squares alone (an output-error fit: the measurement noise on x is not
+    in the regressors)."""
+    runs = [r for rec in recordings for r in _deviations(rec)]
+    dt = recordings[0].dt
+    lo, hi = STRUCTURE_BAND
+    f0 = omega / (2.0 * math.pi)
+    w = 2.0 * math.pi * np.geomspace(lo * f0, min(hi * f0, 0.4 / dt), STRUCTURE_POLES)
+    poles = np.exp((-0.01 * w + 1j * w) * dt)
+    for _ in range(STRUCTURE_ITERATIONS):
+        npl = poles.size
+        blocks, ys = [], []
+        nuis = []
+        for dx, df, th in runs:
+            blocks.append(np.column_stack(_split(_pole_responses(poles, df)) +
+                                          [-c for c in _split(_pole_responses(poles, dx))]))
+            nuis.append(np.column_stack(_nuisance(poles, th)))
+            ys.append(dx)
+        M = _stack(blocks, nuis)
+        coef = _solve(M, np.concatenate(ys))
+        c = coef[2 * npl:4 * npl]
+        A = np.zeros((2 * npl, 2 * npl))
+        b = np.zeros(2 * npl)
+        for j, p in enumerate(poles):
+            A[2 * j:2 * j + 2, 2 * j:2 * j + 2] = [[p.real, -p.imag], [p.imag, p.real]]
+            b[2 * j] = 1.0
+        z = np.linalg.eigvals(A - np.outer(b, c))
+        z = np.where(np.abs(z) >= 1.0, 1.0 / np.conj(z), z)
+        z = z[z.imag > 1e-12]
+        if not z.size:
+            break
+        poles = np.array(sorted(z, key=np.angle))
+    blocks = [np.column_stack(_split(_pole_responses(poles, df))) for dx, df, th in runs]
+    nuis = [np.column_stack(_nuisance(poles, th)) for dx, df, th in runs]
+    M = _stack(blocks, nuis)
+    y = np.concatenate([dx for dx, df, th in runs])
+    coef = _solve(M, y)
+    residual = float(np.sqrt(np.mean((y - M @ coef) ** 2) / max(np.mean(y ** 2), 1e-300)))
+    return Receptance(poles, coef[:2 * poles.size], dt, residual)
+
+
+def _stack(shared, own):
+    """Rows of every run: the shared columns side by side, each run's own columns in a block of their own."""
+    n = sum(b.shape[0] for b in shared)
+    ns = shared[0].shape[1]
+    no = sum(o.shape[1] for o in own)
+    M = np.zeros((n, ns + no))
+    i = j = 0
+    for b, o in zip(shared, own):
+        M[i:i + b.shape[0], :ns] = b
+        M[i:i + b.shape[0], ns + j:ns + j + o.shape[1]] = o
+        i += b.shape[0]
+        j += o.shape[1]
+    return M
+
+
+def _midpoints(theta, dx):
+    """The phase half a sample on and the displacement averaged over each sample (the stiffness acts
+    on x all through the sample, not on its value at the start: the held value would act like a
+    half-sample delay, a negative damping of k dt / 2)."""
+    d = np.diff(theta)
+    d = np.where(d < -math.pi, d + 2.0 * math.pi, d)
+    d = np.append(d, d[-1] if d.size else 0.0)
+    xm = np.append(0.5 * (dx[:-1] + dx[1:]), dx[-1])
+    return theta + 0.5 * d, xm
+
+
+def estimate_structure(rec, structure: Receptance, order: int = DEFAULT_ORDER,
+                       amplitude: Optional[float] = None) -> Estimate:
+    """Multipliers of the open-loop orbit on a structure with several modes at the drive point:
+    the linear structure (``structure``, the same at every point) with the nonlinearity's periodic
+    stiffness k(theta) as feedback at the drive point, x = H[f - k(theta) x]. k's Fourier
+    coefficients (order ``order``) by least squares at this point; the monodromy of the sampled
+    model, the structure's state over one period with u = -k x, its eigenvalues the multipliers."""
+    runs = _deviations(rec)
+    nb = 2 * order + 1
+    n = sum(r[0].size for r in runs)
+    if n < 10 * (nb + 2 * structure.poles.size + 2 * ORBIT_HARMONICS + 1):
+        return Estimate(reason=f"{n} samples, too few for the periodic stiffness and the structure's {structure.poles.size} modes")
+    shared, own, ys, dev = [], [], [], []
+    for dx, df, th in runs:
+        tm, xm = _midpoints(th, dx)
+        B = _basis(tm, order)
+        shared.append(np.column_stack([-structure.filter(B[:, c] * xm) for c in range(nb)]))
+        own.append(np.column_stack(_nuisance(structure.poles, th)))
+        ys.append(dx - structure.filter(df))
+        dev.append(dx)
+    M = _stack(shared, own)
+    y = np.concatenate(ys)
+    coef = _solve(M, y)
+    kappa = coef[:nb]
+    dev = np.concatenate(dev)
+    rel = float(np.sqrt(np.mean((y - M @ coef) ** 2) / max(np.mean(dev ** 2), 1e-300)))
+    est = Estimate(residual=rel, simulation=rel,
+                   deviation=float(np.sqrt(np.mean(dev ** 2))) / amplitude if amplitude else math.nan)
+    if rel > STRUCTURE_RESIDUAL_LIMIT:
+        est.reason = (f"the structure's model with a periodic stiffness misses {100 * rel:.0f} % of the deviation "
+                      "(a nonlinearity away from the drive point, or the perturbation too large for a linear model)")
+        return est
+    est.multipliers = _monodromy_structure(structure, kappa, rec.omega, rec.dt, order)
+    return est
+
+
+def _monodromy_structure(structure: Receptance, kappa, omega: float, dt: float, order: int) -> np.ndarray:
+    """Eigenvalues of the sampled structure's state over one period with u = -k(theta) x, x
+    averaged over each sample (the implicit step (I + k b c / 2) s[n+1] = (A - k b c / 2) s[n]),
+    largest modulus first."""
+    npl = structure.poles.size
+    A = np.zeros((2 * npl, 2 * npl))
+    b = np.zeros(2 * npl)
+    for j, p in enumerate(structure.poles):
+        A[2 * j:2 * j + 2, 2 * j:2 * j + 2] = [[p.real, -p.imag], [p.imag, p.real]]
+        b[2 * j] = 1.0
+    bc = np.outer(b, structure.residues)
+    eye = np.eye(2 * npl)
+    spp = 2.0 * math.pi / (omega * dt)
+    whole = int(math.floor(spp))
+    k = _basis(omega * dt * (np.arange(whole + 1) + 0.5), order) @ kappa
+    P = eye
+    for i in range(whole):
+        P = np.linalg.solve(eye + 0.5 * k[i] * bc, A - 0.5 * k[i] * bc) @ P
+    frac = spp - whole
+    if frac > 1e-9:
+        last = np.linalg.solve(eye + 0.5 * k[whole] * bc, A - 0.5 * k[whole] * bc)
+        lam, vec = np.linalg.eig(last)
+        P = np.real_if_close((vec * lam.astype(complex) ** frac) @ np.linalg.inv(vec)) @ P
+    mult = np.linalg.eigvals(P)
+    return mult[np.argsort(-np.abs(mult))].astype(complex)
 
 
 # ----------------------------------------------------------------------------- bifurcations

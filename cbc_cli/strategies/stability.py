@@ -17,7 +17,7 @@ import numpy as np
 from ..analysis import floquet
 from ..analysis.harmonics import fundamental_amplitude
 
-DIMENSION = 2   # multipliers stored per point: the one-mode state (x, v)
+DIMENSION = 2   # multipliers stored per point at least: the one-mode state (x, v); the structure's model stores its own
 
 
 class StabilityProbe:
@@ -33,6 +33,7 @@ class StabilityProbe:
         self.reasons: list[str] = []
         self.periods = 0.0
         self._pending: dict = {}            # point index -> (Recording, X_f): recorded, not yet fitted
+        self.structure = None               # the receptance the points with several modes used
 
     def measure(self, rig, x, converged: bool = True, mode: Optional[int] = None) -> None:
         """The point just recorded (its response coefficients ``x``): perturb and record. The fit
@@ -51,17 +52,31 @@ class StabilityProbe:
         self._skip("")
 
     def fit(self) -> None:
-        """Estimate every point recorded and not yet fitted (their label -1 until then)."""
+        """Estimate every point recorded and not yet fitted (their label -1 until then): by the
+        one-mode model where (x, v) is the state; where it is not (several modes at the drive
+        point), by the structure's receptance, identified once from the smallest-amplitude points
+        recorded, with each point's periodic stiffness (:func:`floquet.estimate_structure`)."""
+        several = []
         for j, (rec, amplitude) in sorted(self._pending.items()):
             est = floquet.estimate(rec.phase, rec.x, rec.v, rec.f, rec.dt, rec.omega, amplitude=amplitude,
                                    segments=rec.segments)
-            if est.ok:
-                row = np.full(DIMENSION, np.nan + 0j)
-                row[:min(DIMENSION, est.multipliers.size)] = est.multipliers[:DIMENSION]
-                self.multipliers[j], self.labels[j] = row, est.label
-            else:
-                self.reasons[j] = est.reason
+            if est.several_modes:
+                several.append(j)
+            self._keep(j, est)
+        if several:
+            ranked = sorted(self._pending, key=lambda j: self._pending[j][1])[:floquet.STRUCTURE_POINTS]
+            rec0 = self._pending[ranked[0]][0]
+            self.structure = floquet.receptance([self._pending[j][0] for j in ranked], rec0.omega)
+            for j in several:
+                rec, amplitude = self._pending[j]
+                self._keep(j, floquet.estimate_structure(rec, self.structure, amplitude=amplitude))
         self._pending.clear()
+
+    def _keep(self, j: int, est) -> None:
+        if est.ok:
+            self.multipliers[j], self.labels[j], self.reasons[j] = est.multipliers, est.label, ""
+        else:
+            self.reasons[j] = est.reason
 
     def _skip(self, reason: str) -> None:
         self.multipliers.append(np.full(DIMENSION, np.nan + 0j))
@@ -76,7 +91,10 @@ class StabilityProbe:
     # -- results ---------------------------------------------------------------------------------
     def arrays(self):
         """(floquet_multipliers (n, d) complex, stable_from_data (n,) int8) of the points so far."""
-        mult = np.array(self.multipliers, dtype=complex).reshape(-1, DIMENSION)
+        d = max([DIMENSION] + [m.size for m in self.multipliers])
+        mult = np.full((len(self.multipliers), d), np.nan + 0j)
+        for j, m in enumerate(self.multipliers):
+            mult[j, :m.size] = m
         return mult, np.array(self.labels, dtype=np.int8)
 
     def message(self) -> str:
