@@ -167,22 +167,6 @@ def six_mode_rig(frequency_hz, **strategy):
     return parse_config(data)
 
 
-def score_six_modes(cfg, s):
-    """(scored, right, estimated, errors) against the six-mode model linearised about each measured orbit."""
-    scored = right = estimated = 0
-    errors = []
-    for j in range(s.points):
-        true = truth(cfg, s, j, s.frequency_hz)
-        label = int(s.stable_from_data[j])
-        if label >= 0:
-            estimated += 1
-            errors.append(abs(float(np.nanmax(np.abs(s.floquet_multipliers[j]))) - true))
-        if abs(true - 1.0) > 0.01:
-            scored += 1
-            right += label == int(true <= 1.0)
-    return scored, right, estimated, errors
-
-
 def test_the_structure_receptance_finds_the_six_modes_at_small_amplitude():
     # The one-mode model declines the six-mode beam ((x, v) is not its state); the structure's
     # receptance comes from the five smallest-amplitude points by vector fitting. Against the
@@ -221,10 +205,10 @@ def test_six_mode_rig_with_vibrometer_noise_labels_right():
     # one at true |mu| 1.025, beside the upper fold), |mu| error 0.0049 median, 0.0095 p90.
     cfg = six_mode_rig(83.25)
     s = get("stepped").run(cfg, 83.25)
-    scored, right, estimated, errors = score_six_modes(cfg, s)
-    assert s.status == "complete" and estimated == s.points
-    assert scored >= 10 and right >= 0.9 * scored, (right, scored)
-    assert np.median(errors) < 0.01 and np.percentile(errors, 90) < 0.03
+    got = score_stability(Model.from_config(cfg), [s])
+    assert s.status == "complete" and got.estimated == s.points
+    assert got.scored >= 10 and got.right >= 0.9 * got.scored, got
+    assert got.error_median < 0.01 and got.error_p90 < 0.03
     assert s.floquet_multipliers.shape[1] > 2     # the structure's modes, each with its pair
 
 
@@ -235,9 +219,9 @@ def test_six_mode_rig_at_more_frequencies():
     for f in (82.0, 84.0, 85.0):
         cfg = six_mode_rig(f)
         s = get("stepped").run(cfg, f)
-        a, b, estimated, errors = score_six_modes(cfg, s)
-        scored, right = scored + a, right + b
-        assert estimated == s.points and np.median(errors) < 0.01
+        got = score_stability(Model.from_config(cfg), [s])
+        scored, right = scored + got.scored, right + got.right
+        assert got.estimated == s.points and got.error_median < 0.01
     assert right >= 0.9 * scored, (right, scored)
 
 

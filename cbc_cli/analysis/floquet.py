@@ -252,6 +252,16 @@ def _pole_responses(poles, y):
     return [lfilter([0.0, 1.0], [1.0, -p], yc) for p in poles]
 
 
+def _pole_state(poles):
+    """(A, b) of the poles' real state [Re w_j, Im w_j]: s[n+1] = A s[n] + b u[n]."""
+    A = np.zeros((2 * poles.size, 2 * poles.size))
+    b = np.zeros(2 * poles.size)
+    for j, p in enumerate(poles):
+        A[2 * j:2 * j + 2, 2 * j:2 * j + 2] = [[p.real, -p.imag], [p.imag, p.real]]
+        b[2 * j] = 1.0
+    return A, b
+
+
 def _split(ws):
     return [c for w in ws for c in (w.real, w.imag)]
 
@@ -286,24 +296,17 @@ def receptance(recordings, omega: float) -> Receptance:
     f0 = omega / (2.0 * math.pi)
     w = 2.0 * math.pi * np.geomspace(lo * f0, min(hi * f0, 0.4 / dt), STRUCTURE_POLES)
     poles = np.exp((-0.01 * w + 1j * w) * dt)
+    y = np.concatenate([dx for dx, df, th in runs])
     for _ in range(STRUCTURE_ITERATIONS):
         npl = poles.size
-        blocks, ys = [], []
-        nuis = []
+        blocks, nuis = [], []
         for dx, df, th in runs:
             blocks.append(np.column_stack(_split(_pole_responses(poles, df)) +
                                           [-c for c in _split(_pole_responses(poles, dx))]))
             nuis.append(np.column_stack(_nuisance(poles, th)))
-            ys.append(dx)
-        M = _stack(blocks, nuis)
-        coef = _solve(M, np.concatenate(ys))
-        c = coef[2 * npl:4 * npl]
-        A = np.zeros((2 * npl, 2 * npl))
-        b = np.zeros(2 * npl)
-        for j, p in enumerate(poles):
-            A[2 * j:2 * j + 2, 2 * j:2 * j + 2] = [[p.real, -p.imag], [p.imag, p.real]]
-            b[2 * j] = 1.0
-        z = np.linalg.eigvals(A - np.outer(b, c))
+        coef = _solve(_stack(blocks, nuis), y)
+        A, b = _pole_state(poles)
+        z = np.linalg.eigvals(A - np.outer(b, coef[2 * npl:4 * npl]))
         z = np.where(np.abs(z) >= 1.0, 1.0 / np.conj(z), z)
         z = z[z.imag > 1e-12]
         if not z.size:
@@ -312,7 +315,6 @@ def receptance(recordings, omega: float) -> Receptance:
     blocks = [np.column_stack(_split(_pole_responses(poles, df))) for dx, df, th in runs]
     nuis = [np.column_stack(_nuisance(poles, th)) for dx, df, th in runs]
     M = _stack(blocks, nuis)
-    y = np.concatenate([dx for dx, df, th in runs])
     coef = _solve(M, y)
     residual = float(np.sqrt(np.mean((y - M @ coef) ** 2) / max(np.mean(y ** 2), 1e-300)))
     return Receptance(poles, coef[:2 * poles.size], dt, residual)
@@ -384,14 +386,9 @@ def _monodromy_structure(structure: Receptance, kappa, omega: float, dt: float, 
     """Eigenvalues of the sampled structure's state over one period with u = -k(theta) x, x
     averaged over each sample (the implicit step (I + k b c / 2) s[n+1] = (A - k b c / 2) s[n]),
     largest modulus first."""
-    npl = structure.poles.size
-    A = np.zeros((2 * npl, 2 * npl))
-    b = np.zeros(2 * npl)
-    for j, p in enumerate(structure.poles):
-        A[2 * j:2 * j + 2, 2 * j:2 * j + 2] = [[p.real, -p.imag], [p.imag, p.real]]
-        b[2 * j] = 1.0
+    A, b = _pole_state(structure.poles)
     bc = np.outer(b, structure.residues)
-    eye = np.eye(2 * npl)
+    eye = np.eye(A.shape[0])
     spp = 2.0 * math.pi / (omega * dt)
     whole = int(math.floor(spp))
     k = _basis(omega * dt * (np.arange(whole + 1) + 0.5), order) @ kappa
