@@ -162,20 +162,28 @@ def estimate(phase, x, v, f, dt: float, omega: float, order: int = DEFAULT_ORDER
     spp = 2.0 * math.pi / (omega * dt)
     whole = int(math.floor(spp))
     Bt = _basis(omega * dt * np.arange(whole + 1), order)
-    P = np.stack([Bt @ coef[0:nb], Bt @ coef[nb:2 * nb]], axis=2)   # (samples, row, column)
-    M = np.eye(2)
+    est.multipliers = _period_multipliers(np.stack([Bt @ coef[0:nb], Bt @ coef[nb:2 * nb]], axis=2), spp)
+    return est
+
+
+def _period_multipliers(steps, spp: float) -> np.ndarray:
+    """Eigenvalues of the product of the sample steps over one period of ``spp`` samples
+    (``steps``: floor(spp) + 1 matrices, the last taken to the fractional power spp - floor(spp)
+    by its eigenvalues, principal branch), largest modulus first."""
+    whole = int(math.floor(spp))
+    eye = np.eye(steps[0].shape[0])
+    M = eye
     for k in range(whole):
-        M = P[k] @ M
+        M = steps[k] @ M
     frac = spp - whole
-    if frac > 1e-9:   # the last, fractional sample: P^frac by P's eigenvalues (principal branch)
-        lam, vec = np.linalg.eig(P[whole])
+    if frac > 1e-9:
+        lam, vec = np.linalg.eig(steps[whole])
         if abs(np.linalg.det(vec)) > 1e-12:
             M = np.real_if_close((vec * lam.astype(complex) ** frac) @ np.linalg.inv(vec)) @ M
-        else:   # defective: first order in (P - I), which is O(w dt)
-            M = (np.eye(2) + frac * (P[whole] - np.eye(2))) @ M
+        else:   # defective: first order in (step - I), which is O(w dt)
+            M = (eye + frac * (steps[whole] - eye)) @ M
     mult = np.linalg.eigvals(M)
-    est.multipliers = mult[np.argsort(-np.abs(mult))].astype(complex)
-    return est
+    return mult[np.argsort(-np.abs(mult))].astype(complex)
 
 
 def _simulation_error(coef, B, regressors, rows, dx, dv, nb, period):
@@ -240,8 +248,8 @@ def _deviations(rec):
     series of harmonic ORBIT_HARMONICS fitted to the whole recording) subtracted."""
     orbit = _orbit(rec.phase, (rec.x, rec.f), ORBIT_HARMONICS)
     dx, df = np.asarray(rec.x) - orbit[:, 0], np.asarray(rec.f) - orbit[:, 1]
-    bounds = np.asarray(rec.segments if rec.segments is not None else [0, dx.size])
-    return [(dx[a:b], df[a:b], np.asarray(rec.phase)[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b - a > 1]
+    b = rec.segments
+    return [(dx[i:j], df[i:j], np.asarray(rec.phase)[i:j]) for i, j in zip(b[:-1], b[1:]) if j - i > 1]
 
 
 def _pole_responses(poles, y):
@@ -372,7 +380,7 @@ def estimate_structure(rec, structure: Receptance, order: int = DEFAULT_ORDER,
     kappa = coef[:nb]
     dev = np.concatenate(dev)
     rel = float(np.sqrt(np.mean((y - M @ coef) ** 2) / max(np.mean(dev ** 2), 1e-300)))
-    est = Estimate(residual=rel, simulation=rel,
+    est = Estimate(residual=rel,
                    deviation=float(np.sqrt(np.mean(dev ** 2))) / amplitude if amplitude else math.nan)
     if rel > STRUCTURE_RESIDUAL_LIMIT:
         est.reason = (f"the structure's model with a periodic stiffness misses {100 * rel:.0f} % of the deviation "
@@ -392,16 +400,7 @@ def _monodromy_structure(structure: Receptance, kappa, omega: float, dt: float, 
     spp = 2.0 * math.pi / (omega * dt)
     whole = int(math.floor(spp))
     k = _basis(omega * dt * (np.arange(whole + 1) + 0.5), order) @ kappa
-    P = eye
-    for i in range(whole):
-        P = np.linalg.solve(eye + 0.5 * k[i] * bc, A - 0.5 * k[i] * bc) @ P
-    frac = spp - whole
-    if frac > 1e-9:
-        last = np.linalg.solve(eye + 0.5 * k[whole] * bc, A - 0.5 * k[whole] * bc)
-        lam, vec = np.linalg.eig(last)
-        P = np.real_if_close((vec * lam.astype(complex) ** frac) @ np.linalg.inv(vec)) @ P
-    mult = np.linalg.eigvals(P)
-    return mult[np.argsort(-np.abs(mult))].astype(complex)
+    return _period_multipliers([np.linalg.solve(eye + 0.5 * ki * bc, A - 0.5 * ki * bc) for ki in k], spp)
 
 
 # ----------------------------------------------------------------------------- bifurcations

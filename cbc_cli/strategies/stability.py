@@ -33,7 +33,6 @@ class StabilityProbe:
         self.reasons: list[str] = []
         self.periods = 0.0
         self._pending: dict = {}            # point index -> (Recording, X_f): recorded, not yet fitted
-        self.structure = None               # the receptance the points with several modes used
 
     def measure(self, rig, x, converged: bool = True, mode: Optional[int] = None) -> None:
         """The point just recorded (its response coefficients ``x``): perturb and record. The fit
@@ -66,10 +65,10 @@ class StabilityProbe:
         if several:
             ranked = sorted(self._pending, key=lambda j: self._pending[j][1])[:floquet.STRUCTURE_POINTS]
             rec0 = self._pending[ranked[0]][0]
-            self.structure = floquet.receptance([self._pending[j][0] for j in ranked], rec0.omega)
+            structure = floquet.receptance([self._pending[j][0] for j in ranked], rec0.omega)
             for j in several:
                 rec, amplitude = self._pending[j]
-                self._keep(j, floquet.estimate_structure(rec, self.structure, amplitude=amplitude))
+                self._keep(j, floquet.estimate_structure(rec, structure, amplitude=amplitude))
         self._pending.clear()
 
     def _keep(self, j: int, est) -> None:
