@@ -2,11 +2,12 @@
 works as written, and `cbc validate` says which defaults it chose and why."""
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from cbc_cli.cli import app
 from cbc_cli.config import parse_config
-from cbc_cli.reference.harmonic_balance import Model, scurve_force
+from cbc_cli.reference.harmonic_balance import Model, scurve, scurve_force
 from cbc_cli.strategies import get_curve
 
 # the issue's minimal configs: the system, the strategy's own keys, one frequency; the beam with k3 2.5e11
@@ -31,11 +32,40 @@ def test_minimal_pll_measures_the_frc_through_both_folds():
 
 
 def test_minimal_backbone_is_quick_and_at_phase_resonance():
-    curve = get_curve("backbone").run(parse_config(MINIMAL_BACKBONE))
+    """Every point within 1 deg of phase resonance by the model's harmonic balance at the measured
+    (frequency, X_f) -- the lag the structure's steady orbit has there, not the lag the run read
+    (issue 36: 93.3 deg at the first point while the run read 89.7 deg: the lock held the lag while
+    the frequency was still 0.016 Hz from the orbit's, the structure's phase relaxing at delta_s).
+    Measured: the largest 0.92 deg (point 3), 25 periods a point."""
+    cfg = parse_config(MINIMAL_BACKBONE)
+    curve = get_curve("backbone").run(cfg)
     assert curve.status == "complete" and curve.points == 30, curve.message
     periods = np.diff(np.r_[0.0, curve.time]) * curve.frequency_hz
-    assert periods.mean() <= 50.0          # the issue's bar (measured 26; ~350 with Table 3's LMS step)
+    assert periods.mean() <= 50.0          # the issue's bar (measured 25; ~350 with Table 3's LMS step)
     assert np.max(np.abs(curve.phase_lag_deg - 90.0)) <= 1.0
+    model = Model.from_config(cfg)
+    lag = np.array([scurve(model, f, [x]).phase_lag_deg[0] for f, x in zip(curve.frequency_hz, curve.response_amplitude)])
+    assert np.max(np.abs(lag - 90.0)) <= 1.0, np.round(lag - 90.0, 2)
+
+
+def test_the_lock_judges_the_steady_lag_from_the_lag_and_its_rate():
+    """kernels.pll.steady_lag_error against the linear mode's relaxation written out: a lag
+    phi(t) = phi_s - a exp(-delta_s t) has phi + phi' / delta_s = phi_s at every t, so the estimate
+    is the steady lag whatever the buffer catches of the transient (to the slope's fit of an
+    exponential over 5 periods: 1e-3 of a here)."""
+    from cbc_cli.kernels.pll import steady_lag_error
+
+    f, decay, b = 78.3, 1.72, 5
+    t = np.arange(40) / f
+    for phi_s, a in ((np.pi / 2, 0.05), (1.2, -0.03), (np.pi / 2, 0.0)):
+        lag = phi_s - a * np.exp(-decay * t)
+        x = np.zeros((t.size, 3))
+        x[:, 1], x[:, 2] = np.cos(lag), -np.sin(lag)        # x = sin(theta - lag)
+        force = np.zeros_like(x)
+        force[:, 1] = 1.0                                   # f = sin(theta)
+        for end in (b, 20, 40):
+            err = steady_lag_error(x, force, np.full(t.size, f), end, b, np.pi / 2, decay)
+            assert err == pytest.approx(abs(phi_s - np.pi / 2), abs=1e-3 * abs(a) + 1e-12)
 
 
 def test_validate_names_the_defaults_it_chose(tmp_path):

@@ -46,7 +46,9 @@ P_THETA = 7          # excitation phase in [0, 2 pi) [rad], state
 P_OMEGA_I = 8        # the PI law's integral part: the frequency when the error is zero [rad/s], state
 P_ERROR = 9          # the latest phase error [rad], out
 P_RAMP = 10          # feed-forward: the integral part also moves at this rate [rad/s^2]
-N_PLL = 11
+P_DECAY = 11         # the mode's decay rate delta_s [1/s]: a point's steady lag, its lag and the lag's
+                     # rate over delta_s, must be within the phase tolerance (0: no such test)
+N_PLL = 12
 
 
 @njit(cache=True, fastmath=FAST)
@@ -60,8 +62,9 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     out_*: one row per period: x and f coefficients, end time [s], mean frequency [Hz], largest
     |phase error| [rad]; out_lowest[0]: the lowest Fig. 10 indicator of the call's checks.
     Stop rule: every ``interval`` periods (once ``buffer`` are done), steady when the indicator is
-    below settings[S_TOL] and |e| stayed below the phase tolerance over the buffer (tol <= 0: run
-    ``max_periods`` periods). LOCK_LOST when the frequency leaves its bounds.
+    below settings[S_TOL], |e| stayed below the phase tolerance over the buffer and so is the steady
+    lag the buffer's lags relax to (:func:`steady_lag_error`; tol <= 0: run ``max_periods`` periods).
+    LOCK_LOST when the frequency leaves its bounds.
     Returns (status, periods written).
     """
     harmonics, substeps, interval, buffer, max_periods, delay = schedule(options)
@@ -82,6 +85,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     w_int = pll[P_OMEGA_I]
     err = pll[P_ERROR]
     ramp_step = pll[P_RAMP] * dt
+    decay = pll[P_DECAY]
 
     nb = 2 * harmonics + 1
     n_modes = plant.shape[0]
@@ -168,11 +172,38 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
             for r in range(written - buffer, written):
                 if out_error[r] > phase_tol:
                     locked = False
+            if locked and decay > 0.0:
+                locked = steady_lag_error(out_x, out_f, out_frequency, written, buffer, target, decay) <= phase_tol
             if indicator < tol and locked:
                 status = STEADY
                 break
     _save(pll, state, qs, qds, x, v, drift, du, dd, counters, i, p, theta, w_int, err)
     return status, written
+
+
+@njit(cache=True)
+def steady_lag_error(out_x, out_f, out_frequency, end, buffer, target, decay):
+    """How far from ``target`` [rad] the steady orbit's lag is at the buffer's frequency, judged
+    from the ``buffer`` periods before ``end``: the orbit relaxes at ``decay`` delta_s [1/s], so its
+    lag phi moving at phi' stands phi' / delta_s short of the steady lag there (rig.base.lock_decay).
+    phi is the periods' mean lag of the response's fundamental behind the force's, phi' their
+    least-squares slope times the last period's frequency."""
+    mean_k = 0.5 * (buffer - 1)
+    lags = np.empty(buffer)
+    for r in range(buffer):
+        x = out_x[end - buffer + r]
+        f = out_f[end - buffer + r]
+        lags[r] = math.atan2(f[2] * x[1] - f[1] * x[2], f[1] * x[1] + f[2] * x[2])
+    mean_lag = lags.mean()
+    num = 0.0
+    den = 0.0
+    for r in range(buffer):
+        dk = r - mean_k
+        num += dk * (lags[r] - mean_lag)
+        den += dk * dk
+    rate = num / den * out_frequency[end - 1] if den > 0.0 else 0.0
+    error = mean_lag + rate / decay - target
+    return abs(error - 2.0 * math.pi * math.floor((error + math.pi) / (2.0 * math.pi)))
 
 
 @njit(cache=True, inline="always")

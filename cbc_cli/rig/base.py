@@ -22,6 +22,8 @@ response beyond the runaway limit (RUNAWAY) or non-finite (NON_FINITE) ends the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude
@@ -223,3 +225,15 @@ def runaway_limit(config) -> float:
 
 # a response this many times the largest reference amplitude is a runaway (diverged loop)
 RUNAWAY_FACTOR = 100.0
+
+
+def lock_decay(config, frequency_hz: float) -> float:
+    """The decay rate delta_s = c / (2 m) [1/s] of the mode at ``frequency_hz`` that judges a
+    phase-locked point steady. The lock holds the lag while the orbit relaxes at delta_s
+    (1/delta_s = 45 periods on the beam's mode): near phase resonance the lag moves at
+    phi' = w_r(X) - w, so a lag still moving at phi' has the frequency phi' away from the steady
+    orbit's at that amplitude and the steady lag at that frequency phi' / delta_s (dphi/dw =
+    1/delta_s) from the lag measured. A point is steady when phi + phi' / delta_s is within the
+    phase tolerance of the target (kernels.pll.steady_lag_error)."""
+    m, c, _ = config.system.mode_at(frequency_hz)
+    return c / (2.0 * m)

@@ -27,9 +27,10 @@ from typing import Optional
 import numpy as np
 
 from ..kernels.fourier import zoh_correct
+from ..kernels.pll import steady_lag_error
 from . import protocol as p
-from .base import (MODE_LMS, LinkLost, PeriodHistory, Recording, Rig, RigError, Segment, reference_coefficients,
-                   runaway_limit, status, wait_budget)
+from .base import (MODE_LMS, LinkLost, PeriodHistory, Recording, Rig, RigError, Segment, lock_decay,
+                   reference_coefficients, runaway_limit, status, wait_budget)
 
 REQUIRED = ("freq", "target_coeffs", "forcing_coeffs", "ctrl_kp", "ctrl_kd", "arm", "safety")
 HEALTH = ("overruns", "tick_timeouts", "clock_jitter")
@@ -740,8 +741,7 @@ class RemotePllRig(RemoteRig):
         self.locked = False
         self.design = None            # bandwidth [rad/s] -> (kp, ki), from the strategy
         self._locks: list = []        # (lag [rad], w [rad/s]) of the points locked so far
-        m, c, _ = config.system.mode_at(frequency_hz)
-        self.decay = c / (2.0 * m)    # the mode's delta_s [1/s]: the gains' design point
+        self.decay = lock_decay(config, frequency_hz)   # the mode's delta_s [1/s]: the gains' design point
         super().__init__(config, frequency_hz)
         # rare points of the host's lock take over 100 periods (150 on the beam's FRC)
         self.wait_budget = WAIT_BUDGET_FACTOR * self.wait_budget
@@ -836,7 +836,8 @@ class RemotePllRig(RemoteRig):
                 if tol > 0.0 and written % s.interval_periods == 0 and written >= s.buffer_periods:
                     b = s.buffer_periods
                     ind = float(np.max(out_x[written - b:written].std(axis=0)))
-                    if ind < tol and float(np.max(out_e[written - b:written])) < phase_tol:
+                    if (ind < tol and float(np.max(out_e[written - b:written])) < phase_tol
+                            and steady_lag_error(out_x, out_f, out_w, written, b, self.target, self.decay) <= phase_tol):
                         code = status.STEADY
                         break
                 if written >= periods:

@@ -12,7 +12,8 @@ from ..config import Config
 from ..kernels import loop
 from ..kernels import pll as pll_kernel
 from ..nonlinearity import pack, total_derivatives
-from .base import MODE_LMS, PeriodHistory, Recording, Rig, Segment, reference_coefficients, runaway_limit, wait_budget
+from .base import (MODE_LMS, PeriodHistory, Recording, Rig, Segment, lock_decay, reference_coefficients,
+                   runaway_limit, wait_budget)
 from .protocol import fourier_series
 
 # RK4 phase advance per integration step [rad] at the fastest plant rate (convergence study
@@ -206,6 +207,7 @@ class SimulatedPllRig(SimulatedRig):
         self.pll[pll_kernel.P_OMEGA_MAX] = w0 * frequency_bound
         self.pll[pll_kernel.P_OMEGA_I] = w0
         self.pll[pll_kernel.P_PHASE_TOL] = math.radians(config.strategy.phase_tolerance)
+        self.pll[pll_kernel.P_DECAY] = lock_decay(config, frequency_hz)
         self._tolerance = self.settings[loop.S_TOL]
 
     # the lock's steady-state tolerance [m] is the base's _tolerance; the loop's own is set per drive()
