@@ -197,6 +197,58 @@ def test_the_structure_receptance_finds_the_six_modes_at_small_amplitude():
     assert (s.stable_from_data == 1).all()   # small amplitude: the linear beam, stable
 
 
+def test_six_mode_rig_extra_rig_time_at_most_30_periods():
+    """Issue 36: the six-mode rig with vibrometer noise and the default stability: {} at most 30
+    extra periods a point (measured at 83.25 Hz: 36.4 before, 27.2 now; 82-86 Hz 25.8-27.2, labels
+    91 of 94 right). The cause: each period's move of the reference is a step at theta = 0; its
+    force's sin(theta) part leaks into a low mode of the structure pinned by kd at the drive point
+    (the per-period mean of x rings at ~10 Hz) to first order in nu / w, the cos(theta) part to
+    second order; a move along floquet.quiet_direction drives the force in cos(theta) alone."""
+    cfg = six_mode_rig(83.25)
+    plain = get("stepped").run(cfg.model_copy(update={"stability": None}), 83.25)
+    s = get("stepped").run(cfg, 83.25)
+    assert plain.points == s.points == 50
+    extra = (s.experiment_time_s - plain.experiment_time_s) * 83.25 / s.points
+    assert extra <= 30.0, extra
+
+
+def test_the_quiet_direction_moves_the_force_in_cosine_and_rings_the_low_mode_less():
+    """quiet_direction against the PD law written out: the force kp x* + kd v* of a move along it
+    has no sin(theta) part; and on the six-mode rig the per-period mean of x 4-8 periods after a
+    recording (the ~10 Hz ringing) at least 5 times smaller than after independent sine and cosine
+    moves of the same rms (measured 10x: 1.2e-7 against 1.2e-6 m; the same point, the same noise)."""
+    from cbc_cli.analysis import floquet
+    from cbc_cli.rig import MODE_LMS
+    from cbc_cli.rig.simulated import SimulatedRig
+
+    for kp, kd, w in ((0.0, 400.0, 523.0), (2.0e4, 150.0, 300.0), (-5.0e3, 10.0, 2000.0)):
+        a, b = floquet.quiet_direction(kp, kd, w)
+        assert math.hypot(a, b) == pytest.approx(1.0)
+        # x* = a sin + b cos, v* = w (a cos - b sin): the force's sine coefficient
+        assert kp * a - kd * w * b == pytest.approx(0.0, abs=1e-9 * (abs(kp) + kd * w))
+    rng = np.random.default_rng(0)
+    moves = floquet.perturbations(rng, 20000, 1.0, direction=(0.6, 0.8), across=0.2)
+    # the rms over a period of a sin + b cos, sqrt((a^2 + b^2) / 2), is the amplitude asked for
+    assert np.sqrt(np.mean(np.sum(moves ** 2, axis=1) / 2)) == pytest.approx(1.0, rel=0.02)
+    cfg = six_mode_rig(83.25)
+
+    def ringing(direction, across, size=0.02 * 2e-4):
+        rig = SimulatedRig(cfg, 83.25)
+        rig.seed(1)
+        rig.reference[0] = 2e-4
+        rig.tolerance = 0.0
+        rig.run(MODE_LMS, 400)
+        pert = floquet.perturbations(np.random.default_rng(2), 20, size, direction=direction, across=across)
+        rig.record(MODE_LMS, pert)
+        return rig.run(MODE_LMS, 8).x[4:, 0].copy()    # the per-period mean of x
+
+    still = ringing(None, 1.0, size=0.0)                 # the same point and noise, not moved
+    quiet = floquet.quiet_direction(cfg.controller.kp, cfg.controller.kd, 2 * math.pi * 83.25)
+    along = np.abs(ringing(quiet, 0.0) - still).max()
+    independent = np.abs(ringing(None, 1.0) - still).max()
+    assert independent >= 5.0 * along, (independent, along)
+
+
 def test_six_mode_rig_with_vibrometer_noise_labels_right():
     # The issue's six-mode bar: the shipped six-mode rig (vibrometer noise 1e-8 m and 1e-5 m/s, a
     # 16-bit ADC, a sample of delay, the amplifier) at 83.25 Hz. The stable points' dominant

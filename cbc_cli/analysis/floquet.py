@@ -75,14 +75,43 @@ class Estimate:
 
 
 def perturbations(rng: np.random.Generator, periods: int, amplitude: float,
-                  harmonics: int = PERTURBED_HARMONICS) -> np.ndarray:
-    """(periods, 2 harmonics + 1) reference offsets [m]: independent Gaussian sine and cosine
-    coefficients of harmonics 1..``harmonics`` (the mean untouched), new each period, with an rms
-    of ``amplitude`` [m] over the period (each coefficient's std is the amplitude / sqrt(H))."""
+                  harmonics: int = PERTURBED_HARMONICS, direction=None, across: float = 1.0) -> np.ndarray:
+    """(periods, 2 harmonics + 1) reference offsets [m]: Gaussian sine and cosine coefficients of
+    harmonics 1..``harmonics`` (the mean untouched), new each period, with an rms of ``amplitude``
+    [m] over the period. Each harmonic moves by independent Gaussian numbers along ``direction``
+    (a unit (sine, cosine) pair; (1, 0) without one) and across it, the move across ``across``
+    times the std of the one along (1: independent sine and cosine, each std amplitude /
+    sqrt(H)). :func:`quiet_direction` makes ``direction`` a move of the controller's force in
+    cosine alone."""
     nb = 2 * harmonics + 1
-    out = rng.standard_normal((periods, nb)) * (amplitude / math.sqrt(harmonics))
-    out[:, 0] = 0.0
+    if across == 1.0:     # independent sine and cosine: the same in every direction
+        out = rng.standard_normal((periods, nb)) * (amplitude / math.sqrt(harmonics))
+        out[:, 0] = 0.0
+        return out
+    a, b = (1.0, 0.0) if direction is None else direction
+    std = amplitude * math.sqrt(2.0 / (harmonics * (1.0 + across * across)))
+    along = rng.standard_normal((periods, harmonics)) * std
+    other = rng.standard_normal((periods, harmonics)) * (std * across)
+    out = np.zeros((periods, nb))
+    out[:, 1::2] = along * a - other * b
+    out[:, 2::2] = along * b + other * a
     return out
+
+
+def quiet_direction(kp: float, kd: float, omega: float) -> tuple[float, float]:
+    """The (sine, cosine) direction of the reference's fundamental whose move drives the PD
+    controller's force (kp x* + kd v*) in cos(theta) alone: (kd w, kp), normalised.
+
+    Each period's move is a step at the period's start, theta = 0. The content a stepped carrier
+    leaks at a low frequency nu << w -- which rings a lightly damped low mode of the controlled
+    structure for tens of periods after the recording (the six-mode beam pinned by kd = 400 N s/m
+    at its drive point rings at ~10 Hz) -- is first order in nu / w for a force step in
+    sin(theta) (integral of t sin(w t) over a period: -T / w) and second order for one in
+    cos(theta) (integral of t cos(w t): 0). Measured on the six-mode rig: the ringing 4 periods
+    after a recording 1.2e-7 m against 1.2e-6 m with independent sine and cosine."""
+    a, b = kd * omega, kp
+    norm = math.hypot(a, b)
+    return (a / norm, b / norm) if norm > 0.0 else (1.0, 0.0)
 
 
 def _basis(theta: np.ndarray, order: int) -> np.ndarray:

@@ -1,7 +1,9 @@
 """Stability from data at each converged point (``stability:``): perturb, record, estimate.
 
 After a point is recorded the rig runs ``periods`` periods more with the reference's fundamental
-moved at random each period (``perturbation`` x X_f rms, :func:`cbc_cli.analysis.floquet.perturbations`)
+moved at random each period (``perturbation`` x X_f rms, :func:`cbc_cli.analysis.floquet.perturbations`:
+mostly along the direction that moves the controller's force in cosine alone, which leaks the
+least into a structure's low modes; ACROSS below)
 and returns the samples (:meth:`cbc_cli.rig.base.Rig.record`, so a remote target serves too); the
 open-loop multipliers come from :func:`cbc_cli.analysis.floquet.estimate`. The reference is put
 back and the strategy goes on; the rig time is the run's.
@@ -18,6 +20,16 @@ from ..analysis import floquet
 from ..analysis.harmonics import fundamental_amplitude
 
 DIMENSION = 2   # multipliers stored per point at least: the one-mode state (x, v); the structure's model stores its own
+# the reference's move across the quiet direction (floquet.quiet_direction), relative to its move
+# along it: the across move rings a structure's lightly damped low modes (the six-mode rig's wait
+# after a recording), the along move alone leaves the one-mode fit short of its second direction
+# (ideal one-mode rig: 102 of 116 labels right with none; 116 of 116 at 0.2, 0.3 and 1). Measured
+# on the six-mode rig at 82-86 Hz: 1 -> 37.2 extra periods a point, 93 of 94 right; 0.3 -> 28.0,
+# 92 of 94; 0.2 -> 25.8, 90 of 95. The first floquet.STRUCTURE_POINTS points recorded (a curve's
+# smallest, where the ringing is below the steady-state tolerance) move both ways alike: the
+# structure's receptance is identified from them and needs its low modes excited (mode 1 of the
+# six-mode beam 2.8 % off without).
+ACROSS = 0.2
 
 
 class StabilityProbe:
@@ -44,7 +56,11 @@ class StabilityProbe:
         if not converged:
             return self._skip("the point did not converge")
         amplitude = float(fundamental_amplitude(np.asarray(x)))
-        pert = floquet.perturbations(self.rng, self.settings.periods, self.settings.perturbation * amplitude)
+        gains = rig.config.controller
+        direction = floquet.quiet_direction(gains.kp, gains.kd, 2.0 * np.pi * rig.frequency_hz)
+        pert = floquet.perturbations(self.rng, self.settings.periods, self.settings.perturbation * amplitude,
+                                     direction=direction,
+                                     across=1.0 if len(self._pending) < floquet.STRUCTURE_POINTS else ACROSS)
         rec = rig.record(mode, pert)   # leaves the reference as it was (Rig.record)
         self.periods += rec.periods
         self._pending[len(self.labels)] = (rec, amplitude)
