@@ -858,10 +858,12 @@ def target_probe(
     json_out: bool = typer.Option(False, "--json", help="One JSON document on stdout instead of the tables."),
     timeout: float = typer.Option(2.0, "--timeout", help="Seconds to wait for each answer."),
 ):
-    """Print what a protocol-v3 target offers: its status, parameters (with their values) and sources."""
+    """Print what a protocol-v3 target offers: its status, parameters (with their values; one too
+    large for a response, such as a 4096-value table, is listed with its size and not read) and
+    sources with their units. Reads any helic-daq v3 device, its own simulator included."""
     import json
 
-    from .rig.remote import probe
+    from .rig.client import probe
 
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit():
@@ -875,7 +877,12 @@ def target_probe(
                f"{st['n_params']} parameters, {st['n_sources']} sources")
     for prm in info["parameters"]:
         value = prm["value"]
-        shown = (f"[{len(value)} values, |max| {max(abs(v) for v in value):.4g}]" if isinstance(value, list) else repr(value))
+        if value is None:
+            shown = f"[{prm['size']} bytes: too large for one response, not read]"
+        elif isinstance(value, list):
+            shown = f"[{len(value)} values, |max| {max(abs(v) for v in value):.4g}]"
+        else:
+            shown = repr(value)
         typer.echo(f"  {prm['index']:3d} {prm['name']:<22} {prm['type']}x{prm['count']:<3} "
                    f"{'rw' if prm['writable'] else 'ro'}  {shown}")
     typer.echo("sources: " + ", ".join(f"{s['name']} [{s['unit']}]" for s in info["sources"]))

@@ -22,7 +22,8 @@ from cbc_cli.config import parse_config
 from cbc_cli.reference.harmonic_balance import Model, scurve
 from cbc_cli.rig import protocol as p
 from cbc_cli.rig.base import RigError
-from cbc_cli.rig.remote import Link, Stream, TargetRefused
+from cbc_cli.rig.client import Client as Link, TargetRefused
+from cbc_cli.rig.remote import STREAMED
 from cbc_cli.strategies import get, get_curve
 
 from .helpers import CONFIGS, assert_layout, served_target, shipped
@@ -125,7 +126,7 @@ def test_open_loop_forced_response_is_the_closed_form(tmp_path):
     path.write_text(yaml.safe_dump(data))
     with served_target(path, 20.0) as address:
         link = Link(*address.split(":"), timeout=2.0)
-        stream = Stream(link)
+        stream = link.stream(STREAMED)
         try:
             link.set("freq", f)
             series = np.zeros(33)

@@ -21,7 +21,7 @@ from cbc_cli.config import parse_config
 from cbc_cli.rig import MODE_LMS, open_rig
 from cbc_cli.rig import protocol as p
 from cbc_cli.rig.base import RigError
-from cbc_cli.rig.remote import Link
+from cbc_cli.rig.client import Client as Link
 from cbc_cli.strategies import get
 
 from .helpers import assert_layout, served_target

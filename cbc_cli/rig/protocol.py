@@ -21,6 +21,10 @@ MAGIC = 0x4C48
 VERSION = 3
 CONTROL_PORT = 2350
 STREAM_PORT = 2351
+DISCOVERY_PORT = 2352     # the beacon; a target on control port P answers on P + 2
+MCU_REBOOT_WORD = 0x52454254   # the only value mcu_reboot accepts ("REBT")
+BEACON_REQUEST = struct.pack("<HB", MAGIC, 0x01)
+BEACON = struct.Struct("<HBBH6s16s16s")   # magic, 0x02, version, control_port, mac, experiment, firmware
 MAX_PAYLOAD = 1024
 MAX_DATAGRAM = 1472
 HEADER = struct.Struct("<HBBH")           # magic, type, seq, length
@@ -260,3 +264,21 @@ def coefficients_from_series(series, harmonics: int) -> np.ndarray:
     out[2::2] = s[1:1 + harmonics] if harmonics <= n else np.pad(s[1:1 + n], (0, harmonics - n))
     out[1::2] = s[1 + n:1 + n + harmonics] if harmonics <= n else np.pad(s[1 + n:], (0, harmonics - n))
     return out
+
+
+def encode_beacon(version: int, control_port: int, mac: bytes, experiment: str, firmware: str) -> bytes:
+    """The discovery beacon's answer (44 bytes, no CRC)."""
+    return BEACON.pack(MAGIC, 0x02, version, control_port, bytes(mac)[:6].ljust(6, b"\0"),
+                       experiment.encode("ascii")[:16], firmware.encode("ascii")[:16])
+
+
+def decode_beacon(buf: bytes) -> dict:
+    """The fields of a beacon answer (ProtocolError if it is not one)."""
+    if len(buf) != BEACON.size:
+        raise ProtocolError(f"beacon answer of {len(buf)} bytes (expected {BEACON.size})")
+    magic, kind, version, port, mac, experiment, firmware = BEACON.unpack(buf)
+    if magic != MAGIC or kind != 0x02:
+        raise ProtocolError("not a beacon answer (magic or kind)")
+    return {"version": version, "control_port": port, "mac": ":".join(f"{b:02x}" for b in mac),
+            "experiment": experiment.rstrip(b"\0").decode("ascii", "replace"),
+            "firmware": firmware.rstrip(b"\0").decode("ascii", "replace")}

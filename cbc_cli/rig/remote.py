@@ -15,12 +15,8 @@ disarms first, then zeroes forcing, reference, frequency and gains and reads the
 
 from __future__ import annotations
 
-import collections
 import math
-import socket
-import struct
 import sys
-import threading
 import time
 from typing import Optional
 
@@ -29,6 +25,7 @@ import numpy as np
 from ..kernels.fourier import zoh_correct
 from ..kernels.pll import steady_lag_error
 from . import protocol as p
+from .client import Client, Stream, TargetRefused  # noqa: F401  (Stream, TargetRefused: the rig's errors' names)
 from .base import (MODE_LMS, LinkLost, PeriodHistory, Recording, Rig, RigError, Segment, lock_decay,
                    reference_coefficients, runaway_limit, status, wait_budget)
 
@@ -38,7 +35,6 @@ STREAMED = ("x", "f", "phase", "cmd_epoch", "out")
 X, F, PHASE, EPOCH, OUT, V = range(6)  # columns of the host's records (V when the target streams it)
 INDEX = -1                             # ... and the sample index, last
 LMS_PARAMS = ("lms_mu",)
-RECEIVE_BUFFER = 1 << 23
 # the interpreter's thread switch while a rig is open [s]: the stream's reader thread is served
 # within half a millisecond instead of Python's 5 ms (the wait between a period's end and the
 # next command is rig time lost on a free-running target)
@@ -49,7 +45,6 @@ QUIET_FRACTION = 0.05     # at rest: |x| below this fraction of the run's smalle
 QUIET_SAMPLES = 2000      # ... for this many samples (a fifth of a second at 10 kHz) ...
 QUIET_MAX_S = 5.0         # ... or after this much rig time of quieting, whichever comes first
 ARM_TRIES = 3             # arming, retried after a latched trip once the structure has come down
-BUSY_RETRY_S = 2.0        # a busy target (one client at a time) is asked again for this long
 ALIGN_WINDOW = 0.05       # a reference command is sent when it lands within this many turns past the phase's zero
 WAIT_BUDGET_FACTOR = 2    # the host PLL's wait budget, in the simulated rig's
 MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
@@ -59,200 +54,7 @@ MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
 SCHEDULE_DOWN, SCHEDULE_UP = 0.25, 2.0
 
 
-class Link:
-    """The control connection to one target: one request, exactly one response; parameters and
-    sources found by name at connect (never cached across connections)."""
-
-    def __init__(self, host: str, port: int, timeout: float):
-        self.where = f"{host}:{port}"
-        self.host, self.port, self.timeout = host, int(port), float(timeout)
-        self.seq = 0
-        try:
-            self.sock = socket.create_connection((host, self.port), timeout=self.timeout)
-        except OSError as exc:
-            raise RigError(f"{self.where}: no target answers ({exc.strerror or exc})") from None
-        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        try:
-            self.status = self._first_status()
-            if self.status.version != p.VERSION:
-                raise RigError(f"{self.where}: protocol version {self.status.version}, cbc_cli speaks helic-v3 "
-                               f"(version {p.VERSION})")
-            self.params: dict[str, tuple[int, p.Param]] = {}
-            start = 0
-            while start < self.status.n_params:
-                first, nxt, defs = p.decode_param_page(self.request(p.GET_PARAMS, struct.pack("<H", start)))
-                if first != start or nxt <= start:
-                    raise RigError(f"{self.where}: GetParams paging stalled at {start}")
-                for k, d in enumerate(defs):
-                    self.params[d.name] = (start + k, d)
-                start = nxt
-            sources = p.decode_sources(self.request(p.GET_SOURCES))
-            self.sources = [name for name, _ in sources]
-            self.units = dict(sources)
-        except (RigError, p.ProtocolError) as exc:
-            self.close()
-            raise RigError(str(exc) if isinstance(exc, RigError) else f"{self.where}: {exc}") from None
-
-    def _first_status(self) -> p.Status:
-        """Status, the first request; a target still busy with a client that just left (it sees
-        the close within a second) is asked again on a new connection for up to BUSY_RETRY_S."""
-        deadline = time.monotonic() + BUSY_RETRY_S
-        while True:
-            try:
-                return p.Status.decode(self.request(p.STATUS_MSG))
-            except TargetRefused as exc:
-                if exc.code != p.BUSY or time.monotonic() > deadline:
-                    raise RigError(f"{self.where}: busy with another client") from None
-            self.sock.close()
-            time.sleep(0.05)
-            self.sock = socket.create_connection((self.host, self.port), timeout=self.timeout)
-            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-
-    def request(self, msg_type: int, payload: bytes = b"") -> bytes:
-        """Send one request and return its response's payload (an error frame raises RigError)."""
-        self.seq = (self.seq + 1) & 0xFF
-        self.last_request = time.monotonic()
-        name = p.MESSAGE_NAMES.get(msg_type, str(msg_type))
-        try:
-            self.sock.sendall(p.encode_frame(msg_type, self.seq, payload))
-            head = self._recv(p.HEADER.size)
-            try:
-                length = p.frame_length(head)
-            except p.ProtocolError as exc:
-                raise RigError(f"{self.where}: not a helic-daq target ({exc})") from None
-            rtype, seq, body = p.decode_frame(head + self._recv(length + 2))
-        except socket.timeout:
-            raise LinkLost(f"{self.where}: no answer to {name} within {self.timeout:g} s (the link is lost)") from None
-        except p.ProtocolError as exc:
-            raise RigError(f"{self.where}: bad response to {name} ({exc})") from None
-        except OSError as exc:
-            raise LinkLost(f"{self.where}: the link is lost ({exc.strerror or exc})") from None
-        if seq != self.seq:
-            raise RigError(f"{self.where}: response to {name} echoes seq {seq}, expected {self.seq}")
-        if rtype == p.ERROR:
-            code, _ = p.decode_error(body)
-            raise TargetRefused(f"{self.where}: {name} refused: error {code} ({p.ERROR_NAMES.get(code, 'unknown')})", code)
-        if rtype != msg_type:
-            raise RigError(f"{self.where}: response of type {rtype} to {name} (type {msg_type})")
-        return body
-
-    def _recv(self, n: int) -> bytes:
-        buf = b""
-        while len(buf) < n:
-            chunk = self.sock.recv(n - len(buf))
-            if not chunk:
-                raise LinkLost(f"{self.where}: the target closed the connection")
-            buf += chunk
-        return buf
-
-    def has(self, name: str) -> bool:
-        return name in self.params
-
-    def _param(self, name: str) -> tuple[int, p.Param]:
-        if name not in self.params:
-            raise RigError(f"{self.where}: the target has no parameter {name!r}")
-        return self.params[name]
-
-    def get(self, name: str):
-        index, d = self._param(name)
-        return d.unpack(self.request(p.GET_PAR, struct.pack("<H", index)))
-
-    def set(self, name: str, value) -> None:
-        index, d = self._param(name)
-        try:
-            raw = d.pack(value)
-        except (p.ProtocolError, struct.error) as exc:
-            raise RigError(f"{self.where}: {name}: {exc}") from None
-        self.request(p.SET_PAR, struct.pack("<H", index) + raw)
-
-    def close(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-
-
-class TargetRefused(RigError):
-    def __init__(self, message: str, code: int):
-        super().__init__(message)
-        self.code = code
-
-
-class Stream:
-    """The target's UDP stream of the STREAMED sources, read by a thread into blocks of records
-    (first sample index, (n, values) float64); packet loss counted from packet_seq's gaps."""
-
-    def __init__(self, link: Link, names=STREAMED):
-        missing = [n for n in names if n not in link.sources]
-        if missing:
-            raise RigError(f"{link.where}: the target streams no source {missing[0]!r} (it has {', '.join(link.sources)})")
-        self.link = link
-        self.names = list(names)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
-        self.sock.bind((link.sock.getsockname()[0], 0))
-        self.sock.settimeout(0.2)
-        self.blocks: collections.deque = collections.deque()
-        self.cond = threading.Condition()
-        self.lost_packets = 0
-        self.records_dropped = 0
-        self.bad = ""
-        self._next_seq: Optional[int] = None
-        self._running = True
-        try:
-            self.sock.sendto(b"\0", (link.host, link.port + 1))   # the primer, from the receiving socket
-        except OSError:
-            pass
-        ids = [link.sources.index(n) for n in self.names]
-        link.request(p.STREAM_SETUP, struct.pack("<HIB", 1, 0, len(ids)) + bytes(ids))
-        self._thread = threading.Thread(target=self._read, name="stream", daemon=True)
-        self._thread.start()
-        link.request(p.STREAM_START, struct.pack("<H", self.sock.getsockname()[1]))
-
-    def _read(self) -> None:
-        while self._running:
-            try:
-                buf, _ = self.sock.recvfrom(65536)
-            except socket.timeout:
-                continue
-            except OSError:
-                break
-            try:
-                header, recs = p.decode_packet(buf)
-            except p.ProtocolError as exc:
-                self.bad = str(exc)
-                continue
-            if header.values_per_record != len(self.names):
-                self.bad = f"stream records of {header.values_per_record} values, expected {len(self.names)}"
-                continue
-            with self.cond:
-                if self._next_seq is not None and header.packet_seq != self._next_seq:
-                    self.lost_packets += (header.packet_seq - self._next_seq) % (1 << 32)
-                self._next_seq = (header.packet_seq + 1) % (1 << 32)
-                self.records_dropped = header.records_dropped
-                self.blocks.append((header.first_sample_index, recs.astype(np.float64)))
-                self.cond.notify()
-
-    def take(self, timeout: float):
-        """Every block received so far, waiting up to ``timeout`` [s] for the first."""
-        with self.cond:
-            if not self.blocks:
-                self.cond.wait(timeout)
-            out = list(self.blocks)
-            self.blocks.clear()
-        return out
-
-    def close(self) -> None:
-        self._running = False
-        try:
-            self.link.request(p.STREAM_STOP)
-        except RigError:
-            pass
-        self._thread.join(timeout=1.0)
-        self.sock.close()
-
-
-def check_target(link: Link, config) -> None:
+def check_target(link: Client, config) -> None:
     """Before the first point: the parameters the config's strategy needs, the config's sample
     rate and the streamed sources, each named when wrong."""
     need = list(REQUIRED)
@@ -298,7 +100,7 @@ class RemoteRig(Rig):
         self.where = f"helic-v3://{t.host}:{t.port}"
         self.lost_packets = 0
         self.recaptured_periods = 0
-        self.link = Link(t.host, t.port, t.timeout_s)
+        self.link = Client(t.host, t.port, t.timeout_s)
         self._uptime_ms, self._uptime_at = self.link.status.uptime_ms, time.monotonic()
         self._seen_epoch = -1.0
         self._switch = sys.getswitchinterval()
@@ -323,7 +125,7 @@ class RemoteRig(Rig):
             # the target runs for us, not during the first wait, where the rig would idle through it
             self._project(np.zeros((4, len(self.streamed) + 1)), 0.1, np.empty(2 * self.harmonics + 1),
                           np.empty(2 * self.harmonics + 1))
-            self.stream = Stream(self.link, self.streamed)
+            self.stream = self.link.stream(self.streamed)
             self._start()
         except BaseException:
             self.close()
@@ -689,29 +491,9 @@ def preflight(config) -> None:
     """Before a run writes anything: the target answers, speaks helic-v3, samples at the config's
     rate and has the parameters the strategy needs (each failure one RigError line)."""
     t = config.target
-    link = Link(t.host, t.port, t.timeout_s)
+    link = Client(t.host, t.port, t.timeout_s)
     try:
         check_target(link, config)
-    finally:
-        link.close()
-
-
-def probe(host: str, port: int, timeout: float = 2.0) -> dict:
-    """Status, parameters with their values, and sources of any protocol-v3 target."""
-    link = Link(host, port, timeout)
-    try:
-        params = []
-        for name, (index, d) in sorted(link.params.items(), key=lambda kv: kv[1][0]):
-            value = link.get(name)
-            value = list(value) if isinstance(value, tuple) else value
-            params.append({"index": index, "name": name, "type": d.type, "count": d.count, "writable": d.writable,
-                           "value": value})
-        st = link.status
-        return {"address": link.where,
-                "status": {"version": st.version, "n_params": st.n_params, "n_sources": st.n_sources,
-                           "sample_rate": st.sample_rate, "uptime_ms": st.uptime_ms},
-                "parameters": params,
-                "sources": [{"name": n, "unit": link.units[n]} for n in link.sources]}
     finally:
         link.close()
 
