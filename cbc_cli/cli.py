@@ -139,9 +139,15 @@ def run(
     if out.exists() and not (resume or force):
         _fail(f"{out}: exists; use --force to overwrite it or --resume to continue it")
     if cfg.target is not None:
-        from .rig.remote import preflight
+        from .rig.remote import preflight, target_sample_rate
 
-        preflight(cfg)        # before anything is written: the target answers and has what the strategy needs
+        rate = target_sample_rate(cfg)
+        if abs(rate - cfg.experiment.sample_rate) > 1e-6 * rate:
+            # the target's rate rules: the waits, the LMS step and the design are the target's
+            typer.echo(f"note: the target samples at {rate:g} Hz: the run is designed and run at {rate:g} Hz "
+                       f"(the config's experiment.sample_rate is {cfg.experiment.sample_rate:g} Hz)", err=True)
+            cfg = cfg.with_sample_rate(rate)
+        preflight(cfg)        # before anything is written: the target answers, has what the strategy needs, the loop closes
         workers = 1           # one client at a time
     from . import batch
     from .store import ResultsWriter, read_attrs, read_summaries
@@ -821,10 +827,15 @@ def target_serve(
     max_gain: float = typer.Option(1e6, "--max-gain", help="Largest |ctrl_kp| [N/m] or |ctrl_kd| [N s/m] accepted; beyond it a write gets error 6."),
     no_lms: bool = typer.Option(False, "--no-lms", help="Serve a plain helic-daq device: no LMS on the target (no lms_mu, lms_reset parameters)."),
     watchdog: float = typer.Option(10.0, "--watchdog", help="Seconds without a request after which a client is taken for gone: the target disarms and drops it (the protocol's keep-alive gives up after 10 s)."),
+    rest_reading: Optional[float] = typer.Option(None, "--rest-reading", help="helic-standard: the displacement sensor's reading at rest [its unit, e.g. mm]: the standoff (default: the channel's offset, 0 where it is auto)."),
+    sample_rate: Optional[float] = typer.Option(None, "--sample-rate", help="The target's sample rate [Hz] (helic-daq's presets: 1000, 2000, 4000, 8000); default: the config's experiment.sample_rate."),
 ):
-    """Serve the config's simulated rig as a protocol-v3 target: PD toward target_coeffs plus
-    forcing_coeffs, an LMS while lms_mu > 0, arm/safety with a latched trip, free-running at
-    --pace times real time. Prints 'listening on HOST:PORT (helic-v3, RATE Hz, pace X)'; SIGINT or
+    """Serve the config's simulated rig as a protocol-v3 target with helic-daq's base registry
+    (identity, timing diagnostics, the table player, arm/safety with a latched trip, mcu_reboot)
+    and the discovery beacon on port + 2, free-running at --pace times real time, in the config's
+    target.device dialect: cbc (PD toward target_coeffs plus forcing_coeffs in SI, an LMS while
+    lms_mu > 0) or helic-standard (helic-daq's StandardProgram: sources in device units, its PID
+    in volts, no LMS). Prints 'listening on HOST:PORT (helic-v3, RATE Hz, pace X)'; SIGINT or
     SIGTERM end it (exit 0); SIGHUP resets it (disarmed, parameters at their defaults, uptime from 0)."""
     import signal
 
@@ -835,11 +846,17 @@ def target_serve(
         _fail("--pace: must be positive (rig seconds per wall-clock second)")
     if not 0.0 <= drop_packets < 1.0:
         _fail("--drop-packets: a fraction in [0, 1)")
-    if not 0 <= port <= 65534:
-        _fail(f"--port: {port} is not a port (0-65534)")
+    if not 0 <= port <= 65533:
+        _fail(f"--port: {port} is not a port (0-65533: the stream takes port + 1, the beacon port + 2)")
+    if sample_rate is not None:
+        if not sample_rate > 0:
+            _fail("--sample-rate: must be positive [Hz]")
+        cfg = cfg.with_sample_rate(sample_rate)
+    if rest_reading is not None and (cfg.target is None or not cfg.target.standard):
+        _fail("--rest-reading: only for a helic-standard target (target.device: helic-standard)")
     try:
         server = SoftwareTarget(cfg, host=host, port=port, pace=pace, drop_packets=drop_packets, max_gain=max_gain,
-                                seed=cfg.experiment.seed, lms=not no_lms, watchdog=watchdog)
+                                seed=cfg.experiment.seed, lms=not no_lms, watchdog=watchdog, rest_reading=rest_reading)
     except OSError as exc:
         _fail(f"{host}:{port}: cannot listen ({exc.strerror or exc})")
     sys.setswitchinterval(1e-4)   # the control thread answers within 0.1 ms of the loop's

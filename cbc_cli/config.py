@@ -166,8 +166,8 @@ class Strategy(_Model):
     max_points: int = Field(400, ge=2, description="point budget of a pll, backbone or arclength run")
     corrector_iterations: int = Field(6, ge=1, description="corrector evaluations before a step is retried at half the step")
     corrector_tolerance: float = Field(0.004, gt=0.0, description="|F_f / force_amplitude - 1| accepted by the corrector [-]")
-    harmonic_cancellation: Literal["lms", "offline"] = Field(
-        "lms", description="arclength: higher harmonics cancelled online by the LMS, or by offline corrections")
+    harmonic_cancellation: Literal["lms", "offline", "host"] = Field(
+        "lms", description="arclength: higher harmonics cancelled online by the LMS, or by offline corrections; host (stepped, swept, arclength on a target without an LMS, where it is the default): the host cancels them period by period")
 
     @model_validator(mode="after")
     def _range(self):
@@ -279,6 +279,43 @@ class Hardware(_Model):
         return self
 
 
+class Channel(_Model):
+    """How one of a helic-standard device's sources reads in SI: SI = scale x (reading - offset)."""
+
+    source: str = Field(min_length=1, max_length=15, description="the device's source (stream channel) name, e.g. laser")
+    unit: str = Field(max_length=7, description="the unit the device declares for that source, e.g. mm or V (checked against the device)")
+    scale: float = Field(description="SI per device unit: m per unit (displacement), N per unit (force), m/s per unit (velocity)")
+    offset: Union[float, Literal["auto"]] = Field(
+        0.0, description="the reading at zero [device units]; auto (displacement): the rest reading, measured before arming")
+
+    @model_validator(mode="after")
+    def _finite(self):
+        if not (math.isfinite(self.scale) and self.scale != 0.0):
+            raise ValueError(f"scale: must be finite and non-zero, got {self.scale!r}")
+        if self.offset != "auto" and not math.isfinite(self.offset):
+            raise ValueError(f"offset: must be finite or 'auto', got {self.offset!r}")
+        return self
+
+
+class Channels(_Model):
+    """A helic-standard device's sources for displacement, force and (optional) velocity."""
+
+    displacement: Channel = Field(description="the feedback input: the displacement sensor (e.g. laser [mm], scale 1e-3 m/mm)")
+    force: Channel = Field(description="the force sensor (e.g. an ADC channel [V], scale in N/V)")
+    velocity: Optional[Channel] = Field(None, description="a velocity sensor, if the device has one (stability from data needs it)")
+
+    @model_validator(mode="after")
+    def _offsets(self):
+        for name in ("force", "velocity"):
+            ch = getattr(self, name)
+            if ch is not None and ch.offset == "auto":
+                raise ValueError(f"{name}.offset: auto is for the displacement (its rest reading); give a number")
+        return self
+
+
+DEVICE_STANDARD = "helic-standard"
+
+
 class Target(_Model):
     """A real-time target to run the strategies on (``target:``); absent: the simulated rig."""
 
@@ -292,12 +329,31 @@ class Target(_Model):
         None, gt=0.0, description="the host's displacement guard, tighter than the trip [m]; default 3 x the largest amplitude")
     align_steps: Optional[bool] = Field(
         None, description="send each change of the reference so that it lands at the excitation phase's zero, as the simulated rig's steps do (a step elsewhere kicks the structure's low modes); default: when the system has several modes")
+    device: Literal["cbc", "helic-standard"] = Field(
+        "cbc", description="the device's dialect: cbc (SI parameters x, v, f, ctrl_kp, ctrl_kd, an optional LMS) or helic-standard (helic-daq's StandardProgram: its PID in device units, no LMS)")
+    channels: Optional[Channels] = Field(None, description="helic-standard: how the device's sources read in SI (required there)")
+    actuator_gain: Optional[float] = Field(None, gt=0.0, description="helic-standard: the force per output volt of the amplifier and shaker [N/V] (required there)")
+    tau_d: float = Field(0.0, ge=0.0, description="helic-standard: the PID's derivative low-pass ctrl_tau_d [s] the host writes (0: the backward difference alone)")
 
     def limits(self, largest_amplitude: float) -> tuple[float, float]:
         """(host guard, target trip) [m] for a run whose largest amplitude is ``largest_amplitude``."""
         trip = self.trip_displacement or TRIP_FACTOR * largest_amplitude
         guard = self.guard_displacement or min(GUARD_FACTOR * largest_amplitude, 0.9 * trip)
         return guard, trip
+
+    @property
+    def standard(self) -> bool:
+        return self.device == DEVICE_STANDARD
+
+    @model_validator(mode="after")
+    def _dialect(self):
+        if self.device == DEVICE_STANDARD:
+            for key in ("channels", "actuator_gain"):
+                if getattr(self, key) is None:
+                    raise ValueError(f"target.{key}: required with device: helic-standard")
+        elif self.channels is not None or self.actuator_gain is not None:
+            raise ValueError("target.channels and target.actuator_gain: only with device: helic-standard")
+        return self
 
     @model_validator(mode="after")
     def _tighter(self):
@@ -460,6 +516,10 @@ class Config(_Model):
             raise ConfigError(f"--target: {address!r} is not HOST:PORT (a port 1-65534)")
         base = self.target.model_dump() if self.target is not None else {}
         return self.model_copy(update={"target": Target(**{**base, "host": host, "port": int(port)})})
+
+    def with_sample_rate(self, rate_hz: float) -> "Config":
+        """A copy designed and run at ``rate_hz`` [Hz] (a target's own rate rules)."""
+        return self.model_copy(update={"experiment": self.experiment.model_copy(update={"sample_rate": float(rate_hz)})})
 
     def with_strategy(self, strategy_type: str, **changes) -> "Config":
         """A copy with another strategy type (``cbc compare``) and optional strategy changes."""

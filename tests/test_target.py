@@ -307,18 +307,23 @@ def test_another_protocol_or_version_is_named(tmp_path, answer, says):
     assert not out.exists()
 
 
-def test_a_plain_device_without_lms_names_the_parameter_and_the_strategies_that_can_run(tmp_path):
+def test_a_plain_device_without_lms_runs_stepped_with_the_hosts_cancellation(tmp_path):
+    """A target without lms_mu (helic-daq has no LMS on the target): stepped CBC cancels the
+    reference's higher harmonics from the host, period by period (harmonic_cancellation: host, the
+    default there). Against harmonic balance: the issue's stepped bars, 0.5 % median / 2 % max."""
     path, out = tmp_path / "c.yaml", tmp_path / "c.h5"
-    path.write_text(yaml.safe_dump(HELD_OUT))
+    short = {**HELD_OUT, "strategy": {**HELD_OUT["strategy"], "amplitude_stop": 3e-4, "amplitude_step": 2e-5}}
+    path.write_text(yaml.safe_dump(short))
     with served_target(path, PACE, "--no-lms") as address:
-        res = runner.invoke(app, ["run", str(path), "--target", address, "-o", str(out)])
-        assert res.exit_code == 2 and not out.exists()
-        assert "'lms_mu'" in res.output and "offline" in res.output, res.output
-        # offline needs no LMS on the target: it runs
-        offline = {**HELD_OUT, "strategy": {**HELD_OUT["strategy"], "type": "offline", "amplitude_stop": 3e-5}}
-        path.write_text(yaml.safe_dump(offline))
         res = runner.invoke(app, ["run", str(path), "--target", address, "-o", str(out), "--quiet"])
-        assert res.exit_code == 0, res.output
+    assert res.exit_code == 0, res.output
+    from cbc_cli.store import read_results
+
+    s = read_results(out).scurves[0]
+    err = force_errors(parse_config(short), s)
+    assert s.status == "complete" and np.median(err) <= 0.005 and err.max() <= 0.02, (np.median(err), err.max())
+    # the higher harmonics cancelled: the control force's non-fundamental part small against F_f
+    assert np.median(s.invasiveness / s.force_amplitude) < 0.02
 
 
 def test_link_errors_are_rig_errors_not_tracebacks():

@@ -248,5 +248,7 @@ def test_fuzz_of_malformed_frames_never_crashes_or_hangs_the_target(tmp_path):
     for kind in ("bad crc", "oversize"):
         assert outcomes[kind] == {"dropped": len([f for f in frames if f[0] == kind])}, outcomes[kind]
     assert outcomes["unknown type"] == {"error 2": 200}
-    assert set(outcomes["short payload"]) <= {"error 4"}
+    # a short SetPar of parameter 0 (firmware, read-only in the base registry) is error 5 before its
+    # length is looked at, as helic-daq's own target answers; every other short payload error 4
+    assert set(outcomes["short payload"]) <= {"error 4", "error 5"}
     assert set(outcomes["random"]) <= {"dropped", "error 2", "error 4", "error 3", "response"}

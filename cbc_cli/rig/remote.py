@@ -26,15 +26,17 @@ from ..kernels.fourier import zoh_correct
 from ..kernels.pll import steady_lag_error
 from . import protocol as p
 from .client import Client, Stream, TargetRefused  # noqa: F401  (Stream, TargetRefused: the rig's errors' names)
-from .base import (MODE_LMS, LinkLost, PeriodHistory, Recording, Rig, RigError, Segment, lock_decay,
+from .dialect import REST_SAMPLES, check_units, dialect_for
+from .base import (MODE_FIXED, MODE_LMS, LinkLost, PeriodHistory, Recording, Rig, RigError, Segment, lock_decay,
                    reference_coefficients, runaway_limit, status, wait_budget)
 
-REQUIRED = ("freq", "target_coeffs", "forcing_coeffs", "ctrl_kp", "ctrl_kd", "arm", "safety")
 HEALTH = ("overruns", "tick_timeouts", "clock_jitter")
-STREAMED = ("x", "f", "phase", "cmd_epoch", "out")
+STREAMED = ("x", "f", "phase", "cmd_epoch", "out")   # the cbc dialect's (rig.dialect: each dialect's own)
 X, F, PHASE, EPOCH, OUT, V = range(6)  # columns of the host's records (V when the target streams it)
+UNCOUNTED = ("arm", "diag_reset", "mcu_reboot")   # writes a target's cmd_epoch does not count
+LOOP_CHECK_PERIODS = 20   # the loop check: periods at the first point's reference, the last 5 projected
+LOOP_CHECK_RATIO = 3.0    # ... the displacement's response within this factor of the design's
 INDEX = -1                             # ... and the sample index, last
-LMS_PARAMS = ("lms_mu",)
 # the interpreter's thread switch while a rig is open [s]: the stream's reader thread is served
 # within half a millisecond instead of Python's 5 ms (the wait between a period's end and the
 # next command is rig time lost on a free-running target)
@@ -54,36 +56,41 @@ MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
 SCHEDULE_DOWN, SCHEDULE_UP = 0.25, 2.0
 
 
+def uses_host_cancellation(link: Client, config) -> bool:
+    """Whether the host cancels the reference's higher harmonics (harmonic_cancellation: host, or
+    an LMS strategy on a target without lms_mu, where host is the default)."""
+    s = config.strategy
+    lms = s.type in ("stepped", "swept") or (s.type == "arclength" and s.harmonic_cancellation != "offline")
+    return lms and (s.harmonic_cancellation == "host" or not link.has("lms_mu"))
+
+
 def check_target(link: Client, config) -> None:
-    """Before the first point: the parameters the config's strategy needs, the config's sample
-    rate and the streamed sources, each named when wrong."""
-    need = list(REQUIRED)
-    lms = config.strategy.type in ("stepped", "swept") or (
-        config.strategy.type == "arclength" and config.strategy.harmonic_cancellation == "lms")
-    if lms:
-        need += LMS_PARAMS
-    for name in need:
+    """Before the first point: the parameters the config's dialect and strategy need, the
+    config's sample rate and the streamed sources with their units, each named when wrong."""
+    dialect = dialect_for(config)
+    for name in dialect.required:
         if not link.has(name):
-            extra = (" (an LMS on the target: stepped, swept and arclength with harmonic_cancellation lms need it; "
-                     "offline, uncorrected and arclength with fixed-point corrections run without)") if name in LMS_PARAMS else ""
-            raise RigError(f"{link.where}: the target has no parameter {name!r}{extra}")
+            raise RigError(f"{link.where}: the target has no parameter {name!r} (target.device {dialect.name} needs "
+                           f"{', '.join(dialect.required)})")
     rate = float(link.status.sample_rate)
     if abs(rate - config.experiment.sample_rate) > 1e-6 * rate:
         raise RigError(f"{link.where}: the target samples at {rate:g} Hz, the config at "
                        f"{config.experiment.sample_rate:g} Hz (experiment.sample_rate)")
-    missing = [n for n in STREAMED if n not in link.sources]
+    names = dialect.sources(config.stability is not None)
+    missing = [n for n in names if n not in link.sources]
     if missing:
         raise RigError(f"{link.where}: the target streams no source {missing[0]!r} (it has {', '.join(link.sources)})")
-    if config.stability is not None and "v" not in link.sources:
-        raise RigError(f"{link.where}: stability: needs the velocity, and the target streams no source 'v' "
-                       f"(it has {', '.join(link.sources)})")
+    check_units(link, dialect)
 
 
 class RemoteRig(Rig):
     """A CBC rig on a protocol-v3 target at one excitation frequency (the module's docstring)."""
 
-    def __init__(self, config, frequency_hz: float):
+    loop_check = False   # the loop check (preflight's rig runs it, before the run writes anything)
+
+    def __init__(self, config, frequency_hz: float, loop_check: bool = False):
         t = config.target
+        self.loop_check = loop_check
         self.config = config
         self.frequency_hz = float(frequency_hz)
         self.harmonics = config.experiment.harmonics
@@ -108,17 +115,20 @@ class RemoteRig(Rig):
         self.stream = None
         self._sent: dict = {}
         self._epoch = 0.0
-        self.streamed = STREAMED + (("v",) if config.stability is not None else ())
+        self.dialect = dialect_for(config)
+        self.streamed = self.dialect.sources(config.stability is not None)
         self._pending = np.zeros((0, len(self.streamed) + 1))
         self._origin: Optional[int] = None
         self._used: Optional[int] = None      # sample index of the last record of the last period used
         self.idle_samples = 0
         self.idle_gaps: list = []
+        self._si = True           # records converted to SI as they arrive (not while the rest reading is taken)
         self.align = t.align_steps if t.align_steps is not None else len(config.system.modal) > 1
         self._latency = 0.0    # samples from a command's sending to its landing (learned)
         self._last_index = 0
         try:
             check_target(self.link, config)
+            self.host_cancel = uses_host_cancellation(self.link, config)
             self.sample_rate = float(self.link.status.sample_rate)
             self.dt = 1.0 / self.sample_rate
             # the projection's first call loads numba's cached zoh_correct and LAPACK (~0.3 s): before
@@ -139,13 +149,21 @@ class RemoteRig(Rig):
             return
         self.link.set(name, value)
         self._sent[name] = key
-        self._epoch += 1.0
+        if name not in UNCOUNTED:
+            self._epoch += 1.0
+
+    def _set_gains(self, kp: float, kd: float) -> None:
+        """The controller's gains for the PD kp [N/m], kd [N s/m], in the device's units."""
+        for name, value in self.dialect.gains(kp, kd).items():
+            self._set(name, value)
 
     def _start(self) -> None:
         """Disarmed and zeroed, the gains and the frequency set, the counters reset, then armed and
         read back healthy; the S-curve's time starts at the first record after it."""
         link = self.link
         self._epoch = self._latest_epoch()
+        if getattr(self.dialect, "x_offset", 0.0) is None:
+            self._measure_rest()   # disarmed since the connection opened (the protocol's discipline)
         for name in ("arm",):
             self._set(name, 0)
         self._set("target_coeffs", np.zeros(2 * 16 + 1))
@@ -155,16 +173,16 @@ class RemoteRig(Rig):
         if link.has("lms_reset"):
             link.set("lms_reset", 1)
             self._epoch += 1.0
+        self._wait_applied()
+        self._set("target_coeffs", self.dialect.reference(np.zeros(3)))   # at rest: the rest reading
         if link.has("trip_displacement"):
-            self._set("trip_displacement", self.trip)
+            self._set("trip_displacement", self.dialect.trip(self.trip))
         # quieting: armed with the reference zero and the config's PD (its damping), the structure
         # comes to rest after the last run; the strategy's own gains follow
-        self._set("ctrl_kp", self.config.controller.kp)
-        self._set("ctrl_kd", self.config.controller.kd)
+        self._set_gains(self.config.controller.kp, self.config.controller.kd)
         self._set("freq", self.frequency_hz)
         if link.has("diag_reset"):
             link.set("diag_reset", 1)
-            self._epoch += 1.0
         unhealthy = [n for n in HEALTH if link.has(n) and link.get(n)]
         if unhealthy:
             raise RigError(f"{link.where}: the target is not healthy after diag_reset ({', '.join(unhealthy)} non-zero): "
@@ -172,7 +190,6 @@ class RemoteRig(Rig):
         for attempt in range(ARM_TRIES):
             link.set("arm", 1)
             self._sent["arm"] = np.asarray(1, dtype=np.float32).tobytes()
-            self._epoch += 1.0
             self._wait_applied()
             safety = int(link.get("safety"))
             if safety & 1:
@@ -183,11 +200,76 @@ class RemoteRig(Rig):
             # rings): arming clears it only once the structure has come down, so wait for that
             self._quiet(0.5 * self.trip)
         self._quiet(QUIET_FRACTION * self.config.amplitude_range[0])
+        if self.loop_check and (self.config.controller.kp or self.config.controller.kd):
+            self._check_loop()
         kp, kd = self.controller_gains()
-        self._set("ctrl_kp", kp)
-        self._set("ctrl_kd", kd)
+        self._set_gains(kp, kd)
         self._origin = None
         self._wait_applied()    # the S-curve's time starts here, at rest, as the simulated rig's does
+
+    def _measure_rest(self) -> None:
+        """offset: auto -- the displacement's rest reading, from REST_SAMPLES raw records taken
+        disarmed (the structure at rest), before anything is armed."""
+        self._si = False
+        try:
+            buf = self._pending[:0]
+            while len(buf) < REST_SAMPLES:
+                buf = np.concatenate([buf, self._records()])
+        finally:
+            self._si = True
+        self.dialect.measure_rest(buf[-REST_SAMPLES:, X])
+        self._pending = buf[-1:, :].copy()
+        self._pending[:, X] = 0.0
+
+    def _check_loop(self) -> None:
+        """The loop check before the first point: with the config's PD (the quieting gains) the
+        reference's fundamental is stepped from zero to the run's first amplitude A; the
+        displacement's fundamental over the last 5 of LOOP_CHECK_PERIODS periods must have moved
+        by the design's closed-loop |T| A, T = C H / (1 + C H) with C = kp + i w kd and H the
+        config's drive-point receptance, within a factor LOOP_CHECK_RATIO. A channel that does not
+        follow the output (miswired, a source that does not move, a sensor with a fixed signal) is
+        named, with what it saw; the rig then closes safe."""
+        kp, kd = self.config.controller.kp, self.config.controller.kd
+        w = 2.0 * math.pi * self.frequency_hz
+        h = sum(1.0 / complex(k - m * w * w, c * w) for m, c, k in self.config.system.modal)
+        ch = kp + 1j * w * kd
+        predicted = abs(ch * h / (1.0 + ch * h)) * self.config.amplitude_range[0]
+        before = self._fundamentals(5)
+        amplitude = self.config.amplitude_range[0]
+        self.reference[:] = (amplitude, 0.0)
+        self._set("target_coeffs", self._reference_series(MODE_FIXED))
+        self._wait_applied()
+        after = self._fundamentals(LOOP_CHECK_PERIODS)
+        self.reference[:] = 0.0
+        self._set("target_coeffs", self._reference_series(MODE_FIXED))
+        self._wait_applied()
+        moved = abs(after - before)
+        if not predicted / LOOP_CHECK_RATIO <= moved <= predicted * LOOP_CHECK_RATIO:
+            name = self.streamed[X]
+            raise RigError(f"{self.link.where}: the loop check failed: the displacement channel {name!r} moved "
+                           f"{moved:.3g} m at the excitation for a reference step of {amplitude:.3g} m where the design "
+                           f"predicts {predicted:.3g} m (within {LOOP_CHECK_RATIO:g}x): it does not follow the output; "
+                           "check its wiring, source and scale (target.channels.displacement); nothing was measured")
+        self._quiet(QUIET_FRACTION * self.config.amplitude_range[0])
+
+    def _fundamentals(self, periods: int) -> complex:
+        """The displacement's fundamental (X1s + i X1c) [m], the mean of the last min(5, periods)
+        of ``periods`` whole periods from now."""
+        nb = 2 * self.harmonics + 1
+        out_x, out_f = np.empty((periods, nb)), np.empty((periods, nb))
+        delta = 2.0 * math.pi * self.frequency_hz * self.dt
+        written = 0
+        cycles = self._cycles()
+        try:
+            for period in cycles:
+                self._project(period, delta, out_x[written], out_f[written])
+                written += 1
+                if written >= periods:
+                    break
+        finally:
+            cycles.close()
+        tail = out_x[max(0, written - 5):written]
+        return complex(tail[:, 1].mean(), tail[:, 2].mean())
 
     def _quiet(self, level: float) -> None:
         """Consume records until |x| stayed below ``level`` [m] for QUIET_SAMPLES samples (or
@@ -245,6 +327,8 @@ class RemoteRig(Rig):
             out.append(np.column_stack([recs, first + np.arange(len(recs), dtype=np.float64)]))
         self.lost_packets = self.stream.lost_packets
         block = np.concatenate(out)
+        if self._si:
+            self.dialect.to_si(block, V if len(self.streamed) > V else None)
         self._last_index = int(block[-1, INDEX])
         epochs = block[:, EPOCH]
         if epochs.size and float(np.min(epochs)) < self._seen_epoch - 0.5:
@@ -277,8 +361,27 @@ class RemoteRig(Rig):
         self.frequency_hz = float(frequency_hz)
         self._set("freq", self.frequency_hz)
 
+    def _coefficients(self, mode: int) -> np.ndarray:
+        """The reference's coefficients [m]: reference_coefficients, with the host's cancellation's
+        higher harmonics (and mean) where the host cancels them."""
+        c = reference_coefficients(self, mode)
+        if mode == MODE_LMS and self.host_cancel:
+            c[0] = self.weights[0]
+            c[3:] = self.weights[3:]
+        return c
+
     def _reference_series(self, mode: int) -> np.ndarray:
-        return p.fourier_series(reference_coefficients(self, mode))
+        return self.dialect.reference(self._coefficients(mode))
+
+    def _cancel(self, x: np.ndarray, samples: int) -> None:
+        """The host's harmonic cancellation after a period of ``samples`` samples: the reference's
+        mean and higher harmonics move toward the response's, x*_nf += g (X_nf - x*_nf), with
+        g = 1 - (1 - mu/2)^N the per-period gain of the target's LMS it stands for (eq. 23 with
+        step mu: its weights relax by 1 - mu/2 a sample), so the waits are the LMS's."""
+        g = 1.0 - (1.0 - 0.5 * self.config.lms_step) ** samples
+        w = self.weights
+        w[0] += g * (x[0] - w[0])
+        w[3:] += g * (x[3:] - w[3:])
 
     def _align(self) -> None:
         """Hold a reference command until, sent, it lands where the excitation's phase is zero
@@ -346,8 +449,9 @@ class RemoteRig(Rig):
             sent_index = int(self._pending[-1, INDEX])
         self._set("target_coeffs", series)
         if self.link.has("lms_mu"):
-            self._set("lms_mu", self.config.lms_step if mode == MODE_LMS else 0.0)
+            self._set("lms_mu", self.config.lms_step if mode == MODE_LMS and not self.host_cancel else 0.0)
         self._wait_applied()
+        cancel = mode == MODE_LMS and self.host_cancel
         if aligned:
             landed = int(self._pending[0, INDEX])
             self._latency = 0.7 * self._latency + 0.3 * max(0, landed - sent_index)
@@ -364,13 +468,16 @@ class RemoteRig(Rig):
                 out_r[written] = math.hypot(self.reference[0], self.reference[1])
                 out_s[written] = 0
                 written += 1
+                if cancel:
+                    self._cancel(out_x[written - 1], len(period))
                 if ramp > 0.0:
                     self.reference[0] += ramp * len(period) * self.dt
                     if self.reference[0] >= stop_amplitude:
                         code = status.DONE
                         break
+                if ramp > 0.0 or cancel:
                     self._set("target_coeffs", self._reference_series(mode))
-                elif written % s.interval_periods == 0 and written >= s.buffer_periods:
+                if ramp <= 0.0 and written % s.interval_periods == 0 and written >= s.buffer_periods:
                     ind = float(np.max(out_x[written - s.buffer_periods:written].std(axis=0)))
                     lowest = min(lowest, ind)
                     if ind < self._tolerance:
@@ -399,7 +506,7 @@ class RemoteRig(Rig):
         kept, as the estimate needs consecutive samples. A gap in the sample indices (datagrams
         lost) starts a new segment (``Recording.segments``): the estimate takes no step across it."""
         pert = np.atleast_2d(np.asarray(perturbations, dtype=float))
-        base = reference_coefficients(self, mode)
+        base = self._coefficients(mode)
         cycle = 1.0 / (self.frequency_hz * self.dt)
         buf = self._pending if len(self._pending) else self._records()
         start = int(buf[-1, INDEX])
@@ -407,7 +514,7 @@ class RemoteRig(Rig):
         for j, row in enumerate(pert):
             c = base.copy()
             c[:row.size] += row
-            self._set("target_coeffs", p.fourier_series(c))
+            self._set("target_coeffs", self.dialect.reference(c))
             due = start + (j + 1) * cycle
             while True:
                 buf = self._records()
@@ -446,7 +553,6 @@ class RemoteRig(Rig):
         try:
             self.link.set("arm", 0)
             self._sent["arm"] = np.asarray(0, dtype=np.float32).tobytes()
-            self._epoch += 1.0
         except RigError:
             pass
         self._check_safety()
@@ -471,8 +577,9 @@ class RemoteRig(Rig):
             link.set("arm", 0)
             for name in ("forcing_coeffs", "target_coeffs"):
                 link.set(name, np.zeros(2 * 16 + 1))
-            for name in ("freq", "ctrl_kp", "ctrl_kd") + (("lms_mu",) if link.has("lms_mu") else ()):
-                link.set(name, 0.0)
+            for name in ("freq", "ctrl_kp", "ctrl_kd", "ctrl_ki") + (("lms_mu",) if link.has("lms_mu") else ()):
+                if link.has(name):
+                    link.set(name, 0.0)
             if self.stream is not None:
                 self.stream.close()
             armed = int(link.get("arm"))
@@ -487,15 +594,28 @@ class RemoteRig(Rig):
             sys.setswitchinterval(self._switch)
 
 
+def target_sample_rate(config) -> float:
+    """The target's sample rate [Hz] (Status): the rate the run is designed and run at."""
+    t = config.target
+    link = Client(t.host, t.port, t.timeout_s)
+    try:
+        return float(link.status.sample_rate)
+    finally:
+        link.close()
+
+
 def preflight(config) -> None:
     """Before a run writes anything: the target answers, speaks helic-v3, samples at the config's
-    rate and has the parameters the strategy needs (each failure one RigError line)."""
+    rate and has the parameters, sources and units the dialect and strategy need (each failure
+    one RigError line); then the loop check (:meth:`RemoteRig._check_loop`), the target left
+    safe either way."""
     t = config.target
     link = Client(t.host, t.port, t.timeout_s)
     try:
         check_target(link, config)
     finally:
         link.close()
+    RemoteRig(config, config.experiment.frequency_list[0], loop_check=True).close()
 
 
 class RemotePllRig(RemoteRig):
@@ -580,7 +700,7 @@ class RemotePllRig(RemoteRig):
         s = self.config.strategy
         series = np.zeros(2 * 16 + 1)
         series[1 + 16] = self.force           # b1: F sin(theta)
-        self._set("forcing_coeffs", series)
+        self._set("forcing_coeffs", self.dialect.forcing(series))
         self._wait_applied()
         nb = 2 * self.harmonics + 1
         out_x, out_f = np.empty((periods, nb)), np.empty((periods, nb))

@@ -16,6 +16,8 @@ from .base import (MODE_LMS, PeriodHistory, Recording, Rig, Segment, lock_decay,
                    runaway_limit, wait_budget)
 from .protocol import fourier_series
 
+NO_TABLE = np.zeros(2)   # the table player's values when none plays (kernels.target)
+
 # RK4 phase advance per integration step [rad] at the fastest plant rate (convergence study
 # in tests/test_kernels.py: halving the step changes the identified force by < 1e-5)
 MAX_PHASE_PER_STEP = 0.1
@@ -170,7 +172,7 @@ class SimulatedRig(Rig):
             control[tk.C_PHASE] = (((bounds[j] - origin) * omega * dt) / (2.0 * math.pi)) % 1.0
             tk.run_samples(self.plant, self.poly, self.terms, self.settings, self.options, control, self.state,
                            bounds[j], self.delay_line, self.drift, fourier_series(coeffs, tk.SERIES), forcing,
-                           weights, out[bounds[j] - i0:bounds[j + 1] - i0])
+                           weights, NO_TABLE, out[bounds[j] - i0:bounds[j + 1] - i0])
         self.counters[0] = bounds[-1]
         self.counters[1] = p0 + pert.shape[0]
         return Recording(2.0 * math.pi * out[:, 5], out[:, 0].copy(), out[:, 1].copy(), out[:, 2].copy(), dt, omega,
