@@ -68,10 +68,10 @@ def check_target(link: Client, config) -> None:
     """Before the first point: the parameters the config's dialect and strategy need, the
     config's sample rate and the streamed sources with their units, each named when wrong."""
     dialect = dialect_for(config)
-    for name in dialect.required:
-        if not link.has(name):
-            raise RigError(f"{link.where}: the target has no parameter {name!r} (target.device {dialect.name} needs "
-                           f"{', '.join(dialect.required)})")
+    missing = [name for name in dialect.required if not link.has(name)]
+    if missing:
+        raise RigError(f"{link.where}: the target has no parameter {', '.join(map(repr, missing))} (target.device "
+                       f"{dialect.name} needs {', '.join(dialect.required)})")
     rate = float(link.status.sample_rate)
     if abs(rate - config.experiment.sample_rate) > 1e-6 * rate:
         raise RigError(f"{link.where}: the target samples at {rate:g} Hz, the config at "
@@ -664,7 +664,7 @@ class RemotePllRig(RemoteRig):
         [SCHEDULE_DOWN, SCHEDULE_UP]."""
         if len(self._locks) >= 2 and self.decay > 0.0:
             (phi1, w1), (phi2, w2) = self._locks[-2:]
-            if abs(w2 - w1) > 0.0:
+            if abs(w2 - w1) > 0.0 and phi2 != phi1:   # a backbone holds one lag: no sensitivity to read
                 sensitivity = abs(phi2 - phi1) / abs(w2 - w1)
                 factor = 1.0 / (sensitivity * self.decay)
                 return min(max(factor, SCHEDULE_DOWN), SCHEDULE_UP)

@@ -331,8 +331,13 @@ class SoftwareTarget:
                 continue
             lag_us = max(0, int((due / rate) * 1e6))   # how late this wake is against the pace
             n = min(due, MAX_CHUNK)
+            k = self.counters
             with self.lock:
                 backlog = len(self.pending)
+                # the wake's diagnostics first: a diag_reset among the commands clears them after
+                k["cmd_backlog_max"] = max(k["cmd_backlog_max"], backlog)
+                k["wake_phase_max"] = max(k["wake_phase_max"], lag_us)
+                k["wake_phase_min"] = lag_us if not k["wake_phase_min"] else min(k["wake_phase_min"], lag_us)
                 for name, value in self.pending:
                     self.apply(name, value)
                 self.pending.clear()
@@ -340,10 +345,6 @@ class SoftwareTarget:
                 if backlog:
                     self.applied.notify_all()
                 setup, to = self.stream_setup, self.stream_to
-            k = self.counters
-            k["cmd_backlog_max"] = max(k["cmd_backlog_max"], backlog)
-            k["wake_phase_max"] = max(k["wake_phase_max"], lag_us)
-            k["wake_phase_min"] = lag_us if not k["wake_phase_min"] else min(k["wake_phase_min"], lag_us)
             out = block[:n]
             t0 = time.perf_counter()
             code = kernel.run_samples(self.plant, self.poly, self.terms, self.settings, self.options, self.control,
