@@ -49,6 +49,7 @@ nav:
   - Guides:
       - "Designing the test: cbc tune": tune.md
       - Running on a real rig: real-rig.md
+      - Running on a helic-daq rig: helic.md
       - "The model from the data: cbc identify": identify.md
       - Stability from data: stability.md
       - Batches, clusters, interruptions: batches.md

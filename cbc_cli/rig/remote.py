@@ -373,11 +373,21 @@ class RemoteRig(Rig):
     def _reference_series(self, mode: int) -> np.ndarray:
         return self.dialect.reference(self._coefficients(mode))
 
+    def _residual(self, x: np.ndarray) -> float:
+        """max |X_nf - x*_nf| [m]: how far the host's cancellation is from the response's mean
+        and higher harmonics ``x``."""
+        w = self.weights
+        return max(abs(float(x[0] - w[0])), float(np.max(np.abs(x[3:] - w[3:]))) if x.size > 3 else 0.0)
+
     def _cancel(self, x: np.ndarray, samples: int) -> None:
-        """The host's harmonic cancellation after a period of ``samples`` samples: the reference's
+        """The host's harmonic cancellation over ``samples`` samples measured as ``x``: the reference's
         mean and higher harmonics move toward the response's, x*_nf += g (X_nf - x*_nf), with
         g = 1 - (1 - mu/2)^N the per-period gain of the target's LMS it stands for (eq. 23 with
-        step mu: its weights relax by 1 - mu/2 a sample), so the waits are the LMS's."""
+        step mu: its weights relax by 1 - mu/2 a sample; a larger g, fed back a period late,
+        rings: 0.5 and 1 were up to 3 x more invasive on the held-out systems). Each update is a
+        swap of target_coeffs that lands mid-period; once a period, it left the control force's
+        harmonics 2, 4 and 5 at 2-25 x the LMS's (the reference and its derivative stepping at a
+        random phase every period), hence the update once an interval in :meth:`run`."""
         g = 1.0 - (1.0 - 0.5 * self.config.lms_step) ** samples
         w = self.weights
         w[0] += g * (x[0] - w[0])
@@ -468,21 +478,32 @@ class RemoteRig(Rig):
                 out_r[written] = math.hypot(self.reference[0], self.reference[1])
                 out_s[written] = 0
                 written += 1
-                if cancel:
-                    self._cancel(out_x[written - 1], len(period))
                 if ramp > 0.0:
                     self.reference[0] += ramp * len(period) * self.dt
                     if self.reference[0] >= stop_amplitude:
                         code = status.DONE
                         break
-                if ramp > 0.0 or cancel:
-                    self._set("target_coeffs", self._reference_series(mode))
-                if ramp <= 0.0 and written % s.interval_periods == 0 and written >= s.buffer_periods:
+                checking = ramp <= 0.0 and written % s.interval_periods == 0
+                if checking and written >= s.buffer_periods:
                     ind = float(np.max(out_x[written - s.buffer_periods:written].std(axis=0)))
+                    if cancel:
+                        # and the host's cancellation converged: the reference's mean and higher
+                        # harmonics within the tolerance of the response's (non-invasive)
+                        ind = max(ind, self._residual(out_x[written - s.buffer_periods:written].mean(axis=0)))
                     lowest = min(lowest, ind)
                     if ind < self._tolerance:
                         code = status.STEADY
                         break
+                send = ramp > 0.0
+                if cancel and (ramp > 0.0 or checking):
+                    # swept: every period (the ramp's own commands); stepped and the rest: once an
+                    # interval, after its test, from its last buffer periods -- the swap lands at
+                    # the next interval's start, its transient gone before that interval's buffer
+                    tail = out_x[max(0, written - (1 if ramp > 0.0 else s.buffer_periods)):written]
+                    self._cancel(tail.mean(axis=0), len(period) * (1 if ramp > 0.0 else s.interval_periods))
+                    send = True
+                if send:
+                    self._set("target_coeffs", self._reference_series(mode))
                 if written >= max_periods:
                     break
         finally:
