@@ -485,3 +485,43 @@ def test_probe_reads_and_run_refuses_helic_daqs_simulator(tmp_path):
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_the_design_models_the_standard_programs_derivative():
+    """design.sampled.Loop for a helic-standard config (the backward difference through the tau_d
+    low-pass) against the kernel's StandardProgram run on the linear plant: T(W), the measured x
+    over the reference at the samples, within 1e-6 of the simulation's steady state (the fit of
+    its last 40 periods), at two tau_d; and the PD's T differs from it by more than that (the
+    half-sample lag of the difference: the test can tell the two models apart)."""
+    from cbc_cli.design.sampled import Loop
+    from cbc_cli.rig.simulated import SimulatedRig
+
+    linear = {**STANDARD, "system": {k: v for k, v in SYSTEM.items() if k != "nonlinearity"},
+              "experiment": {**STANDARD["experiment"], "sample_rate": 8000.0}}
+    for tau in (0.0, 2e-4):
+        data = {**linear, "target": {**STANDARD["target"], "tau_d": tau}}
+        cfg = parse_config(data)
+        loop = Loop.from_config(cfg)
+        assert loop.difference and loop.tau_d == tau
+        f = 66.0
+        t_model = complex(loop.transfer(2 * np.pi * f))
+        rig = SimulatedRig(cfg, f)
+        scale, gain, amp = 1e-3, 8.0, 1e-4
+        c = np.zeros(kernel.N_CONTROL)
+        for key, value in ((kernel.C_FREQ, f), (kernel.C_ARMED, 1.0), (kernel.C_PID, 1.0),
+                           (kernel.C_KD, 400.0 * scale / gain), (kernel.C_TAU_D, tau), (kernel.C_ACT_GAIN, gain),
+                           (kernel.C_X_SCALE, scale), (kernel.C_F_SCALE, 1.0), (kernel.C_FRESH, 1.0)):
+            c[key] = value
+        ref = p.fourier_series(np.array([0.0, amp / scale, 0.0]))    # b1: amp sin(theta) [mm]
+        n = 8000 * 3
+        out = np.zeros((n, kernel.N_VALUES))
+        kernel.run_samples(rig.plant, rig.poly, rig.terms, rig.settings, rig.options, c, np.zeros_like(rig.state), 0,
+                           rig.delay_line.copy(), rig.drift.copy(), ref, np.zeros(33), np.zeros(11), np.zeros(2), out)
+        tail = out[-int(40 * 8000 / f):]
+        theta = 2 * np.pi * tail[:, 5]
+        (a, b), *_ = np.linalg.lstsq(np.column_stack([np.sin(theta), np.cos(theta)]), tail[:, 0], rcond=None)
+        t_sim = complex(a, b) / amp
+        assert abs(t_sim - t_model) < 1e-6, (tau, t_sim, t_model)
+        pd = Loop.from_config(parse_config({k: v for k, v in linear.items() if k != "target"}))
+        assert abs(complex(pd.transfer(2 * np.pi * f)) - t_model) > 1e-5
+        assert loop.spectral_radius() < 1.0

@@ -106,6 +106,7 @@ def rehearse(config, stretches: int = REHEARSED):
         data["strategy"].update(change)
         data["experiment"]["frequencies"] = [f]
         data.pop("stability", None)
+        data.pop("target", None)          # rehearsed on the simulated rig
         stretch = parse_config(data)
         curve = get_curve(config.strategy.type).run(stretch, seed=i)
         label = a[0] if config.strategy.type == "pll" else a[1]

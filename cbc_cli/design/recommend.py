@@ -106,7 +106,8 @@ def simulate(config, frequency_hz: float, strategy: str) -> dict:
     from ..reference.harmonic_balance import Model
     from ..strategies import get
 
-    cfg = config.with_strategy(strategy)
+    # on the simulated rig even where the config names a target (the rehearsal, not the rig)
+    cfg = config.with_strategy(strategy).model_copy(update={"target": None})
     s = get(strategy).run(cfg, frequency_hz)
     err = score_scurve(Model.from_config(cfg), s)[0] if s.points else np.array([np.inf])
     return {"status": s.status, "points": s.points, "experiment_time_s": s.experiment_time_s,

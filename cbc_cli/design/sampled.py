@@ -50,7 +50,12 @@ def expm(a: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Loop:
     """The sampled loop of a config: modes (n, 3) rows [m kg, c N s/m, k N/m] seen at the drive
-    point, sample period dt [s], gains kp [N/m] and kd [N s/m], delay [samples], harmonics H."""
+    point, sample period dt [s], gains kp [N/m] and kd [N s/m], delay [samples], harmonics H.
+
+    ``difference``: the derivative is helic-daq's StandardProgram's (a helic-standard target), the
+    backward difference of the displacement through the tau_d low-pass, d_k = (1 - a) d_(k-1) +
+    a (x_k - x_(k-1)) / dt with a = dt / (tau_d + dt), instead of a measured velocity. Its two
+    states (x_(k-1), d_(k-1)) are appended to the plant's ([s; x_prev; d_prev]: :meth:`augment`)."""
 
     modal: tuple
     dt: float
@@ -58,12 +63,62 @@ class Loop:
     kd: float
     delay: int
     harmonics: int
+    difference: bool = False
+    tau_d: float = 0.0
 
     @classmethod
     def from_config(cls, config) -> "Loop":
+        t = config.target
+        standard = t is not None and t.standard
         return cls(tuple(tuple(float(v) for v in row) for row in config.system.modal),
                    1.0 / config.experiment.sample_rate, float(config.controller.kp),
-                   float(config.controller.kd), int(config.rig.delay_samples), int(config.experiment.harmonics))
+                   float(config.controller.kd), int(config.rig.delay_samples), int(config.experiment.harmonics),
+                   standard, float(t.tau_d) if standard else 0.0)
+
+    # -- the controller's own states (the StandardProgram's derivative) ---------------------
+    @property
+    def alpha(self) -> float:
+        return self.dt / (self.tau_d + self.dt)
+
+    def augment(self, phi: np.ndarray, gamma: np.ndarray):
+        """(phi, gamma) of the plant ((m, m) or (N, m, m)) with the derivative's states appended
+        when ``difference``: x_prev' = cx.s, d_prev' = a/dt (cx.s - x_prev) + (1 - a) d_prev."""
+        if not self.difference:
+            return phi, gamma
+        m = phi.shape[-1]
+        a, cx = self.alpha, self.cx
+        out = np.zeros(phi.shape[:-2] + (m + 2, m + 2))
+        out[..., :m, :m] = phi
+        out[..., m, :m] = cx
+        out[..., m + 1, :m] = a / self.dt * cx
+        out[..., m + 1, m] = -a / self.dt
+        out[..., m + 1, m + 1] = 1.0 - a
+        g = np.zeros(gamma.shape[:-1] + (m + 2,))
+        g[..., :m] = gamma
+        return out, g
+
+    @property
+    def law(self) -> np.ndarray:
+        """f = -law . state (+ the reference's terms) on the augmented state: the PD (eq. 5) on
+        x and x', or on x and the StandardProgram's derivative."""
+        if not self.difference:
+            return self.kvec
+        a = self.alpha
+        return np.concatenate([self.kp * self.cx + self.kd * a / self.dt * self.cx,
+                               [-self.kd * a / self.dt, self.kd * (1.0 - a)]])
+
+    @property
+    def cx_state(self) -> np.ndarray:
+        """x = cx_state . state on the augmented state."""
+        return np.concatenate([self.cx, np.zeros(2)]) if self.difference else self.cx
+
+    def derivative_gain(self, z):
+        """The derivative's response to e^{i W t} at the samples, per unit: i W for a measured
+        velocity; a/dt (1 - 1/z) / (1 - (1 - a)/z) for the StandardProgram's (z = e^{i W dt})."""
+        if not self.difference:
+            return 1j * np.angle(z) / self.dt
+        a = self.alpha
+        return a / self.dt * (1.0 - 1.0 / z) / (1.0 - (1.0 - a) / z)
 
     def with_gains(self, kd: Optional[float] = None, kp: Optional[float] = None) -> "Loop":
         return replace(self, kd=self.kd if kd is None else float(kd), kp=self.kp if kp is None else float(kp))
@@ -110,11 +165,12 @@ class Loop:
 
     # -- the linear loop ----------------------------------------------------------------------
     def closed_loop(self, phi=None, gamma=None) -> np.ndarray:
-        """The time-invariant closed loop's state matrix over one sample, state [s; line]."""
+        """The time-invariant closed loop's state matrix over one sample, state [s; line] (with the
+        derivative's states after s when ``difference``)."""
         if phi is None:
-            phi, gamma = self.plant()
+            phi, gamma = self.augment(*self.plant())
         m, d = phi.shape[0], self.delay
-        kvec = self.kvec
+        kvec = self.law
         out = np.zeros((m + d, m + d))
         if d == 0:
             out[:m, :m] = phi - np.outer(gamma, kvec)
@@ -139,8 +195,13 @@ class Loop:
         z = np.cos(flat * self.dt) + 1j * np.sin(flat * self.dt)
         delay = z ** (-self.delay)
         eye = np.eye(phi.shape[0])
-        lhs = z[:, None, None] * eye - phi + delay[:, None, None] * np.outer(gamma, self.kvec)
-        rhs = (delay * (self.kp + 1j * flat * self.kd))[:, None] * gamma
+        if self.difference:    # the StandardProgram: its derivative of the error r - x at the samples
+            c = self.kp + self.kd * self.derivative_gain(z)
+            lhs = z[:, None, None] * eye - phi + (delay * c)[:, None, None] * np.outer(gamma, self.cx)[None]
+            rhs = (delay * c)[:, None] * gamma
+        else:
+            lhs = z[:, None, None] * eye - phi + delay[:, None, None] * np.outer(gamma, self.kvec)
+            rhs = (delay * (self.kp + 1j * flat * self.kd))[:, None] * gamma
         s = np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
         return (s @ self.cx).reshape(w.shape)
 
@@ -238,6 +299,7 @@ class _Periodic:
             phi, gamma = phi[None], gamma[None]
         else:
             phi, gamma = orbit.transitions(loop, self.span.samples)
+        phi, gamma = loop.augment(phi, gamma)
         self.phi, self.gamma = np.ascontiguousarray(phi), np.ascontiguousarray(gamma)
         q, g = lms_basis(loop.harmonics, omega, loop.dt, self.span.samples, loop.kp, loop.kd)
         self.q, self.g = np.ascontiguousarray(q), np.ascontiguousarray(g)
@@ -255,7 +317,7 @@ class _Periodic:
         pick = np.arange(n) % self.phi.shape[0]
         phi, gamma = self.phi[pick], self.gamma[pick]
         command = np.zeros((n, dim))            # f = -kvec.s + g.w
-        command[:, :m] = -loop.kvec
+        command[:, :m] = -loop.law
         command[:, m + d:] = g
         applied = command if d == 0 else np.broadcast_to(np.eye(dim)[m + d - 1], (n, dim))
         out = np.zeros((n, dim, dim))
@@ -267,7 +329,7 @@ class _Periodic:
                 out[:, m + t, m + t - 1] = 1.0
         if nb:
             out[:, m + d:, m + d:] = np.eye(nb) - lms_step * q[:, :, None] * q[:, None, :]
-            out[:, m + d:, :m] = lms_step * q[:, :, None] * loop.cx[None, None, :]
+            out[:, m + d:, :m] = lms_step * q[:, :, None] * loop.cx_state[None, None, :]
         return out
 
     def multipliers_numpy(self, lms_step: float) -> np.ndarray:
@@ -285,7 +347,7 @@ class _Periodic:
         q, g = (self.q, self.g) if lms_step > 0.0 else (self.q[:, :0], self.g[:, :0])
         dim = self.phi.shape[1] + loop.delay + q.shape[1]
         out = np.empty((dim, dim))
-        loop_monodromy(self.phi, self.gamma, loop.kvec, loop.cx, np.ascontiguousarray(q), np.ascontiguousarray(g),
+        loop_monodromy(self.phi, self.gamma, loop.law, loop.cx_state, np.ascontiguousarray(q), np.ascontiguousarray(g),
                        float(lms_step), int(loop.delay), out)
         return np.abs(np.linalg.eigvals(out)) ** (1.0 / self.span.periods)
 
