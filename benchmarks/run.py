@@ -471,6 +471,43 @@ def target_figures(add):
     add("")
 
 
+def helic_figures(add):
+    """A helic-standard target (the StandardProgram in device units, no LMS: the host's harmonic
+    cancellation) at helic-daq's 8 kHz from a 10 kHz config, against the in-process rig at 8 kHz:
+    the held-out S-curve of tests/test_helic.py."""
+    import yaml
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from helpers import served_target
+    from test_helic import STANDARD, force_errors, with_strategy
+
+    tmp = Path(tempfile.mkdtemp())
+    add("## A helic-standard target (`cbc target serve` in helic-daq's StandardProgram dialect)")
+    add("")
+    add("The held-out Duffing of tests/test_helic.py at 66 Hz (20 points) through an 8 kHz helic-standard target at "
+        "pace 5 from a 10 kHz config (laser in mm with a 25 mm standoff, force in V, 8 N/V, no LMS on the target), "
+        "against the in-process rig at 8 kHz: force error against harmonic balance (median / max) and rig time.")
+    add("")
+    add("| strategy | in-process rig time [s] | target rig time [s] | ratio | error in-process | error target | wall [s] |")
+    add("|---|---|---|---|---|---|---|")
+    path = tmp / "std.yaml"
+    path.write_text(yaml.safe_dump(STANDARD))
+    with served_target(path, 5.0, "--sample-rate", 8000, "--rest-reading", 25.0) as address:
+        for name in ("stepped", "offline"):
+            data = with_strategy(STANDARD, type=name)
+            cfg = parse_config(data).with_target(address).with_sample_rate(8000.0)
+            local = cfg.model_copy(update={"target": None})
+            inproc = get(name).run(local, 66.0)
+            t0 = time.perf_counter()
+            wire = get(name).run(cfg, 66.0)
+            wall = time.perf_counter() - t0
+            errs = [force_errors(data, s) for s in (inproc, wire)]
+            add(f"| {name} | {inproc.experiment_time_s:.2f} | {wire.experiment_time_s:.2f} | "
+                f"{wire.experiment_time_s / inproc.experiment_time_s:.3f} | "
+                + " | ".join(f"{np.median(e) * 100:.3f} / {e.max() * 100:.3f} %" for e in errs) + f" | {wall:.1f} |")
+    add("")
+
+
 def main():
     lines = []
     add = lines.append
@@ -651,6 +688,7 @@ def main():
 
     seam_speed(add)
     target_figures(add)
+    helic_figures(add)
 
     add("## Accuracy is not traded for speed")
     add("")

@@ -165,6 +165,9 @@ def test_the_table_player_locked_loop_one_shot_gain_and_interpolation(standard):
     try:
         values = np.sin(np.linspace(0.0, 2 * np.pi, 300, endpoint=False)) + np.linspace(0.0, 1.0, 300)
         c.upload_table(values)
+        deadline = time.monotonic() + 1.0     # the swap lands at the loop's next sample boundary
+        while c.get("table_len") != 300 and time.monotonic() < deadline:
+            time.sleep(0.005)
         assert c.get("table_len") == 300
         n = 300
         c.set("freq", 37.3)    # incommensurate with the table: no record sits on an index boundary
@@ -195,6 +198,21 @@ def test_the_table_player_locked_loop_one_shot_gain_and_interpolation(standard):
         time.sleep(0.1)
         _, recs = _stream(c, ["table"], 400)
         assert np.all(recs[:, 0] == 0.0)            # played and stopped
+        # locked one-shot: from the phase's next zero, one table cycle, 1 / (table_mult freq)
+        c.set("table_mode", 4)
+        time.sleep(0.05)
+        stream = c.stream(["phase", "table"])
+        try:
+            c.set("table_trigger", 1)
+            got, start = [], time.monotonic()
+            while time.monotonic() - start < 0.3:
+                got += stream.take(0.1)
+        finally:
+            stream.close()
+        recs = np.concatenate([r for _, r in got])
+        playing = np.nonzero(recs[:, 1] != 0.0)[0]
+        assert abs(len(playing) - 8000.0 / (3 * 37.3)) <= 2 and np.all(np.diff(playing) == 1)
+        assert recs[playing[0], 0] < 2 * 37.3 / 8000.0      # it starts at the phase's zero
         c.set("table_mode", 0)
     finally:
         c.close()
