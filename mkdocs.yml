@@ -52,6 +52,7 @@ nav:
       - Running on a helic-daq rig: helic.md
       - "The model from the data: cbc identify": identify.md
       - Stability from data: stability.md
+      - Folds and the cusp: folds.md
       - Batches, clusters, interruptions: batches.md
       - Reproducing the paper: paper.md
       - Gallery: gallery.md

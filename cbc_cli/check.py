@@ -30,6 +30,8 @@ BACKBONE_1D = ("frequency_hz", "response_amplitude", "force_amplitude", "phase_l
 RUN_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s")
 TOP_LEVEL = ("scurves", "sweeps", "frc", "backbone", "manifold", "folds", "compare")
 COMPARE_ATTRS = ("experiment_time_s",)
+FOLD_POINT = ("frequency_hz", "response_amplitude", "force_amplitude")
+FOLD_CURVE = FOLD_POINT + ("force_std", "kind", "time")
 NOT_SIMULATED = ("harmonic_balance", "imported")  # S-curves with no simulated rig behind them
 RELATIVE_TOLERANCE = 1e-9  # the derived datasets are computed from the harmonics in float64
 
@@ -289,6 +291,9 @@ class _Checker:
                 known += FRC_MEASURED_1D + ("force_amplitude_measured",) + STABILITY
                 self.vector(c, where, "force_amplitude_measured", m, required=False)
                 self.stability(c, where, m)
+                if "folds" in c:
+                    self.fold_points(c["folds"], f"{where}/folds", FOLD_POINT)
+                known += ("folds",)
             self.unknown(c, where, known)
 
     def backbone(self, g):
@@ -319,13 +324,35 @@ class _Checker:
             elif f is not None and x is not None and g[name].shape != (x.size, f.size):
                 self.problem(f"{where}/{name}", f"shape {g[name].shape}, want (response_amplitude, frequency_hz) "
                                                 f"= {(x.size, f.size)}")
-        self.unknown(g, where, ("frequency_hz", "response_amplitude", "force_amplitude", "force_std"))
+        if "fold_curve" in g:
+            self.fold_points(g["fold_curve"], f"{where}/fold_curve", FOLD_POINT + ("kind",), kind=True)
+        self.unknown(g, where, ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "fold_curve"))
+
+    def fold_points(self, g, where, names, kind=False):
+        """Fold points: the 1-D datasets ``names`` of one length (and kind in +1 / -1)."""
+        m = self.first_length(g, names)
+        for name in names:
+            self.vector(g, where, name, m, kind="int" if name == "kind" else "float")
+        if kind and "kind" in g and not np.all(np.isin(g["kind"][()], (-1, 1))):
+            self.problem(f"{where}/kind", "values other than +1 and -1")
+        self.unknown(g, where, names)
+        return m
 
     def folds(self, g):
-        m = self.first_length(g, ("frequency_hz", "response_amplitude", "force_amplitude"))
-        for name in ("frequency_hz", "response_amplitude", "force_amplitude"):
-            self.vector(g, "/folds", name, m)
-        self.unknown(g, "/folds", ("frequency_hz", "response_amplitude", "force_amplitude"))
+        """/folds/<j>/: one continuous fold curve each (DESIGN.md, Fourth round)."""
+        for name in g:
+            where = f"/folds/{name}"
+            if not name.isdigit():
+                self.problem(where, "group names are 0, 1, 2, ...")
+            c = g[name]
+            self.run_attrs(c, where)
+            self.attr_text(c, where, "message")
+            for a in ("cusp_frequency_hz", "cusp_force"):
+                if a not in c.attrs:
+                    self.problem(where, f"attribute '{a}' missing")
+            m = self.fold_points(c, where, FOLD_CURVE, kind=True)
+            if m is not None and "time" in c:
+                self.non_decreasing(c["time"][()], f"{where}/time")
 
     def compare(self, g, scurves):
         self.attr_text(g, "/compare", "table_markdown")

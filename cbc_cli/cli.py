@@ -426,10 +426,12 @@ def reference(
     overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing output file."),
     frf: Optional[Path] = typer.Option(None, "--frf", help="Also draw the linear drive-point FRF |X/F| [m/N] of the model (PNG)."),
     with_backbone: bool = typer.Option(False, "--backbone", help="Also compute the backbone (phase resonance: the response's fundamental lagging the force by 90 deg) over the config's amplitude range, --points points; writes /backbone/."),
+    with_folds: bool = typer.Option(False, "--folds", help="Also compute the model's fold curve in (frequency [Hz], force [N]): the S-curves' folds at 40 frequencies across the config's (its one +-3 %) within its amplitude range [m], and the cusp where they are born; writes /folds/0/."),
     score_path: Optional[Path] = typer.Option(None, "--score", help="Instead, score a results file's stability from data (stability:) against this config's model: the model's Floquet multipliers of each measured orbit (its variational equation over one period); writes nothing."),
 ):
     """Harmonic balance of the config's model: S-curves at its frequencies, FRCs at --force levels,
-    the backbone with --backbone; with --score, the model's Floquet multipliers against a run's."""
+    the backbone with --backbone, the fold curve and its cusp with --folds; with --score, the
+    model's Floquet multipliers against a run's."""
     cfg = _load(config)
     if score_path is not None:
         return _score_stability(cfg, score_path)
@@ -450,7 +452,7 @@ def reference(
 
     out.parent.mkdir(parents=True, exist_ok=True)
     summary = write_reference(cfg, out, harmonics=harmonics, points=points, force_levels=force_levels,
-                              with_backbone=with_backbone)
+                              with_backbone=with_backbone, with_folds=with_folds)
     typer.echo(summary)
     if frf:
         from .plots import plot_frf
@@ -481,9 +483,10 @@ def plot(
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="PNG file; default <results>.png beside the results."),
     reference_overlay: bool = typer.Option(True, "--reference/--no-reference", help="Overlay the harmonic-balance S-curves of the stored config's model."),
 ):
-    """Plot S-curves (F_f against X_f per frequency) and the invasiveness history, or the curves
-    of a pll, backbone or arclength run (amplitude and phase against frequency, the model's curve
-    and, for an FRC, the open-loop sweeps' jumps) (PNG)."""
+    """Plot S-curves (F_f against X_f per frequency) and the invasiveness history (and the fold
+    curves in the (frequency, force) plane, the cusp marked, where the file has /folds/<j> or a
+    manifold's fold curve), or the curves of a pll, backbone or arclength run (amplitude and phase
+    against frequency, the model's curve and, for an FRC, the open-loop sweeps' jumps) (PNG)."""
     from .store import read_curves, read_frcs, read_results
 
     res = read_results(results, require_scurves=False)
@@ -500,7 +503,9 @@ def plot(
         written = [plots.plot_curves(res.model_config(), curves, out, reference=reference_overlay,
                                      manifold_frcs=read_frcs(results))]
     else:
-        written = plots.plot_results(res, out, reference=reference_overlay)
+        from .store import read_fold_curves
+
+        written = plots.plot_results(res, out, reference=reference_overlay, fold_curves=read_fold_curves(results))
     for path in written:
         typer.echo(f"wrote {path}")
 

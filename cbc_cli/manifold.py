@@ -489,6 +489,15 @@ class ResponseManifold:
         pts = pts[order]
         return pts[:, 0], pts[:, 1], self.force(pts[:, 0], pts[:, 1])
 
+    def fold_kinds(self, frequency_hz, response_amplitude, relative_step: float = 0.02):
+        """+1 where the surface's F along X_f has a local maximum at the points (the upper fold),
+        -1 a local minimum: the sign of the second difference across +-``relative_step`` X_f."""
+        f = np.asarray(frequency_hz, dtype=float)
+        x = np.asarray(response_amplitude, dtype=float)
+        h = relative_step * x
+        curvature = self.force(f, x + h) + self.force(f, x - h) - 2.0 * self.force(f, x)
+        return np.where(curvature < 0.0, 1, -1).astype(np.int8)
+
 
 def _optimised_kernel(initial, z, y, restarts: int, seed: int, jitter: float = JITTERS[0]) -> Kernel:
     """The :class:`Kernel` whose hyperparameters maximise the log marginal likelihood of the
@@ -651,7 +660,7 @@ def run_manifold(results, force_levels, reference: bool = False, strategy=None,
 
 
 def write_manifold(path, report: ManifoldReport) -> None:
-    """`/frc/<j>/`, /manifold/ and /folds/ into the results file (atomic)."""
+    """`/frc/<j>/`, /manifold/ and /manifold/fold_curve/ into the results file (atomic)."""
     from .store import replace_groups
 
     man = report.manifold
@@ -664,8 +673,10 @@ def write_manifold(path, report: ManifoldReport) -> None:
             "datasets": {"frequency_hz": g.frequency_hz, "response_amplitude": g.response_amplitude,
                          "force_amplitude": g.force_amplitude, "force_std": g.force_std},
         },
-        "folds": {"datasets": dict(zip(("frequency_hz", "response_amplitude", "force_amplitude"), report.fold_locus))},
     }
+    locus = dict(zip(("frequency_hz", "response_amplitude", "force_amplitude"), report.fold_locus))
+    locus["kind"] = man.fold_kinds(locus["frequency_hz"], locus["response_amplitude"])
+    groups["manifold/fold_curve"] = {"datasets": locus}    # the surface's folds (DESIGN.md, Fourth round)
     for j, c in enumerate(report.frcs):
         ff, fx = c.folds()
         groups[f"frc/{j}"] = {

@@ -106,10 +106,47 @@ def plot_history(ax, scurves, most=4, by_strategy=False):
     ax.grid(alpha=0.3, which="both")
 
 
-def plot_results(results, out: Path, reference: bool = True) -> list[Path]:
-    """S-curves and invasiveness history of a results file, side by side, in one PNG."""
+def plot_fold_curves(ax, fold_curves, config=None, reference=True) -> None:
+    """Fold curves in the (frequency, force) plane: each /folds/<j> (the upper folds, kind +1,
+    filled; the lower, -1, open), the manifold's fold curve, the model's (harmonic balance, five
+    harmonics: a figure's accuracy) beneath; each cusp a star."""
+    if reference and config is not None:
+        from .reference.api import fold_span
+        from .reference.folds import fold_curve
+        from .reference.harmonic_balance import Model
+
+        lo, hi = fold_span(config)
+        model = fold_curve(Model.from_config(config), np.linspace(lo, hi, 30), config.amplitude_range, harmonics=5)
+        for k, style in ((1, "-"), (-1, "--")):
+            sel = model.kind == k
+            ax.plot(model.frequency_hz[sel], model.force_amplitude[sel], style, color=MODEL_COLOR, lw=1.0,
+                    label="model (HB)" if k == 1 else None)
+        if np.isfinite(model.cusp_frequency_hz):
+            ax.plot(model.cusp_frequency_hz, model.cusp_force, "*", color=MODEL_COLOR, ms=12)
+    for j, (name, c) in enumerate(sorted(fold_curves.items())):
+        color = FRC_COLORS[j % len(FRC_COLORS)]
+        kind = np.asarray(c.get("kind", np.ones(len(c["frequency_hz"]))))
+        label = "manifold" if name.startswith("manifold") else f"{name} ({c['strategy']})"
+        for k, face in ((1, color), (-1, "none")):
+            sel = kind == k
+            ax.plot(c["frequency_hz"][sel], c["force_amplitude"][sel], "o", ms=3.5, mfc=face, mec=color,
+                    label=label if k == 1 else None)
+        if np.isfinite(c["cusp_frequency_hz"]):
+            ax.plot(c["cusp_frequency_hz"], c["cusp_force"], "*", color=color, ms=12, mec="k")
+    ax.set_yscale("log")      # the lower folds' forces are a fraction of the upper ones'
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("F_f at the fold [N]")
+    ax.set_title("fold curves (filled: upper fold, open: lower; star: cusp)")
+    ax.legend(fontsize=7)
+
+
+def plot_results(results, out: Path, reference: bool = True, fold_curves=None) -> list[Path]:
+    """S-curves and invasiveness history of a results file, side by side, in one PNG (and the
+    fold curves in the (frequency, force) plane where the file has any)."""
     config = results.model_config()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    fig, axes = plt.subplots(1, 3 if fold_curves else 2, figsize=(18 if fold_curves else 12, 4.8))
+    if fold_curves:
+        plot_fold_curves(axes[2], fold_curves, config, reference=reference)
     scurves = results.scurves
     several = len({s.strategy for s in scurves.values()}) > 1
     plot_scurves(axes[0], scurves, config, reference=reference, label_strategy=several)

@@ -122,10 +122,28 @@ def read_curves(path) -> dict:
                 g = f["frc"][name]
                 if "strategy" in g.attrs:
                     curve = out[f"frc/{name}"] = read_curve(g, "frc")
-                    if "folds" in f:   # a measured FRC's folds (ResultsWriter.commit_curve)
-                        curve.folds = {k: f["folds"][k][()] for k in f["folds"]}
+                    if "folds" in g:   # a measured FRC's folds (ResultsWriter.commit_curve)
+                        curve.folds = {k: g["folds"][k][()] for k in g["folds"]}
         if "backbone" in f:
             out["backbone"] = read_curve(f["backbone"], "backbone")
+    return out
+
+
+def read_fold_curves(path) -> dict:
+    """The fold curves of a results file: {"folds/<j>": {...}} (measured, or the model's from
+    ``cbc reference --folds``; datasets and the cusp's attributes) and "manifold/fold_curve" (the
+    fitted surface's), each a dict of arrays (and cusp_frequency_hz, cusp_force, strategy)."""
+    out = {}
+    with open_results(path) as f:
+        groups = [(f"folds/{n}", f["folds"][n]) for n in sorted(f["folds"], key=_natural)] if "folds" in f else []
+        if "manifold" in f and "fold_curve" in f["manifold"]:
+            groups.append(("manifold/fold_curve", f["manifold"]["fold_curve"]))
+        for name, g in groups:
+            item = {k: g[k][()] for k in g if isinstance(g[k], h5py.Dataset)}
+            for a in ("cusp_frequency_hz", "cusp_force"):
+                item[a] = float(g.attrs.get(a, np.nan))
+            item["strategy"] = _text(g.attrs.get("strategy", "manifold"))
+            out[name] = item
     return out
 
 
@@ -308,15 +326,14 @@ class ResultsWriter:
         self.journal.directory.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(target.name + ".tmp")
         with h5py.File(tmp, "w") as f:
-            write_curve(f.create_group("curve"), curve)
-            if curve.folds is not None:
-                g = f.create_group("folds")
+            g = f.create_group("curve")
+            write_curve(g, curve)
+            if curve.folds is not None:       # /frc/<j>/folds: where the measured FRC turns
+                folds = g.create_group("folds")
                 for key, value in curve.folds.items():
-                    _dataset(g, key, np.asarray(value, dtype=float))
+                    _dataset(folds, key, np.asarray(value, dtype=float))
         os.replace(tmp, target)
         self._link(name, (self.journal.link_name(target.name), "/curve"))
-        if curve.folds is not None:
-            self._link("folds", (self.journal.link_name(target.name), "/folds"))
 
     def link(self, index: int) -> None:
         """Link S-curve ``index``, already written to the journal (by a worker), from the results

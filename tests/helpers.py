@@ -53,14 +53,14 @@ def assert_layout(*paths):
 
 def assert_frc_file(path, strategy, curve):
     """A results file of one measured FRC at 1 N: `cbc check` passes, /frc/0 is the curve's
-    (strategy, force, one phase lag per point) and /folds holds the fold pair."""
+    (strategy, force, one phase lag per point) and /frc/0/folds holds the fold pair."""
     import h5py
 
     assert_layout(path)
     with h5py.File(path, "r") as f:
         g = f["frc/0"]
         assert g.attrs["strategy"] == strategy and g.attrs["force_amplitude"] == 1.0
-        assert g["phase_lag_deg"].shape == (curve.points,) and f["folds/frequency_hz"].shape == (2,)
+        assert g["phase_lag_deg"].shape == (curve.points,) and g["folds/frequency_hz"].shape == (2,)
 
 
 def assert_plots(results, png, *options):

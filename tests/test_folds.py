@@ -56,3 +56,94 @@ def test_fold_curve_has_both_branches_and_the_cusp_between():
     assert upper.sum() == lower.sum() == 7          # every frequency above the cusp (65 to 68 Hz): both folds
     assert np.all(curve.force_amplitude[upper] > curve.force_amplitude[lower])
     assert np.all(curve.frequency_hz > curve.cusp_frequency_hz)
+
+
+def test_cbc_reference_writes_the_models_fold_curve(tmp_path):
+    """`cbc reference --folds`: /folds/0 in DESIGN.md's layout (cbc check), one continuous curve
+    (the upper folds down in frequency to the cusp, then the lower ones back up), its cusp within
+    2e-5 of the one-harmonic closed form (the third harmonic's share, as above)."""
+    import h5py
+    import yaml
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    data = yaml.safe_load(CFG.to_yaml())
+    data["experiment"]["frequencies"] = [64.0, 68.0]
+    path, out = tmp_path / "c.yaml", tmp_path / "ref.h5"
+    path.write_text(yaml.safe_dump(data))
+    runner = CliRunner()
+    res = runner.invoke(app, ["reference", str(path), "--folds", "--points", "10", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "cusp at" in res.output
+    assert runner.invoke(app, ["check", str(out)]).exit_code == 0
+    with h5py.File(out) as f:
+        g = f["folds/0"]
+        kind, freq = g["kind"][()], g["frequency_hz"][()]
+        fc = g.attrs["cusp_frequency_hz"]
+        assert g.attrs["strategy"] == "harmonic_balance" and g["force_std"][()].max() == 0.0
+    assert fc == pytest.approx(F.duffing_cusp_hz(MODEL.mass, MODEL.damping, MODEL.stiffness), rel=2e-5)
+    up, down = freq[kind == 1], freq[kind == -1]
+    assert list(kind) == [1] * up.size + [-1] * down.size and up.size >= 8 and down.size >= 8
+    assert np.all(np.diff(up) < 0) and np.all(np.diff(down) > 0) and up[-1] > fc and down[0] > fc
+
+
+def test_the_manifolds_fold_curve_against_harmonic_balance(tmp_path):
+    """`cbc manifold` writes /manifold/fold_curve from the fitted surface: on a held-out grid of
+    stepped S-curves (8, 64.5-68 Hz), every fold point's force against the model's fold of its
+    kind at its frequency: the issue's bars 2 % median / 8 % max, amplitude 3 % median (measured on 40
+    points along it: 0.22 % / 0.60 %, amplitude 0.04 %)."""
+    import h5py
+    import yaml
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    data = yaml.safe_load(CFG.to_yaml())
+    data["experiment"]["frequencies"] = [float(f) for f in np.linspace(64.5, 68.0, 8)]
+    data["strategy"].update({"amplitude_stop": 6.5e-4, "amplitude_step": 3e-5})
+    path, out = tmp_path / "grid.yaml", tmp_path / "grid.h5"
+    path.write_text(yaml.safe_dump(data))
+    runner = CliRunner()
+    assert runner.invoke(app, ["run", str(path), "-o", str(out), "--quiet", "--workers", "1"]).exit_code == 0
+    res = runner.invoke(app, ["manifold", str(out), "--force", "1.0"])
+    assert res.exit_code == 0, res.output
+    assert runner.invoke(app, ["check", str(out)]).exit_code == 0
+    with h5py.File(out) as f:
+        g = f["manifold/fold_curve"]
+        freq, x, force, kind = (g[k][()] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "kind"))
+    errs_f, errs_x = [], []
+    every = np.unique(np.linspace(0, freq.size - 1, 40).astype(int))   # 40 points along the curve
+    for fj, xj, Fj, kj in zip(freq[every], x[every], force[every], kind[every]):
+        pts, _ = F.folds_at(MODEL, fj, RANGE)
+        match = [p for p in pts if p[2] == kj]
+        if not match:          # beside the cusp the model's pair may lie just below it
+            continue
+        errs_f.append(abs(Fj / match[0][1] - 1))
+        errs_x.append(abs(xj / match[0][0] - 1))
+    errs_f, errs_x = np.array(errs_f), np.array(errs_x)
+    assert errs_f.size >= 0.8 * every.size and set(kind) == {-1, 1}
+    assert np.median(errs_f) <= 0.02 and errs_f.max() <= 0.08, (np.median(errs_f), errs_f.max())
+    assert np.median(errs_x) <= 0.03, np.median(errs_x)
+
+
+def test_cbc_plot_draws_the_fold_curves(tmp_path):
+    """A file with /folds/0 gets the (frequency, force) panel: a wider figure than S-curves alone."""
+    import yaml
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    data = yaml.safe_load(CFG.to_yaml())
+    data["experiment"]["frequencies"] = [64.0, 68.0]
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    runner = CliRunner()
+    for name, extra in (("plain", []), ("folds", ["--folds"])):
+        out = tmp_path / f"{name}.h5"
+        assert runner.invoke(app, ["reference", str(path), "--points", "8", "-o", str(out), *extra]).exit_code == 0
+        res = runner.invoke(app, ["plot", str(out), "-o", str(tmp_path / f"{name}.png")])
+        assert res.exit_code == 0, res.output
+    wide = Image.open(tmp_path / "folds.png").size[0] / Image.open(tmp_path / "plain.png").size[0]
+    assert wide == pytest.approx(1.5, rel=0.02)

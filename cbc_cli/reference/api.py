@@ -45,8 +45,40 @@ def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = D
     )
 
 
+FOLD_FREQUENCIES = 40    # frequencies of the model's fold curve across the span
+
+
+def fold_span(config) -> tuple:
+    """The frequencies [Hz] the model's fold curve spans: the config's (its first +-3 % if one)."""
+    freqs = config.experiment.frequency_list
+    return (min(freqs), max(freqs)) if len(freqs) > 1 else (0.97 * freqs[0], 1.03 * freqs[0])
+
+
+def reference_folds(config, harmonics: int = DEFAULT_HARMONICS, frequencies: int = FOLD_FREQUENCIES) -> dict:
+    """The model's fold curve as the /folds/<j>/ group (DESIGN.md, Fourth round): one continuous
+    curve, the upper folds (kind +1) from the span's top down to the cusp, then the lower folds
+    (-1) back up; force_std 0 (the model's)."""
+    from .folds import fold_curve
+
+    start = time.perf_counter()
+    lo, hi = fold_span(config)
+    c = fold_curve(Model.from_config(config), np.linspace(lo, hi, frequencies), config.amplitude_range, harmonics)
+    upper = np.nonzero(c.kind == 1)[0]
+    lower = np.nonzero(c.kind == -1)[0]
+    order = np.r_[upper[np.argsort(-c.frequency_hz[upper], kind="stable")],
+                  lower[np.argsort(c.frequency_hz[lower], kind="stable")]].astype(int)
+    n = order.size
+    cusp = "" if np.isfinite(c.cusp_frequency_hz) else "no cusp within the span"
+    return {"attrs": {"strategy": "harmonic_balance", "status": "complete", "experiment_time_s": 0.0,
+                      "wall_time_s": time.perf_counter() - start, "message": cusp,
+                      "cusp_frequency_hz": c.cusp_frequency_hz, "cusp_force": c.cusp_force},
+            "datasets": {"frequency_hz": c.frequency_hz[order], "response_amplitude": c.response_amplitude[order],
+                         "force_amplitude": c.force_amplitude[order], "force_std": np.zeros(n),
+                         "kind": c.kind[order].astype(np.int8), "time": np.zeros(n)}}
+
+
 def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int = 100,
-                    force_levels=(), with_backbone: bool = False) -> str:
+                    force_levels=(), with_backbone: bool = False, with_folds: bool = False) -> str:
     """Write the model's S-curves (and FRCs at ``force_levels`` [N], and the backbone over the
     config's amplitude range) to ``out``; return a summary."""
     from ..store import Results, replace_groups, write_frc, write_results
@@ -82,4 +114,11 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
         lines.append(f"backbone (90 deg): {n} points, X_f {bb.response_amplitude[0]:.4g} to "
                      f"{bb.response_amplitude[-1]:.4g} m, {bb.frequency_hz[0]:.5g} to {bb.frequency_hz[-1]:.5g} Hz, "
                      f"force {bb.force_amplitude[0]:.4g} to {bb.force_amplitude[-1]:.4g} N")
+    if with_folds:
+        group = reference_folds(config, harmonics)
+        replace_groups(out, {"folds/0": group})
+        d, a = group["datasets"], group["attrs"]
+        lines.append(f"fold curve: {d['kind'].size} fold points ({int((d['kind'] == 1).sum())} upper, "
+                     f"{int((d['kind'] == -1).sum())} lower) over {fold_span(config)[0]:.4g}-{fold_span(config)[1]:.4g} Hz, "
+                     f"cusp at {a['cusp_frequency_hz']:.5g} Hz and {a['cusp_force']:.4g} N")
     return "\n".join(lines)
