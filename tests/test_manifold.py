@@ -152,7 +152,8 @@ def test_cli_import_then_manifold(tmp_path, campaign):
         g = f["manifold"]
         assert g["force_amplitude"].shape == (g["response_amplitude"].shape[0], g["frequency_hz"].shape[0])
         assert g["force_std"].shape == g["force_amplitude"].shape
-        assert f["folds/frequency_hz"].shape == f["folds/force_amplitude"].shape
+        fold = f["manifold/fold_curve"]
+        assert fold["frequency_hz"].shape == fold["force_amplitude"].shape == fold["kind"].shape
     assert (tmp_path / "frc" / "frc_0_1N.csv").exists()
     assert (tmp_path / "m.png").stat().st_size > 20_000
 
