@@ -477,9 +477,9 @@ def helic_figures(add):
     the held-out S-curve of tests/test_helic.py."""
     import yaml
 
-    sys.path.insert(0, str(ROOT / "tests"))
-    from helpers import served_target
-    from test_helic import STANDARD, force_errors, with_strategy
+    sys.path.insert(0, str(ROOT))
+    from tests.helpers import served_target
+    from tests.test_helic import STANDARD, force_errors, with_strategy
 
     tmp = Path(tempfile.mkdtemp())
     add("## A helic-standard target (`cbc target serve` in helic-daq's StandardProgram dialect)")
