@@ -135,7 +135,7 @@ def plot_fold_curves(ax, fold_curves, config=None, reference=True) -> None:
             ax.plot(c["cusp_frequency_hz"], c["cusp_force"], "*", color=color, ms=12, mec="k")
     ax.set_yscale("log")      # the lower folds' forces are a fraction of the upper ones'
     ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("F_f at the fold [N]")
+    ax.set_ylabel("$F_f$ at the fold [N]")
     ax.set_title("fold curves (filled: upper fold, open: lower; star: cusp)")
     ax.legend(fontsize=7)
 

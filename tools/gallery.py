@@ -42,6 +42,8 @@ def main():
                 cbc("identify", out, "--mass", "1.0", "--plot", OUT / "backbone-identified.png")
         cbc("tune", "configs/beam-cubic-stepped.yaml", "--plot", OUT / "tune-plane.png")
         cbc("reference", "configs/beam-six-modes-stepped.yaml", "-o", tmp / "six.h5", "--frf", OUT / "six-mode-frf.png")
+        cbc("reference", "configs/beam-cubic-manifold.yaml", "--folds", "--points", "20", "-o", tmp / "folds.h5")
+        cbc("plot", tmp / "folds.h5", "-o", OUT / "folds-reference.png")
 
 
 if __name__ == "__main__":
