@@ -350,9 +350,8 @@ class _Checker:
             for a in ("cusp_frequency_hz", "cusp_force"):
                 if a not in c.attrs:
                     self.problem(where, f"attribute '{a}' missing")
-            m = self.fold_points(c, where, FOLD_CURVE, kind=True)
-            if m is not None and "time" in c:
-                self.non_decreasing(c["time"][()], f"{where}/time")
+            # ordered along the curve, through the cusp: ``time`` (when each was measured) need not grow
+            self.fold_points(c, where, FOLD_CURVE, kind=True)
 
     def compare(self, g, scurves):
         self.attr_text(g, "/compare", "table_markdown")

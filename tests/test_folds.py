@@ -147,3 +147,37 @@ def test_cbc_plot_draws_the_fold_curves(tmp_path):
         assert res.exit_code == 0, res.output
     wide = Image.open(tmp_path / "folds.png").size[0] / Image.open(tmp_path / "plain.png").size[0]
     assert wide == pytest.approx(1.5, rel=0.02)
+
+
+def test_the_experiment_follows_the_folds_through_the_cusp():
+    """strategies.folds.track_folds on the simulated rig (the held-out Duffing, seeded at 68 Hz,
+    toward 64 Hz), against harmonic balance of the model at each measured fold's frequency and
+    kind. The issue's bars: force within 0.5 % median / 2 % max, amplitude 1 % median, at least 8
+    points on each branch, the cusp's frequency within 0.3 %, the whole curve in at most 60 s of
+    rig time. Measured: 11 + 11 points, 0.079 % / 0.27 %, amplitude 0.051 %, the cusp 0.04 % off,
+    51.9 s of rig time (the seeding S-curve 9.6 s of it)."""
+    from cbc_cli.strategies.folds import track_folds
+
+    system = {"mass": 1.7, "natural_frequency": 64.0, "damping_ratio": 0.006,
+              "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: K3}}]}
+    data = {"system": system, "controller": {"kp": 0.0, "kd": 400.0},
+            "strategy": {"type": "stepped", "amplitude_start": 1e-5, "amplitude_stop": 6.5e-4, "amplitude_step": 1e-5},
+            "experiment": {"frequencies": [68.0]}}
+    track = track_folds(parse_config(data), 68.0, 64.0)
+    d = track.arrays()
+    upper, lower = d["kind"] == 1, d["kind"] == -1
+    assert upper.sum() >= 8 and lower.sum() >= 8, track.message
+    # ordered along the curve: the upper branch down to the cusp, the lower one back up
+    assert np.all(np.diff(d["frequency_hz"][upper]) < 0) and np.all(np.diff(d["frequency_hz"][lower]) > 0)
+    ef, ex = [], []
+    for f, x, force, k in zip(d["frequency_hz"], d["response_amplitude"], d["force_amplitude"], d["kind"]):
+        match = [p for p in F.folds_at(MODEL, f, RANGE)[0] if p[2] == k]
+        assert match, (f, k)
+        ef.append(abs(force / match[0][1] - 1))
+        ex.append(abs(x / match[0][0] - 1))
+    assert np.median(ef) <= 0.005 and max(ef) <= 0.02, (np.median(ef), max(ef))
+    assert np.median(ex) <= 0.01
+    fc, _, _ = F.cusp(MODEL, (64.0, 66.0), RANGE)
+    assert abs(track.cusp_frequency_hz / fc - 1) <= 0.003, (track.cusp_frequency_hz, fc)
+    assert track.rig_time_s <= 60.0
+    assert np.all(d["force_std"] >= 0.0) and np.all(np.isfinite(d["force_std"]))

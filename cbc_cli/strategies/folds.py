@@ -1,0 +1,270 @@
+"""Folds followed in frequency and force by the experiment itself (issue 34; its core).
+
+From a seeding S-curve at ``frequency_start`` (stepped CBC over the config's amplitude range),
+each fold is located from a few measured points of a *local* S-curve: ``POINTS`` references
+``spacing`` apart around the predicted X_f, each stepped to at steady state as stepped CBC does
+(the LMS on), and a cubic F_f(X_f) least-squares fitted through them. The fold is the cubic's
+extremum of the fold's kind (+1 a local maximum of F_f along X_f, the upper fold; -1 a local
+minimum), its force's standard error from the fit's covariance (at an extremum dF/dX = 0, so X's
+own error does not enter to first order: var F* = g' C g with g = [u^3, u^2, u, 1]).
+
+The next frequency is predicted along the branch (the secant of its last two points), the step
+grown by STEP_GROWTH where the fold landed within the window's middle half and halved where it
+did not or where no extremum was found. Near the cusp the two folds of the local S-curve merge:
+the derivative of the cubic, a quadratic, loses its real roots. Where the step falls below
+STEP_MIN the branch has met the cusp; its frequency is where the quadratic's discriminant,
+extrapolated linearly over the branch's last points, is zero, its force the cubic's at its
+inflection. The curve then turns onto the other branch and goes back to where it started.
+
+Not yet: the command (``strategy.type: folds``) and its results file; this module is the
+measurement, driven by :func:`track_folds` on any rig of the seam.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..analysis.harmonics import fundamental_amplitude
+from ..rig import MODE_LMS, open_rig
+from .base import failed
+
+POINTS = 9            # references of a local S-curve
+STEP_GROWTH = 1.4     # the frequency step's growth after a fold found where predicted
+STEP_MAX_FRACTION = 0.12   # the step at most this fraction of the span
+STEP_MIN_FRACTION = 0.004  # below this fraction of the span a branch has ended (the cusp)
+SHIFTS = 2            # a fold found near its window's edge is measured again about itself this often
+
+
+@dataclass
+class FoldPoint:
+    frequency_hz: float
+    response_amplitude: float
+    force_amplitude: float
+    force_std: float
+    kind: int
+    time: float
+    coefficients: tuple = ()     # the local cubic in u = (X - centre) / spacing
+    centre: float = 0.0
+    spacing: float = 0.0
+
+
+@dataclass
+class FoldTrack:
+    points: list = field(default_factory=list)
+    cusp_frequency_hz: float = math.nan
+    cusp_force: float = math.nan
+    message: str = ""
+    seed: object = None          # the seeding S-curve (an SCurve)
+
+    def arrays(self) -> dict:
+        p = self.points
+        return {"frequency_hz": np.array([q.frequency_hz for q in p]),
+                "response_amplitude": np.array([q.response_amplitude for q in p]),
+                "force_amplitude": np.array([q.force_amplitude for q in p]),
+                "force_std": np.array([q.force_std for q in p]),
+                "kind": np.array([q.kind for q in p], dtype=np.int8),
+                "time": np.array([q.time for q in p])}
+
+
+def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float):
+    """(X*, F*, std F*, coefficients) of the cubic through (amplitudes, forces) at its extremum of
+    ``kind`` within the points' span, or None where it has none there."""
+    u = (np.asarray(amplitudes) - centre) / spacing
+    a = np.vander(u, 4)
+    coef, *_ = np.linalg.lstsq(a, forces, rcond=None)
+    c3, c2, c1, _ = coef
+    roots = np.roots([3.0 * c3, 2.0 * c2, c1]) if abs(c3) > 0.0 else (np.array([-c1 / (2.0 * c2)]) if c2 else [])
+    best = None
+    for r in np.atleast_1d(roots):
+        if abs(np.imag(r)) > 1e-12:
+            continue
+        r = float(np.real(r))
+        curvature = 6.0 * c3 * r + 2.0 * c2
+        if (curvature < 0.0) == (kind == 1) and u.min() <= r <= u.max():
+            best = r
+    if best is None:
+        return None
+    g = np.array([best ** 3, best ** 2, best, 1.0])
+    dof = max(len(u) - 4, 1)
+    resid = forces - a @ coef
+    cov = float(resid @ resid) / dof * np.linalg.pinv(a.T @ a)
+    return centre + best * spacing, float(g @ coef), math.sqrt(max(float(g @ cov @ g), 0.0)), tuple(coef)
+
+
+def discriminant(coefficients) -> float:
+    """Of the cubic's derivative 3 c3 u^2 + 2 c2 u + c1: zero where its two extrema merge (the cusp)."""
+    c3, c2, c1, _ = coefficients
+    return 4.0 * c2 * c2 - 12.0 * c3 * c1
+
+
+def seed_folds(scurve):
+    """[(X_f, kind)] where a seeding S-curve's F_f turns along X_f (+1 a local maximum)."""
+    x, f = np.asarray(scurve.response_amplitude), np.asarray(scurve.force_amplitude)
+    d = np.sign(np.diff(f))
+    out = []
+    for j in np.nonzero(d[1:] != d[:-1])[0] + 1:
+        out.append((float(x[j]), 1 if d[j - 1] > 0 else -1))
+    return out
+
+
+class _Local:
+    """Local S-curves on one rig, retuned from frequency to frequency."""
+
+    def __init__(self, config, frequency_hz: float):
+        self.config = config
+        self.rig = open_rig(config, frequency_hz)
+        self.frequency = frequency_hz
+        self.ascending = True
+
+    def measure(self, frequency_hz: float, centre: float, spacing: float):
+        """(amplitudes, forces) of the local S-curve at ``frequency_hz`` (None where a point failed)."""
+        if frequency_hz != self.frequency:
+            self.rig.retune(frequency_hz)
+            self.frequency = frequency_hz
+        refs = centre + spacing * (np.arange(POINTS) - 0.5 * (POINTS - 1))
+        refs = refs[refs > 0.0]
+        if not self.ascending:      # a snake: no long jump of the reference between frequencies
+            refs = refs[::-1]
+        self.ascending = not self.ascending
+        xs, fs = [], []
+        for a in refs:
+            self.rig.reference[:] = (a, 0.0)
+            seg = self.rig.wait_steady(MODE_LMS)
+            if failed(seg, self.config.strategy.buffer_periods):
+                return None
+            x, f, _ = seg.point()
+            xs.append(float(fundamental_amplitude(x)))
+            fs.append(float(fundamental_amplitude(f)))
+        return np.array(xs), np.array(fs)
+
+    def close(self):
+        self.rig.close()
+
+
+def track_folds(config, frequency_start: float, frequency_stop: float, spacing: float | None = None) -> FoldTrack:
+    """Follow the fold curve from ``frequency_start`` toward ``frequency_stop`` (the module's
+    docstring): the seeding S-curve there; the upper fold's branch with an adaptive step until it
+    ends at the cusp (or reaches ``frequency_stop``); the lower fold's branch from the seed at the
+    same frequencies, as far as it is found; the cusp where the two branches' separation squared,
+    linear in frequency near it, vanishes. ``points`` are ordered along the curve: the upper
+    branch toward the cusp, then the lower one back (``time`` is when each was measured).
+    ``spacing`` [m]: of a local S-curve's references (default half the config's amplitude_step)."""
+    from . import get
+
+    track = FoldTrack()
+    seed = get("stepped").run(config.with_strategy("stepped"), frequency_start)
+    track.seed = seed
+    folds = dict((k, x) for x, k in seed_folds(seed))
+    if 1 not in folds:
+        track.message = f"the seeding S-curve at {frequency_start:g} Hz has no fold"
+        return track
+    s = spacing or 0.5 * config.strategy.amplitude_step
+    span = abs(frequency_stop - frequency_start)
+    direction = 1.0 if frequency_stop > frequency_start else -1.0
+    step_max, step_min = STEP_MAX_FRACTION * span, STEP_MIN_FRACTION * span
+    lo, hi = sorted((frequency_start, frequency_stop))
+    half = 0.5 * s * (POINTS - 1)
+    local = _Local(config, frequency_start)
+    rig_time0 = seed.experiment_time_s
+
+    def locate(f, centre, kind, shifts=SHIFTS):
+        """The fold of ``kind`` at ``f`` from a local S-curve about ``centre``; one found near the
+        window's edge is measured again about itself (at most ``shifts`` times): a branch that
+        moves faster than its secant predicts."""
+        for _ in range(shifts + 1):
+            got = local.measure(f, centre, s)
+            found = None if got is None else local_extremum(*got, kind, centre, s)
+            if found is None:
+                return None, False
+            x, force, std, coef = found
+            inside = abs(x - centre) <= 0.75 * half
+            point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s)
+            if inside:
+                break
+            centre = x
+        return point, inside
+
+    def predicted(branch, f):
+        if len(branch) >= 2:      # the secant of the branch's last two points
+            a, b = branch[-2], branch[-1]
+            return b.response_amplitude + (b.response_amplitude - a.response_amplitude) / (
+                b.frequency_hz - a.frequency_hz) * (f - b.frequency_hz)
+        return branch[-1].response_amplitude
+
+    try:
+        upper, f, centre, step = [], frequency_start, folds[1], 0.25 * step_max
+        while True:
+            point, inside = locate(f, centre, 1)
+            if point is not None and (inside or not upper):
+                upper.append(point)
+                if inside:
+                    step = min(step * STEP_GROWTH, step_max)
+            elif not upper:
+                track.message = f"no upper fold near {centre:.3g} m at {f:g} Hz"
+                break
+            else:
+                step *= 0.5
+                if step < step_min:
+                    break             # the branch has met the cusp
+            nxt = upper[-1].frequency_hz + direction * step
+            if not lo <= nxt <= hi:
+                track.message = f"the upper branch reached {frequency_stop:g} Hz with no cusp"
+                break
+            f, centre = nxt, predicted(upper, nxt)
+        lower = []
+        if -1 in folds:
+            for p in upper:
+                # where the upper fold's own cubic has its minimum too (near the cusp both are in
+                # its window), else along the lower branch
+                other = _extremum_u(p.coefficients, -1)
+                guesses = [predicted(lower, p.frequency_hz) if lower else folds[-1]]
+                if other is not None and abs(other) <= POINTS - 1:
+                    guesses.insert(0 if len(lower) >= 2 and abs(other) <= 0.5 * (POINTS - 1) else 1,
+                                   p.centre + other * p.spacing)
+                for centre in guesses:
+                    point, inside = locate(p.frequency_hz, centre, -1)
+                    if point is not None and (inside or not lower):
+                        break
+                    point = None
+                if point is None:
+                    break
+                lower.append(point)
+        _cusp(track, upper, lower)
+        track.points = upper + lower[::-1]
+        if not track.message and not np.isfinite(track.cusp_frequency_hz):
+            track.message = "the branches ended before they met: no cusp estimated"
+    finally:
+        local.close()
+    track.rig_time_s = rig_time0 + local.rig.time
+    return track
+
+
+def _cusp(track: FoldTrack, upper: list, lower: list) -> None:
+    """The cusp from the two branches' last common frequencies: their separation squared
+    (X_lower - X_upper)^2 vanishes linearly in frequency at a cusp (the fold pair of a cubic normal
+    form); the force there by the same line through the pair's mean force."""
+    n = min(len(upper), len(lower))
+    if n < 2:
+        return
+    k = min(n, 3)
+    fr = np.array([p.frequency_hz for p in lower[n - k:n]])
+    d2 = np.array([(q.response_amplitude - p.response_amplitude) ** 2 for p, q in zip(upper[n - k:n], lower[n - k:n])])
+    mean = np.array([0.5 * (p.force_amplitude + q.force_amplitude) for p, q in zip(upper[n - k:n], lower[n - k:n])])
+    slope, icpt = np.polyfit(fr, d2, 1)
+    if slope == 0.0:
+        return
+    fc = -icpt / slope
+    track.cusp_frequency_hz = float(fc)
+    track.cusp_force = float(np.polyval(np.polyfit(fr, mean, 1), fc))
+
+
+def _extremum_u(coefficients, kind: int):
+    """The local cubic's extremum of ``kind`` in its own u, or None."""
+    c3, c2, c1, _ = coefficients
+    for r in np.atleast_1d(np.roots([3.0 * c3, 2.0 * c2, c1])):
+        if abs(np.imag(r)) < 1e-12 and ((6.0 * c3 * np.real(r) + 2.0 * c2) < 0.0) == (kind == 1):
+            return float(np.real(r))
+    return None
