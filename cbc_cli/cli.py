@@ -7,6 +7,7 @@ that ``cbc --help`` and ``cbc validate`` start fast.
 from __future__ import annotations
 
 import functools
+import math
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -159,6 +160,8 @@ def run(
     for warning in _warnings(cfg, lms=True):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if cfg.strategy.type == "folds":
+        return _run_folds(cfg, out, resuming, quiet)
     if cfg.strategy.continuation:
         return _run_curve(cfg, out, resuming, quiet)
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
@@ -213,6 +216,50 @@ def _without_target(config_yaml: str) -> str:
 def _rig_name(cfg) -> str:
     """The results file's root attribute ``rig``: helic-v3://HOST:PORT, or simulated."""
     return f"helic-v3://{cfg.target.host}:{cfg.target.port}" if cfg.target is not None else "simulated"
+
+
+def _run_folds(cfg, out, resuming, quiet):
+    """cbc run for folds: the seeding S-curve (/scurves/0), then the fold curve (/folds/0),
+    committed after each fold point (measured in one piece: --resume measures it again)."""
+    import time as _time
+
+    from .store import ResultsWriter
+    from .strategies.folds import folds_group, track_folds
+
+    if resuming:
+        typer.echo(f"note: {out}: a fold curve is measured in one piece; --resume measures it again", err=True)
+    s = cfg.strategy
+    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)})
+    start = _time.perf_counter()
+
+    def seed(scurve):
+        writer.commit(0, scurve)
+        if not quiet:
+            typer.echo(f"seeding S-curve at {s.frequency_start:g} Hz: {scurve.points} points, {scurve.status}")
+
+    def point(track):
+        writer.commit_group("folds/0", *folds_group(track, _time.perf_counter() - start))
+        if not quiet:
+            p = track.points[-1]
+            typer.echo(f"fold {len(track.points):3d}: {p.frequency_hz:8.4f} Hz  kind {p.kind:+d}  X_f {p.response_amplitude:.4g} m  "
+                       f"F_f {p.force_amplitude:.4g} +- {p.force_std:.2g} N  (rig time {track.rig_time_s:.1f} s)")
+
+    track = track_folds(cfg, s.frequency_start, s.frequency_stop, on_seed=seed, on_point=point)
+    attrs, data = folds_group(track, _time.perf_counter() - start)
+    writer.commit_group("folds/0", attrs, data)
+    writer.finish()
+    up, down = int((data["kind"] == 1).sum()), int((data["kind"] == -1).sum())
+    cusp = (f"cusp at {attrs['cusp_frequency_hz']:.5g} Hz and {attrs['cusp_force']:.4g} N"
+            if math.isfinite(attrs["cusp_frequency_hz"]) else "no cusp met")
+    typer.echo(f"{cfg.name}: fold curve -> {out}: {up} upper and {down} lower fold points, {cusp}; "
+               f"{attrs['experiment_time_s']:.1f} s of rig time, wall {attrs['wall_time_s']:.2f} s"
+               + (f"; {track.message}" if track.message else ""))
+    if track.interrupted:
+        typer.echo(f"interrupted: the {len(track.points)} fold point(s) measured are kept in {out}", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    if attrs["status"] != "complete":
+        typer.echo(f"folds did not complete: {track.message}", err=True)
+        raise typer.Exit(EXIT_FAILED_SCURVES)
 
 
 def _run_curve(cfg, out, resuming, quiet):

@@ -20,7 +20,8 @@ from .nonlinearity import REGISTRY, AnyTerm
 
 SCURVE_STRATEGIES = ("offline", "stepped", "swept", "uncorrected")   # one S-curve per frequency
 CURVE_STRATEGIES = ("pll", "backbone", "arclength")                   # one curve across frequencies
-STRATEGIES = SCURVE_STRATEGIES + CURVE_STRATEGIES
+FOLD_STRATEGIES = ("folds",)     # the fold curve in (frequency, force), from a seeding S-curve
+STRATEGIES = SCURVE_STRATEGIES + CURVE_STRATEGIES + FOLD_STRATEGIES
 
 # Fourier analysis needs harmonic H of the highest frequency sampled at least this many times per cycle
 MIN_SAMPLES_PER_HARMONIC_CYCLE = 4.0
@@ -132,8 +133,8 @@ class Controller(_Model):
 
 
 class Strategy(_Model):
-    type: Literal["offline", "stepped", "swept", "uncorrected", "pll", "backbone", "arclength"] = Field(
-        "stepped", description="offline, stepped, swept, uncorrected: S-curves (the paper); arclength: the FRC at constant force by CBC; pll: a phase-controlled FRC; backbone: phase resonance")
+    type: Literal["offline", "stepped", "swept", "uncorrected", "pll", "backbone", "arclength", "folds"] = Field(
+        "stepped", description="offline, stepped, swept, uncorrected: S-curves (the paper); arclength: the FRC at constant force by CBC; pll: a phase-controlled FRC; backbone: phase resonance; folds: the folds of the S-curves followed in frequency and force, through the cusp")
     amplitude_start: Optional[float] = Field(None, gt=0.0, description="reference X*_f at the first point [m] (S-curve strategies)")
     amplitude_stop: Optional[float] = Field(None, gt=0.0, description="reference X*_f at the last point [m] (S-curve strategies)")
     amplitude_step: float = Field(1.0e-5, gt=0.0, description="step h of X*1s between points [m]")
@@ -156,6 +157,8 @@ class Strategy(_Model):
     force_start: Optional[float] = Field(None, gt=0.0, description="force of the first backbone point [N] (backbone)")
     force_stop: Optional[float] = Field(None, gt=0.0, description="force of the last backbone point [N] (backbone)")
     force_step: float = Field(0.05, description="[N] (backbone); its sign must lead from force_start to force_stop")
+    frequency_start: Optional[float] = Field(None, gt=0.0, description="folds: the seeding S-curve's frequency, where the fold curve starts [Hz]")
+    frequency_stop: Optional[float] = Field(None, gt=0.0, description="folds: the far end of the fold curve [Hz]; at a cusp the curve turns onto the other branch")
     phase_tolerance: float = Field(1.0, gt=0.0, description="a PLL point is taken when the phase error stays within this [deg]")
     pll_kp: Optional[float] = Field(None, ge=0.0, description="PI gain of the phase-locked loop [rad/s per rad]; default: the closed-form design")
     pll_ki: Optional[float] = Field(None, ge=0.0, description="integral gain of the phase-locked loop [rad/s^2 per rad]; default: the closed-form design")
@@ -176,11 +179,15 @@ class Strategy(_Model):
         t = self.type
         need = {"pll": ("force_amplitude", "phase_start", "phase_stop"),
                 "backbone": ("force_start", "force_stop"),
-                "arclength": ("force_amplitude",)}.get(t, ("amplitude_start", "amplitude_stop"))
+                "arclength": ("force_amplitude",),
+                "folds": ("amplitude_start", "amplitude_stop", "frequency_start", "frequency_stop")}.get(
+                    t, ("amplitude_start", "amplitude_stop"))
         for key in need:
             if getattr(self, key) is None:
                 raise ValueError(f"strategy.{key}: required key missing (strategy {t})")
-        if t in SCURVE_STRATEGIES and self.amplitude_stop <= self.amplitude_start:
+        if t == "folds" and self.frequency_start == self.frequency_stop:
+            raise ValueError(f"strategy.frequency_stop: must differ from frequency_start ({self.frequency_start:g} Hz)")
+        if t in SCURVE_STRATEGIES + FOLD_STRATEGIES and self.amplitude_stop <= self.amplitude_start:
             raise ValueError(
                 f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
                 f"amplitude_start ({self.amplitude_start:g} m)"
@@ -475,7 +482,7 @@ class Config(_Model):
         its largest force on the target mode (the model's scale, used for the simulated rig's
         integration step and runaway limit only, and by cbc reference)."""
         s = self.strategy
-        if s.type in SCURVE_STRATEGIES:
+        if s.type in SCURVE_STRATEGIES + FOLD_STRATEGIES:
             return s.amplitude_start, s.amplitude_stop
         m, c, k = self.system.mode_at(self.experiment.frequency_list[0])
         top = self.largest_force / max(c * math.sqrt(k / m), 1e-300)

@@ -335,6 +335,21 @@ class ResultsWriter:
         os.replace(tmp, target)
         self._link(name, (self.journal.link_name(target.name), "/curve"))
 
+    def commit_group(self, name: str, attrs: dict, datasets: dict) -> None:
+        """Write a group (``folds/<j>``: attributes and datasets) to the journal and link it;
+        called again as it grows, each call replaces the last (a killed run keeps its points)."""
+        target = self.journal.directory / f"{self.journal.token}-{name.replace('/', '-')}.h5"
+        self.journal.directory.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(target.name + ".tmp")
+        with h5py.File(tmp, "w") as f:
+            g = f.create_group("group")
+            for key, value in attrs.items():
+                g.attrs[key] = value
+            for key, value in datasets.items():
+                _dataset(g, key, np.asarray(value))
+        os.replace(tmp, target)
+        self._link(name, (self.journal.link_name(target.name), "/group"))
+
     def link(self, index: int) -> None:
         """Link S-curve ``index``, already written to the journal (by a worker), from the results
         file; then copy it into the merge (see :meth:`finish`)."""

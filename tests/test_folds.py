@@ -181,3 +181,25 @@ def test_the_experiment_follows_the_folds_through_the_cusp():
     assert abs(track.cusp_frequency_hz / fc - 1) <= 0.003, (track.cusp_frequency_hz, fc)
     assert track.rig_time_s <= 60.0
     assert np.all(d["force_std"] >= 0.0) and np.all(np.isfinite(d["force_std"]))
+
+
+def test_cbc_run_of_a_folds_config_writes_the_seed_and_the_fold_curve(tmp_path):
+    """`cbc run` of the shipped folds config: /scurves/0 the seeding S-curve, /folds/0 the fold
+    curve in DESIGN.md's layout (cbc check), one line a fold point and the summary."""
+    import h5py
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+    from tests.helpers import CONFIGS
+
+    out = tmp_path / "folds.h5"
+    res = CliRunner().invoke(app, ["run", str(CONFIGS / "duffing-folds.yaml"), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "upper and" in res.output and "cusp at" in res.output and res.output.count("fold ") >= 16
+    assert CliRunner().invoke(app, ["check", str(out)]).exit_code == 0
+    with h5py.File(out) as f:
+        g = f["folds/0"]
+        assert g.attrs["strategy"] == "folds" and g.attrs["status"] == "complete"
+        assert abs(g.attrs["cusp_frequency_hz"] / 64.668 - 1) < 0.003
+        assert (g["kind"][()] == 1).sum() >= 8 and (g["kind"][()] == -1).sum() >= 8
+        assert f["scurves/0"].attrs["frequency_hz"] == 68.0

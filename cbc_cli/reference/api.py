@@ -49,7 +49,11 @@ FOLD_FREQUENCIES = 40    # frequencies of the model's fold curve across the span
 
 
 def fold_span(config) -> tuple:
-    """The frequencies [Hz] the model's fold curve spans: the config's (its first +-3 % if one)."""
+    """The frequencies [Hz] the model's fold curve spans: a folds config's [frequency_stop,
+    frequency_start]; else the config's frequencies (its first +-3 % if one)."""
+    s = config.strategy
+    if s.type == "folds":
+        return min(s.frequency_start, s.frequency_stop), max(s.frequency_start, s.frequency_stop)
     freqs = config.experiment.frequency_list
     return (min(freqs), max(freqs)) if len(freqs) > 1 else (0.97 * freqs[0], 1.03 * freqs[0])
 

@@ -186,6 +186,10 @@ class SimulatedRig(Rig):
         old = self.settings[loop.S_OMEGA] * self.dt
         phase = ((i - self.settings[loop.S_PHASE_ORIGIN]) * old) % (2.0 * math.pi)
         new = 2.0 * math.pi * float(frequency_hz) * self.dt
+        if phase > 2.0 * math.pi - new:
+            # within a sample of the phase's zero: the period that would end there would hold no
+            # sample (a zero-length period); the next one starts the count instead
+            phase -= 2.0 * math.pi
         self.frequency_hz = float(frequency_hz)
         self.settings[loop.S_OMEGA] = new / self.dt
         self.settings[loop.S_PHASE_ORIGIN] = i - phase / new

@@ -1,4 +1,4 @@
-"""Folds followed in frequency and force by the experiment itself (issue 34; its core).
+"""Folds followed in frequency and force by the experiment itself (``strategy.type: folds``).
 
 From a seeding S-curve at ``frequency_start`` (stepped CBC over the config's amplitude range),
 each fold is located from a few measured points of a *local* S-curve: ``POINTS`` references
@@ -16,8 +16,9 @@ STEP_MIN the branch has met the cusp; its frequency is where the quadratic's dis
 extrapolated linearly over the branch's last points, is zero, its force the cubic's at its
 inflection. The curve then turns onto the other branch and goes back to where it started.
 
-Not yet: the command (``strategy.type: folds``) and its results file; this module is the
-measurement, driven by :func:`track_folds` on any rig of the seam.
+``cbc run`` of a ``strategy.type: folds`` config runs :func:`track_folds` and writes the seeding
+S-curve to /scurves/0/ and the fold curve to /folds/0/ (:func:`folds_group`), committed after each
+fold point.
 """
 
 from __future__ import annotations
@@ -58,6 +59,8 @@ class FoldTrack:
     cusp_force: float = math.nan
     message: str = ""
     seed: object = None          # the seeding S-curve (an SCurve)
+    interrupted: bool = False
+    rig_time_s: float = 0.0
 
     def arrays(self) -> dict:
         p = self.points
@@ -144,19 +147,28 @@ class _Local:
         self.rig.close()
 
 
-def track_folds(config, frequency_start: float, frequency_stop: float, spacing: float | None = None) -> FoldTrack:
+def track_folds(config, frequency_start: float, frequency_stop: float, spacing: float | None = None,
+                on_seed=None, on_point=None) -> FoldTrack:
     """Follow the fold curve from ``frequency_start`` toward ``frequency_stop`` (the module's
     docstring): the seeding S-curve there; the upper fold's branch with an adaptive step until it
     ends at the cusp (or reaches ``frequency_stop``); the lower fold's branch from the seed at the
     same frequencies, as far as it is found; the cusp where the two branches' separation squared,
     linear in frequency near it, vanishes. ``points`` are ordered along the curve: the upper
     branch toward the cusp, then the lower one back (``time`` is when each was measured).
-    ``spacing`` [m]: of a local S-curve's references (default half the config's amplitude_step)."""
+    ``spacing`` [m]: of a local S-curve's references (default half the config's amplitude_step).
+    ``on_seed(scurve)`` after the seeding S-curve, ``on_point(track)`` after each fold point (the
+    run's commits); a Ctrl-C ends the curve with the points so far (``interrupted``)."""
     from . import get
 
     track = FoldTrack()
     seed = get("stepped").run(config.with_strategy("stepped"), frequency_start)
     track.seed = seed
+    track.rig_time_s = seed.experiment_time_s
+    if on_seed is not None:
+        on_seed(seed)
+    if seed.status == "interrupted":
+        track.interrupted, track.message = True, "interrupted during the seeding S-curve"
+        return track
     folds = dict((k, x) for x, k in seed_folds(seed))
     if 1 not in folds:
         track.message = f"the seeding S-curve at {frequency_start:g} Hz has no fold"
@@ -187,6 +199,12 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
             centre = x
         return point, inside
 
+    def keep(point):
+        track.points.append(point)
+        track.rig_time_s = rig_time0 + local.rig.time
+        if on_point is not None:
+            on_point(track)
+
     def predicted(branch, f):
         if len(branch) >= 2:      # the secant of the branch's last two points
             a, b = branch[-2], branch[-1]
@@ -200,6 +218,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
             point, inside = locate(f, centre, 1)
             if point is not None and (inside or not upper):
                 upper.append(point)
+                keep(point)
                 if inside:
                     step = min(step * STEP_GROWTH, step_max)
             elif not upper:
@@ -232,10 +251,13 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                 if point is None:
                     break
                 lower.append(point)
+                keep(point)
         _cusp(track, upper, lower)
         track.points = upper + lower[::-1]
         if not track.message and not np.isfinite(track.cusp_frequency_hz):
             track.message = "the branches ended before they met: no cusp estimated"
+    except KeyboardInterrupt:
+        track.interrupted, track.message = True, "interrupted by the user"
     finally:
         local.close()
     track.rig_time_s = rig_time0 + local.rig.time
@@ -268,3 +290,14 @@ def _extremum_u(coefficients, kind: int):
         if abs(np.imag(r)) < 1e-12 and ((6.0 * c3 * np.real(r) + 2.0 * c2) < 0.0) == (kind == 1):
             return float(np.real(r))
     return None
+
+
+def folds_group(track: FoldTrack, wall_time_s: float):
+    """(attrs, datasets) of /folds/0/ (DESIGN.md, Fourth round) for the curve so far."""
+    d = track.arrays()
+    both = bool(np.any(d["kind"] == 1)) and bool(np.any(d["kind"] == -1))
+    status = "interrupted" if track.interrupted else ("complete" if both else "diverged")
+    attrs = {"strategy": "folds", "status": status, "experiment_time_s": float(track.rig_time_s),
+             "wall_time_s": float(wall_time_s), "message": track.message,
+             "cusp_frequency_hz": float(track.cusp_frequency_hz), "cusp_force": float(track.cusp_force)}
+    return attrs, d
