@@ -73,6 +73,9 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
         what = f"phase-locked loop: the FRC at {s.force_amplitude:g} N from {s.phase_start:g} to {s.phase_stop:g} deg"
     elif s.type == "backbone":
         what = f"phase-locked loop: the backbone from {s.force_start:g} to {s.force_stop:g} N"
+    elif s.type == "folds":
+        what = (f"folds: the fold curve from a stepped S-curve at {s.frequency_start:g} Hz toward "
+                f"{s.frequency_stop:g} Hz")
     else:
         what = f"{len(freqs)} S-curve(s), {s.type} CBC"
     typer.echo(f"# {what}, output {cfg.output_path()}")
