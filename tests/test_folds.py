@@ -3,6 +3,7 @@ and cusp (cbc_cli.reference.folds) against the one-harmonic Duffing's closed for
 multi-harmonic cusp against w_n (1 + sqrt(3) zeta)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -203,3 +204,59 @@ def test_cbc_run_of_a_folds_config_writes_the_seed_and_the_fold_curve(tmp_path):
         assert abs(g.attrs["cusp_frequency_hz"] / 64.668 - 1) < 0.003
         assert (g["kind"][()] == 1).sum() >= 8 and (g["kind"][()] == -1).sum() >= 8
         assert f["scurves/0"].attrs["frequency_hz"] == 68.0
+
+
+def _target_curve(extra_target, *serve_args, rate=None):
+    """The shipped folds config's curve through `cbc target serve` at pace 5."""
+    import yaml
+
+    from cbc_cli.config import safe_load
+    from cbc_cli.strategies.folds import track_folds
+    from tests.helpers import CONFIGS, served_target
+
+    data = safe_load((CONFIGS / "duffing-folds.yaml").read_text())
+    if extra_target:
+        data["target"] = extra_target
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "c.yaml"
+        path.write_text(yaml.safe_dump(data))
+        cfg = parse_config(data)
+        with served_target(path, 5.0, *serve_args) as address:
+            run = cfg.with_target(address)
+            track = track_folds(run.with_sample_rate(rate) if rate else run, 68.0, 64.0)
+    return track
+
+
+def _score_target_curve(track):
+    """The issue's bars through a target: force within 1 % median / 4 % max, amplitude 2 %
+    median, the cusp within 0.5 %."""
+    d = track.arrays()
+    assert (d["kind"] == 1).sum() >= 8 and (d["kind"] == -1).sum() >= 8, track.message
+    ef, ex = [], []
+    for f, x, force, k in zip(d["frequency_hz"], d["response_amplitude"], d["force_amplitude"], d["kind"]):
+        match = [p for p in F.folds_at(MODEL, f, RANGE)[0] if p[2] == k]
+        assert match
+        ef.append(abs(force / match[0][1] - 1))
+        ex.append(abs(x / match[0][0] - 1))
+    assert np.median(ef) <= 0.01 and max(ef) <= 0.04 and np.median(ex) <= 0.02, (np.median(ef), max(ef))
+    fc, _, _ = F.cusp(MODEL, (64.0, 66.0), RANGE)
+    assert abs(track.cusp_frequency_hz / fc - 1) <= 0.005
+
+
+def test_the_folds_through_a_helic_standard_target():
+    """The fold curve through `cbc target serve` in helic-daq's StandardProgram dialect (8 kHz, the
+    laser in mm, no LMS: the host's cancellation). Measured: 11 + 11 points, force 0.012 % /
+    1.1 %, amplitude 0.014 %, the cusp 0.005 % off, 55.1 s of rig time."""
+    from tests.test_helic import CHANNELS
+
+    _score_target_curve(_target_curve({"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0},
+                                      "--sample-rate", 8000, "--rest-reading", 25.0, rate=8000.0))
+
+
+@pytest.mark.slow
+def test_the_folds_through_a_cbc_target():
+    """The same through a cbc target (the LMS on the target) at pace 5. Measured: 11 + 11
+    points, force 0.084 % / 0.28 %, amplitude 0.067 %, the cusp 0.04 % off, 54.3 s of rig time."""
+    _score_target_curve(_target_curve(None))
