@@ -30,7 +30,7 @@ import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude
 from ..rig import MODE_LMS, open_rig
-from .base import failed
+from .base import calibrate_tolerance, failed
 
 POINTS = 9            # references of a local S-curve
 STEP_GROWTH = 1.4     # the frequency step's growth after a fold found where predicted
@@ -121,6 +121,8 @@ class _Local:
         self.rig = open_rig(config, frequency_hz)
         self.frequency = frequency_hz
         self.ascending = True
+        if config.strategy.tol_convergence == "auto":    # the noise floor, as the seed's S-curve took it
+            calibrate_tolerance(self.rig, None)
 
     def measure(self, frequency_hz: float, centre: float, spacing: float):
         """(amplitudes, forces) of the local S-curve at ``frequency_hz`` (None where a point failed)."""
@@ -179,7 +181,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     step_max, step_min = STEP_MAX_FRACTION * span, STEP_MIN_FRACTION * span
     lo, hi = sorted((frequency_start, frequency_stop))
     half = 0.5 * s * (POINTS - 1)
-    local = _Local(config, frequency_start)
+    local = _Local(config.with_strategy("stepped"), frequency_start)
     rig_time0 = seed.experiment_time_s
 
     def locate(f, centre, kind, shifts=SHIFTS):
