@@ -171,7 +171,14 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     if seed.status == "interrupted":
         track.interrupted, track.message = True, "interrupted during the seeding S-curve"
         return track
-    folds = dict((k, x) for x, k in seed_folds(seed))
+    # the first fold pair along X_f (the first maximum and the first minimum after it): an S-curve
+    # with more than one pair (an internal resonance) is followed along its first
+    folds = {}
+    for x, k in seed_folds(seed):
+        if k == 1 and 1 not in folds:
+            folds[1] = x
+        elif k == -1 and 1 in folds and -1 not in folds:
+            folds[-1] = x
     if 1 not in folds:
         track.message = f"the seeding S-curve at {frequency_start:g} Hz has no fold"
         return track
