@@ -132,23 +132,10 @@ class Client:
         self.request(p.SET_PAR, struct.pack("<H", index) + raw)
 
 
-    # -- more than one value at a time ------------------------------------------------------------
+    # -- tables and the stream ---------------------------------------------------------------------
     def readable(self, name: str) -> bool:
         """Whether one GetPar response can hold the parameter's value (a table cannot)."""
         return self._param(name)[1].size <= p.MAX_PAYLOAD
-
-    def get_many(self, names) -> list:
-        """Several parameters in one GetPar (their values must fit one response)."""
-        defs = [self._param(n) for n in names]
-        if sum(d.size for _, d in defs) > p.MAX_PAYLOAD:
-            raise RigError(f"{self.where}: {', '.join(names)}: {sum(d.size for _, d in defs)} bytes do not fit "
-                           f"one response ({p.MAX_PAYLOAD})")
-        body = self.request(p.GET_PAR, b"".join(struct.pack("<H", i) for i, _ in defs))
-        out, at = [], 0
-        for _, d in defs:
-            out.append(d.unpack(body[at:at + d.size]))
-            at += d.size
-        return out
 
     def upload_table(self, values, name: str = "table", busy_timeout: float = 1.0) -> None:
         """Stage ``values`` (2..count finite f32) by SetBlock in chunks and Commit them (a busy

@@ -64,9 +64,6 @@ class Dialect:
         """trip_displacement for a trip of ``metres`` [m]."""
         return metres
 
-    def describe(self) -> str:
-        return "cbc (SI)"
-
 
 class Standard(Dialect):
     """helic-daq's StandardProgram (the module's docstring)."""
@@ -136,12 +133,6 @@ class Standard(Dialect):
 
     def trip(self, metres: float) -> float:
         return metres / abs(self.x_scale)
-
-    def describe(self) -> str:
-        ch = self.channels
-        return (f"helic-standard: {ch.displacement.source} [{ch.displacement.unit}] x {self.x_scale:g} m, "
-                f"{ch.force.source} [{ch.force.unit}] x {self.f_scale:g} N, actuator {self.gain:g} N/V, "
-                f"ctrl_tau_d {self.tau_d:g} s")
 
 
 def dialect_for(config: Config) -> Dialect:

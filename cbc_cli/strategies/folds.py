@@ -97,12 +97,6 @@ def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float)
     return centre + best * spacing, float(g @ coef), math.sqrt(max(float(g @ cov @ g), 0.0)), tuple(coef)
 
 
-def discriminant(coefficients) -> float:
-    """Of the cubic's derivative 3 c3 u^2 + 2 c2 u + c1: zero where its two extrema merge (the cusp)."""
-    c3, c2, c1, _ = coefficients
-    return 4.0 * c2 * c2 - 12.0 * c3 * c1
-
-
 def seed_folds(scurve):
     """[(X_f, kind)] where a seeding S-curve's F_f turns along X_f (+1 a local maximum)."""
     x, f = np.asarray(scurve.response_amplitude), np.asarray(scurve.force_amplitude)
