@@ -32,6 +32,8 @@ class Dialect:
     name = "cbc"
     required = CBC_REQUIRED
 
+    rest_unknown = False   # offset: auto, not measured yet (the host takes it before arming)
+
     def __init__(self, config: Config):
         self.config = config
 
@@ -98,6 +100,10 @@ class Standard(Dialect):
         if ch.velocity is not None:
             out[ch.velocity.source] = ch.velocity.unit
         return out
+
+    @property
+    def rest_unknown(self) -> bool:
+        return self.x_offset is None
 
     @property
     def rest(self) -> float:

@@ -86,9 +86,8 @@ def check_target(link: Client, config) -> None:
 class RemoteRig(Rig):
     """A CBC rig on a protocol-v3 target at one excitation frequency (the module's docstring)."""
 
-    loop_check = False   # the loop check (preflight's rig runs it, before the run writes anything)
-
     def __init__(self, config, frequency_hz: float, loop_check: bool = False):
+        """``loop_check``: run the loop check before the first point (preflight's rig does)."""
         t = config.target
         self.loop_check = loop_check
         self.config = config
@@ -162,7 +161,7 @@ class RemoteRig(Rig):
         read back healthy; the S-curve's time starts at the first record after it."""
         link = self.link
         self._epoch = self._latest_epoch()
-        if getattr(self.dialect, "x_offset", 0.0) is None:
+        if self.dialect.rest_unknown:
             self._measure_rest()   # disarmed since the connection opened (the protocol's discipline)
         for name in ("arm",):
             self._set(name, 0)
@@ -629,13 +628,7 @@ def preflight(config) -> None:
     """Before a run writes anything: the target answers, speaks helic-v3, samples at the config's
     rate and has the parameters, sources and units the dialect and strategy need (each failure
     one RigError line); then the loop check (:meth:`RemoteRig._check_loop`), the target left
-    safe either way."""
-    t = config.target
-    link = Client(t.host, t.port, t.timeout_s)
-    try:
-        check_target(link, config)
-    finally:
-        link.close()
+    safe either way (the rig checks the target before it arms)."""
     RemoteRig(config, config.experiment.frequency_list[0], loop_check=True).close()
 
 

@@ -211,7 +211,7 @@ class SoftwareTarget:
             return v if name in ("table_freq", "table_gain", "table_phase") else int(v)
         fixed = {"firmware": firmware_text(), "experiment": self.experiment_name, "sample_freq": self.sample_rate,
                  "ticks": self.sample & 0xFFFFFFFF, "table_len": int(c[kernel.C_TAB_LEN]), "table_trigger": 0,
-                 "t_rest_max": self.counters["t_rest_max"], "freq": c[kernel.C_FREQ], "ctrl_kp": c[kernel.C_KP],
+                 "freq": c[kernel.C_FREQ], "ctrl_kp": c[kernel.C_KP],
                  "ctrl_kd": c[kernel.C_KD], "ctrl_ki": c[kernel.C_KI], "ctrl_tau_d": c[kernel.C_TAU_D],
                  "arm": int(c[kernel.C_ARMED] > 0.5), "safety": self.safety(), "diag_reset": 0, "mcu_reboot": 0,
                  "trip_displacement": c[kernel.C_TRIP], "lms_mu": c[kernel.C_MU], "lms_reset": 0}
