@@ -245,6 +245,7 @@ def _score_target_curve(track):
     assert abs(track.cusp_frequency_hz / fc - 1) <= 0.005
 
 
+@pytest.mark.slow
 def test_the_folds_through_a_helic_standard_target():
     """The fold curve through `cbc target serve` in helic-daq's StandardProgram dialect (8 kHz, the
     laser in mm, no LMS: the host's cancellation). Measured: 11 + 11 points, force 0.012 % /

@@ -458,6 +458,7 @@ def _beats_offline(tmp_path, frequencies, *options):
     return doc, times, errors
 
 
+@pytest.mark.slow
 def test_secant_recommendation_beats_offline_at_80_and_84_hz(tmp_path):
     """The LMS weights started on the secant through the last two points' (lms_extrapolation) and
     the first two points' wait (first_point_periods): the recommendation reaches offline's accuracy
