@@ -23,7 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-from . import tasks
+from . import live, tasks
 from .config import Config
 from .results import SCurve, summarise
 
@@ -95,6 +95,11 @@ class _Sink:
         self.events = events
         self.outcome = outcome
 
+    @property
+    def journal(self):
+        """Where a running S-curve publishes its points for the live view (None: no file)."""
+        return getattr(self.writer, "journal", None)
+
     def take(self, index: int, scurve: SCurve) -> None:
         """An S-curve the parent holds (serial, Dask)."""
         if self.writer is not None:
@@ -151,7 +156,8 @@ def _run_serial(config, indices, events, sink):
             events.started(index)
             ctrl.armed = True
             try:
-                scurve = tasks.guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
+                with live.publishing(sink.journal, index, config.experiment.frequency_list[index], config.strategy.type):
+                    scurve = tasks.guarded_scurve(config, index, lambda d, t, i=index: events.point(i, d, t))
             finally:
                 ctrl.armed = False
             sink.take(index, scurve)
@@ -200,7 +206,8 @@ def _worker(config: Config, index: int, journal, keep: bool):
 
     signal.signal(signal.SIGINT, _interrupt_once)  # the parent forwards Ctrl-C (and so may the terminal)
     try:
-        scurve = tasks.guarded_scurve(config, index, on_point)
+        with live.publishing(journal, index, config.experiment.frequency_list[index], config.strategy.type):
+            scurve = tasks.guarded_scurve(config, index, on_point)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     if journal is not None:
@@ -230,7 +237,7 @@ def _run_processes(config, indices, workers, events, sink):
     if ctx.get_start_method() == "fork":
         tasks.warm_kernels(config)  # loaded once here, inherited by every worker
     progress = ctx.SimpleQueue()
-    journal = sink.writer.journal if sink.writer is not None else None
+    journal = sink.journal
     finished = queue.SimpleQueue()  # futures as they complete (O(1) per S-curve, however many)
     pending = {}
     pool = ProcessPoolExecutor(max_workers=min(workers, len(indices)), mp_context=ctx,

@@ -214,8 +214,35 @@ class _Checker:
                         self.non_decreasing(v, f"{hw}/time")
                 self.unknown(h, hw, HISTORY)
         self.stability(g, where, n)
-        self.unknown(g, where, SCURVE_1D + SCURVE_2D + SCURVE_EXTRA_1D + STABILITY + ("history",))
+        self.samples(g, where, n)
+        self.unknown(g, where, SCURVE_1D + SCURVE_2D + SCURVE_EXTRA_1D + STABILITY + ("history", "samples"))
         return n or 0
+
+    def samples(self, g, where, n):
+        """`samples/` (Fourth round): x and f (n, P) float32, one row a point's last steady period
+        NaN-padded, and attr sample_rate_hz > 0."""
+        if "samples" not in g:
+            return
+        sw = f"{where}/samples"
+        s = g["samples"]
+        if not isinstance(s, h5py.Group):
+            self.problem(sw, "is a dataset, want a group")
+            return
+        self.attr_number(s, sw, "sample_rate_hz", positive=True)
+        shapes = []
+        for name in ("x", "f"):
+            d = s.get(name)
+            if not isinstance(d, h5py.Dataset):
+                self.problem(sw, f"dataset '{name}' missing")
+            elif d.ndim != 2 or (n is not None and d.shape[0] != n):
+                self.problem(f"{sw}/{name}", f"shape {d.shape}, want (n, P) with n = {n}")
+            elif d.dtype != np.float32:
+                self.problem(f"{sw}/{name}", f"dtype {d.dtype}, want float32")
+            else:
+                shapes.append(d.shape)
+        if len(shapes) == 2 and shapes[0] != shapes[1]:
+            self.problem(sw, f"x is {shapes[0]}, f {shapes[1]}: want one shape")
+        self.unknown(s, sw, ("x", "f"))
 
     def stability(self, g, where, n):
         """Stability from data (Third round): floquet_multipliers (n, d) complex, largest modulus

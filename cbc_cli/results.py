@@ -27,6 +27,29 @@ class History:
 
 
 @dataclass
+class Samples:
+    """Each point's last steady period sample by sample: `/scurves/<i>/samples/` (DESIGN.md, *The
+    live view*). Rows are points; a row is NaN-padded to the longest period, and all NaN where the
+    point has no steady period of its own (a swept ramp's periods, a rig that keeps none)."""
+
+    x: np.ndarray          # (n, P) float32 displacement as measured [m]
+    f: np.ndarray          # (n, P) float32 force as applied [N]
+    sample_rate_hz: float
+
+    @classmethod
+    def from_rows(cls, rows: list, sample_rate_hz: float) -> "Samples":
+        """From one (x, f) pair of 1-D arrays (or None) per point."""
+        width = max((len(r[0]) for r in rows if r is not None), default=0)
+        x = np.full((len(rows), width), np.nan, dtype=np.float32)
+        f = np.full((len(rows), width), np.nan, dtype=np.float32)
+        for j, r in enumerate(rows):
+            if r is not None:
+                x[j, :len(r[0])] = r[0]
+                f[j, :len(r[1])] = r[1]
+        return cls(x, f, float(sample_rate_hz))
+
+
+@dataclass
 class SCurve:
     """One identified S-curve: `/scurves/<i>/` (attrs first, then datasets)."""
 
@@ -53,6 +76,7 @@ class SCurve:
     lost_packets: Optional[int] = None        # a remote target: stream datagrams lost
     recaptured_periods: Optional[int] = None  # ... and the periods measured again because of them
     bifurcations: Optional[str] = None        # stability from data: JSON list of the crossings found
+    samples: Optional[Samples] = None         # each point's last steady period, sample by sample
 
     ATTRS = ("frequency_hz", "strategy", "status", "experiment_time_s", "wall_time_s", "message",
              "lost_packets", "recaptured_periods", "bifurcations")
@@ -63,7 +87,7 @@ class SCurve:
 
     @classmethod
     def dataset_names(cls) -> list[str]:
-        return [f.name for f in fields(cls) if f.name not in cls.ATTRS and f.name != "history"]
+        return [f.name for f in fields(cls) if f.name not in cls.ATTRS and f.name not in ("history", "samples")]
 
 
 @dataclass

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError
-from .results import Curve, History, SCurve, Summary, summarise
+from .results import Curve, History, Samples, SCurve, Summary, summarise
 
 HISTORY_FIELDS = tuple(f.name for f in fields(History))  # `/scurves/<i>/history/` datasets
 
@@ -59,6 +59,16 @@ def write_scurve(group: h5py.Group, scurve: SCurve) -> None:
         hist = group.create_group("history")
         for name in HISTORY_FIELDS:
             _dataset(hist, name, np.asarray(getattr(scurve.history, name), dtype=float))
+    if scurve.samples is not None:
+        write_samples(group, scurve.samples)
+
+
+def write_samples(group: h5py.Group, samples: Samples) -> None:
+    """`<group>/samples/`: x and f (n, P) float32 and attr sample_rate_hz."""
+    g = group.create_group("samples")
+    g.attrs["sample_rate_hz"] = float(samples.sample_rate_hz)
+    _dataset(g, "x", np.asarray(samples.x, dtype=np.float32))
+    _dataset(g, "f", np.asarray(samples.f, dtype=np.float32))
 
 
 CURVE_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s", "message")
@@ -181,6 +191,9 @@ def read_scurve(group: h5py.Group) -> SCurve:
     if "history" in group:
         h = group["history"]
         kwargs["history"] = History(*(h[n][()] for n in HISTORY_FIELDS))
+    if "samples" in group:
+        g = group["samples"]
+        kwargs["samples"] = Samples(g["x"][()], g["f"][()], float(g.attrs.get("sample_rate_hz", np.nan)))
     return SCurve(**kwargs)
 
 
@@ -311,6 +324,9 @@ class ResultsWriter:
             self.journal = Journal(journal_directory(self.path), secrets.token_hex(4))
             self._write_main()
         self._clean_journal()
+        from .live import mark_running
+
+        mark_running(self.journal.directory, self.journal.token)   # the live view's test of a run in progress
 
     # -- committing -------------------------------------------------------------------
     def commit(self, index: int, scurve: SCurve) -> None:
@@ -481,14 +497,19 @@ class ResultsWriter:
         directory = self.journal.directory
         if not directory.is_dir():
             return
+        from .live import LIVE_SUFFIX, RUN_SUFFIX
+
         used = {Path(target).name for target, _ in self._links.values()}
+        token = self.journal.token
         stale = [p for p in directory.iterdir() if p.name not in used]
         for p in stale:
             if p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
             else:
                 p.unlink()
-        if stale and any(not p.name.startswith(self.journal.token + "-") or p.name.endswith(".tmp") for p in stale):
+        # this run's own live files (the view's) go without a note; anything else is a leftover
+        stale = [p for p in stale if p.name != token + RUN_SUFFIX and not p.name.endswith(LIVE_SUFFIX)]
+        if stale and any(not p.name.startswith(token + "-") or p.name.endswith(".tmp") for p in stale):
             self.notes.append(f"removed {len(stale)} stale file(s) from {directory.name}/ (an earlier interrupted run)")
 
 

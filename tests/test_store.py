@@ -138,8 +138,8 @@ def test_resume_uses_its_own_journal_and_removes_what_is_stale(tmp_path, written
     assert again.committed() == [0, 1, 3]
     assert "S-curve 3" in notes and "kept" in notes
     assert "a.h5.tmp" in notes and "stale file(s)" in notes
-    assert sorted(p.name for p in journal.iterdir()) == sorted(
-        f"{writer.journal.token}-{i}.h5" for i in (0, 1, 3))
+    assert sorted(p.name for p in journal.iterdir()) == sorted(   # and the resumed run's own record
+        [f"{writer.journal.token}-{i}.h5" for i in (0, 1, 3)] + [f"{writer.journal.token}.run"])
     assert not path.with_name("a.h5.tmp").exists()
     again.finish()
     assert sorted(read_results(path).scurves) == [0, 1, 3] and not journal.exists()

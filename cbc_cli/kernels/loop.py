@@ -119,36 +119,37 @@ def steady_state_indicator(history, end, buffer):
 
 @njit(cache=True, fastmath=FAST)
 def advance(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights, delay_line,
-            drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats, out_point):
+            drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats, out_point, out_last):
     """Run the closed loop period by period until the stop rule fires: any rig, every sensor,
     actuator, plant and nonlinearity option honoured (see :func:`closed_loop`)."""
     return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
                        delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
-                       out_point, True, False)
+                       out_point, out_last, True, False)
 
 
 @njit(cache=True, fastmath=FAST)
 def advance_ideal(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
-                  delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats, out_point):
+                  delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats, out_point,
+                  out_last):
     """:func:`advance` for the ideal one-mode rig (:func:`is_ideal`): exact sensors, no delay, an
     ideal actuator, the hardware's branches and the modal integrator compiled out (the
     loop-carried values then stay in registers). The same arithmetic in the same order: the
     same results to the bit."""
     return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
                        delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
-                       out_point, False, False)
+                       out_point, out_last, False, False)
 
 
 @njit(cache=True, fastmath=FAST)
 def advance_ideal_cubic(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
                         delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
-                        out_point):
+                        out_point, out_last):
     """:func:`advance_ideal` for a nonlinearity that is k3 x^3 alone (plant.lone_cubic: the
     paper's beam and Duffing systems), evaluated with no loop and no load, rounded as the general
     evaluation rounds it: the same results to the bit."""
     return closed_loop(plant, poly, terms, settings, options, state, counters, reference, reference_nf, weights,
                        delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated, out_stats,
-                       out_point, False, True)
+                       out_point, out_last, False, True)
 
 
 def is_ideal(plant, settings, options) -> bool:
@@ -170,7 +171,7 @@ def kernel_for(plant, poly, terms, settings, options):
 @njit(cache=True, inline="always", fastmath=FAST)
 def closed_loop(plant, poly, terms, settings, options, state, counters, reference,
                 reference_nf, weights, delay_line, drift, out_x, out_f, out_time, out_reference, out_saturated,
-                out_stats, out_point, general, cubic):
+                out_stats, out_point, out_last, general, cubic):
     """Run the closed loop period by period until the stop rule fires.
 
     plant: (n, 3) rows [modal mass kg, damping N s/m, stiffness N/m] of the modes seen at the
@@ -189,7 +190,9 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
     out_*: one row per period of this call: x and f coefficients, end time [s],
     mean reference amplitude X*_f over the period [m].
     out_stats: [the lowest steady-state indicator of this call's checks (inf when none was
-    made) m, the samples the amplifier clipped in this call].
+    made) m, the samples the amplifier clipped in this call, the samples of its last period].
+    out_last: (2, P) the last period's samples as the rig saw them: the measured displacement [m]
+    and the applied force [N] (each period overwrites it from column 0; P at least a period's).
     out_point: (2 (2H+1) + 1,) the point the call ends on: the means of x's and f's coefficients
     and of X*_f over its last min(buffer, periods written) periods (see :func:`period_means`;
     not written when the call diverges).
@@ -244,6 +247,7 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
     written = 0
     out_stats[0] = math.inf
     clipped_total = 0
+    last_room = out_last.shape[1]
 
     while written < max_periods:
         i_end = int(math.ceil(origin + (p + 1) * samples_per_period))
@@ -256,7 +260,7 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
             bf[b] = 0.0
         ref_sum = 0.0
         saturated = 0
-        for _ in range(n):
+        for j in range(n):
             fill_basis(q, s1, c1, harmonics)
             xm = x
             vm = v
@@ -289,6 +293,9 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
             if general:
                 f, clipped = actuate(f, i, delay, delay_line, gain, vlimit)
                 saturated += clipped
+            if j < last_room:
+                out_last[0, j] = xm
+                out_last[1, j] = f
             if me != 0.0:  # LMS: w += mu q e (eq. 23), with the period's Fourier sums
                 for b in range(nb):
                     qb = q[b]
@@ -318,6 +325,7 @@ def closed_loop(plant, poly, terms, settings, options, state, counters, referenc
         out_time[written] = i * dt
         out_reference[written] = math.hypot(ref_sum / n, x1c)
         out_saturated[written] = saturated
+        out_stats[2] = min(n, last_room)
         clipped_total += saturated
         p += 1
         written += 1

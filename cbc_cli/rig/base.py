@@ -165,6 +165,11 @@ class Rig:
         :class:`Recording`). The reference is left as it was."""
         raise NotImplementedError
 
+    def last_period(self):
+        """The last whole period of the latest :meth:`run`, sample by sample: (x [m], f [N]) as the
+        rig measured and applied them, or None (none yet, or a rig that keeps none)."""
+        return None
+
     def wait_steady(self, mode: int) -> Segment:
         """Run until the Fig. 10 steady-state test passes (or the period budget runs out)."""
         return self.run(mode, self.wait_budget)

@@ -117,6 +117,7 @@ class RemoteRig(Rig):
         self.dialect = dialect_for(config)
         self.streamed = self.dialect.sources(config.stability is not None)
         self._pending = np.zeros((0, len(self.streamed) + 1))
+        self._last_period = None   # the latest run's last cycle of records (last_period)
         self._origin: Optional[int] = None
         self._used: Optional[int] = None      # sample index of the last record of the last period used
         self.idle_samples = 0
@@ -472,6 +473,7 @@ class RemoteRig(Rig):
         cycles = self._cycles()
         try:
             for period in cycles:
+                self._last_period = period
                 self._project(period, delta, out_x[written], out_f[written])
                 out_t[written] = (period[-1, INDEX] + 1 - self._origin) * self.dt
                 out_r[written] = math.hypot(self.reference[0], self.reference[1])
@@ -518,6 +520,10 @@ class RemoteRig(Rig):
             point[nb:2 * nb] = out_f[written - n:written].mean(axis=0)
             point[2 * nb] = out_r[written - n:written].mean()
         return Segment(int(code), self.history, start, written, lowest, 0, point)
+
+    def last_period(self):
+        period = self._last_period
+        return None if period is None else (period[:, X].copy(), period[:, F].copy())
 
     def record(self, mode: int, perturbations: np.ndarray) -> Recording:
         """:meth:`Rig.record` on the target: one reference command per row of ``perturbations``,

@@ -93,8 +93,9 @@ class SimulatedRig(Rig):
         self.reference_nf = np.zeros(nb)
         self.weights = np.zeros(nb)
         self.history = PeriodHistory(nb)
-        self._stats = np.zeros(2)
+        self._stats = np.zeros(3)
         self._point = np.zeros(2 * nb + 1)
+        self._last = np.zeros((2, 0))     # the last period's samples (x m, f N), sized in run()
         self._advance = loop.kernel_for(self.plant, self.poly, self.terms, self.settings, self.options)
 
     @property
@@ -133,15 +134,25 @@ class SimulatedRig(Rig):
         self.settings[loop.S_RAMP] = ramp
         self.options[loop.O_MODE] = mode
         self.options[loop.O_MAX_PERIODS] = max_periods
+        room = int(math.ceil(2.0 * math.pi / (self.settings[loop.S_OMEGA] * self.dt))) + 1
+        if self._last.shape[1] < room:
+            self._last = np.zeros((2, room))
+        self._stats[2] = 0
         code, written = self._advance(
             self.plant, self.poly, self.terms, self.settings, self.options, self.state,
             self.counters, self.reference, self.reference_nf, self.weights, self.delay_line, self.drift,
-            out_x, out_f, out_t, out_r, out_s, self._stats, self._point,
+            out_x, out_f, out_t, out_r, out_s, self._stats, self._point, self._last,
         )
         start = self.history.n
         self.history.n += written
         return Segment(int(code), self.history, start, written, float(self._stats[0]), int(self._stats[1]),
                        self._point.copy())
+
+    def last_period(self):
+        """The last whole period of the latest :meth:`run`, sample by sample: (x [m] as measured,
+        f [N] as applied), or None before any."""
+        n = int(self._stats[2])
+        return (self._last[0, :n].copy(), self._last[1, :n].copy()) if n else None
 
     def record(self, mode: int, perturbations: np.ndarray) -> Recording:
         """:meth:`Rig.record` on the simulated plant: the target's per-sample loop

@@ -11,8 +11,9 @@ import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
+from .. import live
 from ..config import Config
-from ..results import History, SCurve
+from ..results import History, Samples, SCurve
 from ..rig import MODE_LMS, MODE_UNCORRECTED, LinkLost, Rig, RigError, Segment, open_rig, status
 from .stability import probe_for, stability_results
 
@@ -67,6 +68,8 @@ class Recorder:
         self._indicator = math.inf
         self.probe = None     # a StabilityProbe (stability:), measuring each point on ``rig`` after it is recorded
         self.rig = None
+        self.samples: list = []   # per point: the rig's last period (x, f) sample by sample, or None
+        live.attach(self)         # the live view's publisher, when one runs in this process
 
     def add_segment(self, seg: Segment) -> None:
         """A wait (or ramp) on the way to the next point: its clipped samples and lowest check."""
@@ -86,6 +89,7 @@ class Recorder:
         c["indicator"].append(self._indicator if self._indicator < math.inf else math.nan)
         self._saturated = 0
         self._indicator = math.inf
+        self.samples.append(self.rig.last_period() if self.rig is not None else None)
         if self.probe is not None:
             self.probe.measure(self.rig, x, converged)
 
@@ -108,6 +112,7 @@ class Recorder:
         c["indicator"].extend(indicator)
         self._saturated = 0
         self._indicator = math.inf
+        self.samples.extend([None] * n)   # a ramp's periods are no steady periods
         if self.probe is not None:
             self.probe.skip(n, "swept CBC records its points during the ramp, with no steady point to perturb")
 
@@ -155,6 +160,7 @@ class Recorder:
             message=message,
             **link_counters(rig),
             **stability,
+            samples=Samples.from_rows(self.samples, 1.0 / rig.dt) if rig is not None else None,
         )
 
 

@@ -17,7 +17,8 @@ from .base import link_counters, stability_seed
 from .stability import probe_for, stability_results
 
 ProgressCallback = Callable[[int, int], None]
-CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points
+CHECKPOINT_POINTS = 10   # a running curve is committed to the journal every this many points ...
+CHECKPOINT_S = 0.5       # ... or when a point comes this long [s, wall] after the last commit (the live view)
 PHASE_UNIT = math.radians(15.0)   # the phase lag's unit in a curve's scaled coordinates [rad]
 
 
@@ -142,9 +143,14 @@ class CurveStrategy:
                 setattr(curve, name, value)
             return curve
 
+        last = [time.perf_counter()]
+
         def save():
-            if checkpoint is not None and len(points) and len(points) % CHECKPOINT_POINTS == 0:
+            now = time.perf_counter()
+            if checkpoint is not None and len(points) and (len(points) % CHECKPOINT_POINTS == 0
+                                                           or now - last[0] >= CHECKPOINT_S):
                 checkpoint(snapshot(final=False))   # the fits wait for the end: the target runs on
+                last[0] = time.perf_counter()
 
         try:
             status, message = self.measure(config, points, on_point, save, seed)
