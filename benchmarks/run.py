@@ -508,6 +508,134 @@ def helic_figures(add):
     add("")
 
 
+VIEW_POLL_S = 0.4   # the page's poll (cbc_cli/view/view.js POLL_MS)
+
+
+def view_figures(add, shot=None):
+    """The live view (issue: the campaign seen while it runs) on a campaign at real time through
+    `cbc target serve` (pace 1): the whole `cbc run` process with --view and a page's requests
+    (the summary every 0.4 s, a changed S-curve's points, the latest period) against the same
+    run without, interleaved; and the latency from a point's measurement (the strategy's progress
+    callback) to its first appearance in /api/summary polled at the page's 0.4 s. With ``shot``,
+    a headless Chromium screenshot of the page mid-run (the docs' figure)."""
+    import threading
+    import urllib.request
+
+    import yaml
+
+    from cbc_cli import batch
+    from cbc_cli.store import ResultsWriter
+    from cbc_cli.view.server import ViewProcess
+    from tests.helpers import served_target
+
+    tmp = Path(tempfile.mkdtemp())
+    data = {"name": "beam-view", "system": BEAM, "controller": {"kp": 0.0, "kd": 400.0},
+            "strategy": {"type": "stepped", "amplitude_start": 1e-5, "amplitude_stop": 3e-4, "amplitude_step": 1e-5},
+            "experiment": {"frequencies": [82.0, 83.25, 84.5], "sample_rate": 10000.0, "harmonics": 5}}
+    path = tmp / "view.yaml"
+    path.write_text(yaml.safe_dump(data))
+
+    def page(url, stop, seen, clock=VIEW_POLL_S):
+        keys = {}
+        while not stop.is_set():
+            try:
+                s = json.loads(urllib.request.urlopen(url + "api/summary", timeout=5).read())
+                now = time.perf_counter()
+                for r in s["scurves"]:
+                    seen.setdefault((r["index"], r["points"]), now)
+                    if r["status"] != "pending" and keys.get(r["index"]) != (r["status"], r["points"]):
+                        keys[r["index"]] = (r["status"], r["points"])
+                        urllib.request.urlopen(url + f"api/scurve/{r['index']}", timeout=5).read()
+                urllib.request.urlopen(url + "api/latest", timeout=5).read()
+            except OSError:
+                pass
+            stop.wait(clock)
+
+    walls = {False: [], True: []}
+    with served_target(path, 1.0) as address:
+        for _ in range(3):
+            for view in (False, True):
+                out = tmp / f"run-{view}.h5"
+                args = [CBC, "run", str(path), "--target", address, "-o", str(out), "--force", "--quiet"]
+                args += ["--view", "--view-port", "0"] if view else []
+                t0 = time.perf_counter()
+                proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                stop, seen = threading.Event(), {}
+                poller = None
+                if view:
+                    line = proc.stdout.readline()
+                    url = line.split()[1]
+                    poller = threading.Thread(target=page, args=(url, stop, seen), daemon=True)
+                    poller.start()
+                proc.communicate()
+                walls[view].append(time.perf_counter() - t0)
+                stop.set()
+                if poller is not None:
+                    poller.join()
+        # latency: the same campaign run here (serially, as a target run is), its points logged
+        # as the strategy reports them, the page served by a ViewProcess as cbc run --view does
+        cfg = parse_config(data).with_target(address)
+        out = tmp / "latency.h5"
+        writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": f"helic-v3://{address}"})
+        server = ViewProcess(out, "127.0.0.1", 0)
+        measured, seen, stop = {}, {}, threading.Event()
+        poller = threading.Thread(target=page, args=(server.url, stop, seen), daemon=True)
+        poller.start()
+        shot_at = [None]
+
+        def point(i, done, total):
+            measured[(i, done)] = time.perf_counter()
+            if shot is not None and i == 1 and done == total // 2 and shot_at[0] is None:
+                shot_at[0] = threading.Thread(target=screenshot, args=(server.url, shot), daemon=True)
+                shot_at[0].start()
+
+        batch.run_batch(cfg, [0, 1, 2], writer, workers=1, events=batch.BatchEvents(point=point))
+        writer.finish()
+        time.sleep(2 * VIEW_POLL_S)
+        stop.set()
+        poller.join()
+        server.stop()
+        if shot_at[0] is not None:
+            shot_at[0].join()
+    # a point is on the page from the first summary that counts it (its S-curve at >= its number)
+    first = {}
+    for (i, n), t in seen.items():
+        for k in range(1, n + 1):
+            first[(i, k)] = min(first.get((i, k), math.inf), t)
+    lat = np.array([first[k] - t for k, t in measured.items() if k in first])
+    missed = sum(1 for k in measured if k not in first)
+    without, with_ = min(walls[False]), min(walls[True])
+    add("## The live view (`cbc run --view` through `cbc target serve` at real time)")
+    add("")
+    add("Three stepped S-curves of the beam (82, 83.25, 84.5 Hz, 30 points each) through a pace-1 target: the whole "
+        "`cbc run` process without and with `--view` while a page's requests run (the summary every 0.4 s, each "
+        "changed S-curve, the latest period), interleaved, three of each.")
+    add("")
+    add("| run | walls [s] | best [s] |")
+    add("|---|---|---|")
+    add(f"| without --view | {', '.join(f'{w:.2f}' for w in walls[False])} | {without:.2f} |")
+    add(f"| with --view and a page | {', '.join(f'{w:.2f}' for w in walls[True])} | {with_:.2f} |")
+    add("")
+    add(f"Ratio with/without: **{with_ / without:.3f}** (target <= 1.05; it includes the wait for the open page's "
+        "next poll at the end, 0.2 s on average, so that the page shows the run's end).")
+    add("")
+    add(f"Latency, a point's measurement to its first appearance in `/api/summary` polled every {VIEW_POLL_S} s as "
+        f"the page does, over {lat.size} points ({missed} not seen): median **{np.median(lat):.2f} s**, 95th percentile {np.percentile(lat, 95):.2f} s, "
+        f"largest **{lat.max():.2f} s** (target < 1 s).")
+    add("")
+
+
+def screenshot(url, png):
+    """A headless Chromium screenshot of the view at ``url`` (skipped where none is installed)."""
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if chromium is None:
+        return
+    with tempfile.TemporaryDirectory() as profile:
+        subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                        f"--user-data-dir={profile}", "--window-size=1400,1000", "--virtual-time-budget=3000",
+                        f"--screenshot={png}", url], capture_output=True, timeout=120)
+
+
 def main():
     lines = []
     add = lines.append
@@ -689,6 +817,7 @@ def main():
     seam_speed(add)
     target_figures(add)
     helic_figures(add)
+    view_figures(add, shot=ROOT / "docs" / "gallery" / "view-live.png")
 
     add("## Accuracy is not traded for speed")
     add("")
@@ -700,5 +829,34 @@ def main():
     print(text)
 
 
+def only(section: str) -> None:
+    """``python benchmarks/run.py --only view``: measure one section again and replace it in
+    RESULTS.md (the rest of the file as the last make bench left it)."""
+    sections = {"view": lambda add: view_figures(add, shot=ROOT / "docs" / "gallery" / "view-live.png"),
+                "helic": helic_figures, "target": target_figures}
+    lines = []
+    sections[section](lines.append)
+    new = "\n".join(lines)
+    results = ROOT / "benchmarks" / "RESULTS.md"
+    text = results.read_text()
+    head = lines[0]
+    start = text.find(head)
+    tail_anchor = "## Accuracy is not traded for speed"
+    if start >= 0:
+        end = text.find("\n## ", start + len(head))
+        text = text[:start] + new + text[end + 1:] if end >= 0 else text[:start] + new
+    else:
+        cut = text.find(tail_anchor)
+        text = text[:cut] + new + text[cut:] if cut >= 0 else text + new
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    text = text.replace(new, new + f"(This section measured again alone by `python benchmarks/run.py --only {section}`, "
+                                   f"{stamp}.)\n\n", 1)
+    results.write_text(text)
+    print(new)
+
+
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--only":
+        only(sys.argv[2])
+    else:
+        main()

@@ -6,6 +6,7 @@ that ``cbc --help`` and ``cbc validate`` start fast.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import sys
@@ -128,9 +129,13 @@ def run(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing results file."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar (the summary table is still printed)."),
     target: Optional[str] = typer.Option(None, "--target", help="HOST:PORT of a real-time target (helic-daq protocol v3) to run on instead of the simulated rig; overrides the config's target: host and port. Runs one S-curve at a time."),
+    view: bool = typer.Option(False, "--view", help="Serve the live page of the results file (as cbc view does) on 127.0.0.1 while the run lasts; prints 'serving http://127.0.0.1:PORT/ (FILE)' before the first point."),
+    view_port: int = typer.Option(8050, "--view-port", help="TCP port of --view's page; 0 = a free port."),
 ):
     """Identify the S-curves (or the curve) of a config on the simulated rig, or on a real-time
     target, and store them in HDF5."""
+    if not 0 <= view_port <= 65535:
+        _fail(f"--view-port: {view_port} is not a TCP port (0-65535)")
     cfg = _load(config)
     if target is not None:
         cfg = cfg.with_target(target)
@@ -153,22 +158,67 @@ def run(
             cfg = cfg.with_sample_rate(rate)
         preflight(cfg)        # before anything is written: the target answers, has what the strategy needs, the loop closes
         workers = 1           # one client at a time
-    from . import batch
-    from .store import ResultsWriter, read_attrs, read_summaries
+    from .store import read_attrs
 
     resuming = resume and out.exists()
     if resuming and _without_target(read_attrs(out).get("config", "")) != _without_target(cfg.to_yaml()):
         raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
-    freqs = cfg.experiment.frequency_list
     for warning in _warnings(cfg, lms=True):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    if cfg.strategy.type == "folds":
-        return _run_folds(cfg, out, resuming, quiet)
-    if cfg.strategy.continuation:
-        return _run_curve(cfg, out, resuming, quiet)
+    viewing = _Viewing(out, view_port) if view else contextlib.nullcontext()
+    with viewing:
+        if cfg.strategy.type == "folds":
+            return _run_folds(cfg, out, resuming, quiet, viewing)
+        if cfg.strategy.continuation:
+            return _run_curve(cfg, out, resuming, quiet, viewing)
+        return _run_scurves(cfg, out, resuming, quiet, viewing, workers, scheduler)
+
+
+class _Viewing:
+    """cbc run --view: the page served by a process of its own from the moment the results file
+    exists (:meth:`start`, called once the writer made it) to the run's end."""
+
+    GRACE_S = 0.6   # an open page's next poll (every 0.4 s) is waited for this long, so that it shows the end
+
+    def __init__(self, out, port):
+        self.out, self.port, self.process = out, port, None
+
+    def start(self):
+        from .view.server import ViewProcess
+
+        try:
+            self.process = ViewProcess(self.out, "127.0.0.1", self.port)
+        except OSError as exc:   # the port taken: the run goes on without its page
+            typer.echo(f"warning: --view: cannot serve on 127.0.0.1:{self.port} ({exc}); the run goes on without it; "
+                       f"cbc view {self.out} shows the file meanwhile", err=True)
+            return
+        typer.echo(f"serving {self.process.url} ({self.out})")
+        sys.stdout.flush()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.process is not None:
+            self.process.stop(self.GRACE_S)
+        return False
+
+
+def _started(writer, viewing):
+    if isinstance(viewing, _Viewing):
+        viewing.start()
+    return writer
+
+
+def _run_scurves(cfg, out, resuming, quiet, viewing, workers, scheduler):
+    """cbc run for the S-curve strategies: one S-curve per frequency, committed as each ends."""
+    from . import batch
+    from .store import ResultsWriter, read_summaries
+
+    freqs = cfg.experiment.frequency_list
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
-    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)}, resume=resuming)
+    writer = _started(ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)}, resume=resuming), viewing)
     for note in writer.notes:
         typer.echo(f"note: {out}: {note}", err=True)
     existing = {}
@@ -221,7 +271,7 @@ def _rig_name(cfg) -> str:
     return f"helic-v3://{cfg.target.host}:{cfg.target.port}" if cfg.target is not None else "simulated"
 
 
-def _run_folds(cfg, out, resuming, quiet):
+def _run_folds(cfg, out, resuming, quiet, viewing=None):
     """cbc run for folds: the seeding S-curve (/scurves/0), then the fold curve (/folds/0),
     committed after each fold point (measured in one piece: --resume measures it again)."""
     import time as _time
@@ -232,7 +282,7 @@ def _run_folds(cfg, out, resuming, quiet):
     if resuming:
         typer.echo(f"note: {out}: a fold curve is measured in one piece; --resume measures it again", err=True)
     s = cfg.strategy
-    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)})
+    writer = _started(ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)}), viewing)
     start = _time.perf_counter()
 
     def seed(scurve):
@@ -247,7 +297,10 @@ def _run_folds(cfg, out, resuming, quiet):
             typer.echo(f"fold {len(track.points):3d}: {p.frequency_hz:8.4f} Hz  kind {p.kind:+d}  X_f {p.response_amplitude:.4g} m  "
                        f"F_f {p.force_amplitude:.4g} +- {p.force_std:.2g} N  (rig time {track.rig_time_s:.1f} s)")
 
-    track = track_folds(cfg, s.frequency_start, s.frequency_stop, on_seed=seed, on_point=point)
+    from . import live
+
+    with live.publishing(writer.journal, 0, s.frequency_start, "stepped"):   # the seed's points, for the view
+        track = track_folds(cfg, s.frequency_start, s.frequency_stop, on_seed=seed, on_point=point)
     attrs, data = folds_group(track, _time.perf_counter() - start)
     writer.commit_group("folds/0", attrs, data)
     writer.finish()
@@ -265,7 +318,7 @@ def _run_folds(cfg, out, resuming, quiet):
         raise typer.Exit(EXIT_FAILED_SCURVES)
 
 
-def _run_curve(cfg, out, resuming, quiet):
+def _run_curve(cfg, out, resuming, quiet, viewing=None):
     """cbc run for pll, backbone and arclength: one curve, measured in one piece (the rig's
     lock cannot be taken up again from a file, so --resume measures an unfinished one again)."""
     from .progress import print_curve_summary, run_curve_with_progress
@@ -280,7 +333,7 @@ def _run_curve(cfg, out, resuming, quiet):
             return
         typer.echo(f"note: {out}: a {cfg.strategy.type} curve is measured in one piece; --resume measures the "
                    "unfinished one again from the start", err=True)
-    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)})
+    writer = _started(ResultsWriter(out, cfg.to_yaml(), attrs={"rig": _rig_name(cfg)}), viewing)
     curve = run_curve_with_progress(cfg, writer, quiet)
     try:
         writer.finish()
@@ -298,6 +351,42 @@ def _run_curve(cfg, out, resuming, quiet):
         typer.echo(f"{cfg.strategy.type} did not complete ({curve.status}): {curve.message}; the {curve.points} "
                    f"point(s) measured are kept in {out}", err=True)
         raise typer.Exit(EXIT_FAILED_SCURVES)
+
+
+# ----------------------------------------------------------------------------- view
+
+
+@app.command()
+@clean_errors
+def view(
+    results: Path = typer.Argument(..., help="Results file (HDF5) to show: finished, interrupted, or being written by a run."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to serve on. The default, loopback, is reachable from this machine only; any other address serves the page, which has no authentication, to the network."),
+    port: int = typer.Option(8050, "--port", help="TCP port; 0 = a free port (the serving line names it)."),
+    no_browser: bool = typer.Option(False, "--no-browser", help="Do not open the page in the default web browser."),
+    model: bool = typer.Option(False, "--model", help="Draw the model's S-curves (harmonic balance of the file's stored config) beneath the measured ones."),
+):
+    """Serve a live page of a results file: the status table, the S-curves as they grow (coloured
+    by stability where it is estimated), the latest point's period, FRCs, fold curves, the
+    manifold, and a target run's link health. Follows the file while a run writes it; read-only.
+    Ctrl-C stops it."""
+    if not 0 <= port <= 65535:
+        _fail(f"--port: {port} is not a TCP port (0-65535)")
+    from .view.server import is_loopback, make_server, serve_until_interrupted, serving_line
+
+    try:
+        server = make_server(results, host, port, model=model)
+    except OSError as exc:
+        _fail(f"--host {host} --port {port}: cannot serve there ({exc.strerror or exc})")
+    if not is_loopback(host):
+        typer.echo(f"warning: --host {host}: the page is served to the network and has no authentication; anyone "
+                   "who reaches this address sees the results", err=True)
+    typer.echo(serving_line(server, results))
+    sys.stdout.flush()
+    if not no_browser:
+        import webbrowser
+
+        webbrowser.open(server.url)
+    serve_until_interrupted(server)
 
 
 # ----------------------------------------------------------------------------- check

@@ -1,0 +1,180 @@
+// cbc view: polls the server's JSON and redraws what changed (plotly.js, served from its wheel).
+"use strict";
+
+const POLL_MS = 400;
+const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
+                "#7f7f7f", "#bcbd22"];
+const LAYOUT = { margin: { l: 64, r: 16, t: 8, b: 44 }, hovermode: "closest", showlegend: true,
+                 legend: { font: { size: 10 } }, font: { size: 11 } };
+const CONFIG = { responsive: true, displaylogo: false, displayModeBar: "hover" };
+
+const state = { version: -1, scurves: {}, keys: {}, curvesKey: "", model: null, modelAsked: false };
+
+const $ = (id) => document.getElementById(id);
+const fmt = (v, d) => (v === null || v === undefined ? "" : Number(v).toPrecision(d));
+const get = (url) => fetch(url, { cache: "no-store" }).then((r) => (r.ok ? r.json() : null));
+
+function row(cells, cls, title) {
+  const tr = document.createElement("tr");
+  tr.className = cls;
+  cells.forEach((c, i) => {
+    const td = document.createElement("td");
+    td.textContent = c;
+    if (i === cells.length - 1) { td.className = "note"; td.title = title || c; }
+    tr.appendChild(td);
+  });
+  return tr;
+}
+
+function drawTable(s) {
+  const body = $("status").tBodies[0];
+  const rows = [];
+  for (const r of s.scurves) {
+    rows.push(row([r.index, fmt(r.frequency_hz, 5), r.status, r.points, fmt(r.experiment_time_s, 4), r.message || ""],
+                  r.status, r.message));
+  }
+  for (const c of s.curves) {
+    const span = c.frequency_hz ? `${fmt(c.frequency_hz[0], 4)}–${fmt(c.frequency_hz[1], 4)}` : "";
+    rows.push(row([c.name, span, c.status || "", c.points, fmt(c.experiment_time_s, 4), c.message || ""],
+                  c.status || "", c.message));
+  }
+  body.replaceChildren(...rows);
+}
+
+function drawHeader(s) {
+  $("file").textContent = s.file;
+  document.title = `cbc view: ${s.file}`;
+  const st = $("state");
+  st.textContent = s.state;
+  st.className = s.state.split(" ")[0];
+  const done = s.scurves.filter((r) => !["running", "pending"].includes(r.status)).length;
+  const points = s.scurves.reduce((a, r) => a + (r.points || 0), 0);
+  $("meta").textContent = `${s.rig} rig · ${done}/${s.scurves.length} S-curves · ${points} points`;
+  $("note").textContent = s.note || "";
+  const link = $("link");
+  if (s.link) {
+    link.classList.remove("hidden");
+    const dl = link.querySelector("dl");
+    const items = [["lost packets", s.link.lost_packets], ["recaptured periods", s.link.recaptured_periods],
+                   ["links lost", s.link.links_lost],
+                   ["safety", s.link.safety.length ? s.link.safety.join("; ") : "no trip"]];
+    dl.replaceChildren(...items.flatMap(([k, v]) => {
+      const dt = document.createElement("dt"); dt.textContent = k;
+      const dd = document.createElement("dd"); dd.textContent = v; return [dt, dd];
+    }));
+  }
+}
+
+function drawScurves() {
+  const traces = [];
+  const model = state.model && state.model.scurves ? state.model.scurves : {};
+  const indices = Object.keys(state.scurves).map(Number).sort((a, b) => a - b);
+  for (const i of indices) {
+    const m = model[String(i)];
+    if (m) {
+      traces.push({ x: m.force_amplitude, y: m.response_amplitude, mode: "lines", showlegend: false, hoverinfo: "skip",
+                    line: { color: "#b0b6c0", width: 1, dash: "dot" } });
+    }
+  }
+  indices.forEach((i, k) => {
+    const s = state.scurves[i];
+    const color = COLORS[k % COLORS.length];
+    const stable = s.stable;
+    const symbols = stable ? stable.map((v) => (v === 1 ? "circle" : v === 0 ? "circle-open" : "x-thin-open")) : "circle";
+    traces.push({ x: s.force_amplitude, y: s.response_amplitude, mode: s.points > 400 ? "lines" : "lines+markers",
+                  name: `${fmt(s.frequency_hz, 5)} Hz${s.status === "running" ? " (running)" : ""}`,
+                  line: { color, width: 1.2 }, marker: { color, size: 5, symbol: symbols },
+                  hovertemplate: "F<sub>f</sub> %{x:.4g} N<br>X<sub>f</sub> %{y:.4g} m<extra>%{fullData.name}</extra>" });
+  });
+  Plotly.react("scurves", traces, { ...LAYOUT, xaxis: { title: { text: "F_f [N]" } }, yaxis: { title: { text: "X_f [m]" }, exponentformat: "e" } },
+               CONFIG);
+}
+
+function drawLatest(p) {
+  if (!p || !p.x) { return; }
+  const rate = p.sample_rate_hz || 1;
+  const t = p.x.map((_, j) => (1e3 * j) / rate);
+  $("latest-title").textContent = `Latest point: S-curve ${p.index} (${fmt(p.frequency_hz, 5)} Hz), point ${p.point}, its last period`;
+  Plotly.react("latest", [
+    { x: t, y: p.x, name: "x [m]", mode: "lines", line: { color: "#1f77b4" } },
+    { x: t, y: p.f, name: "f [N]", mode: "lines", yaxis: "y2", line: { color: "#d62728" } },
+  ], { ...LAYOUT, xaxis: { title: { text: "t [ms]" } }, yaxis: { title: { text: "x [m]" }, exponentformat: "e" },
+       yaxis2: { title: { text: "f [N]" }, overlaying: "y", side: "right" }, margin: { ...LAYOUT.margin, r: 60 } }, CONFIG);
+}
+
+function drawCurves(c) {
+  const frc = [], folds = [];
+  let k = 0;
+  for (const [name, v] of Object.entries(c)) {
+    const color = COLORS[k++ % COLORS.length];
+    if (v.kind === "frc" || v.kind === "backbone") {
+      const label = v.kind === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`;
+      const sym = v.stable ? v.stable.map((s) => (s ? "circle" : "circle-open")) : "circle";
+      frc.push({ x: v.frequency_hz, y: v.response_amplitude, name: label, mode: v.points > 300 ? "lines" : "lines+markers",
+                 line: { color, width: 1.2 }, marker: { color, size: 4, symbol: sym } });
+    } else if (v.kind === "folds" && v.force_amplitude) {
+      folds.push({ x: v.frequency_hz, y: v.force_amplitude, name: `${name} (${v.strategy || "measured"})`,
+                   mode: "lines+markers", line: { color, width: 1.2 }, marker: { color, size: 5 },
+                   error_y: v.force_std ? { array: v.force_std.map((s) => 2 * (s || 0)), visible: true, width: 2 } : undefined });
+      if (v.cusp_frequency_hz != null && v.cusp_force != null) {
+        folds.push({ x: [v.cusp_frequency_hz], y: [v.cusp_force], name: `${name} cusp`, mode: "markers",
+                     marker: { symbol: "star", size: 13, color } });
+      }
+    } else if (v.kind === "manifold") {
+      $("manifold-box").classList.remove("hidden");
+      Plotly.react("manifold", [{ type: "contour", x: v.frequency_hz, y: v.response_amplitude, z: transpose(v.force_grid),
+                                  colorbar: { title: { text: "F_f [N]" } }, contours: { coloring: "heatmap" } }],
+                   { ...LAYOUT, xaxis: { title: { text: "f [Hz]" } }, yaxis: { title: { text: "X_f [m]" }, exponentformat: "e" } }, CONFIG);
+    }
+  }
+  if (frc.length) {
+    $("frc-box").classList.remove("hidden");
+    Plotly.react("frc", frc, { ...LAYOUT, xaxis: { title: { text: "f [Hz]" } }, yaxis: { title: { text: "X_f [m]" }, exponentformat: "e" } },
+                 CONFIG);
+  }
+  if (folds.length) {
+    $("folds-box").classList.remove("hidden");
+    Plotly.react("folds", folds, { ...LAYOUT, xaxis: { title: { text: "f [Hz]" } }, yaxis: { title: { text: "F_f [N]" }, type: "log" } },
+                 CONFIG);
+  }
+}
+
+function transpose(grid) {
+  // manifold force_amplitude is (frequency, amplitude); plotly's z is (y, x)
+  if (!grid || !grid.length) { return grid; }
+  return grid[0].map((_, j) => grid.map((r) => r[j]));
+}
+
+async function tick() {
+  try {
+    const s = await get("/api/summary");
+    if (!s) { return; }
+    if (s.version !== state.version || s.state === "busy") {
+      state.version = s.version;
+      drawHeader(s);
+      drawTable(s);
+      const changed = s.scurves.filter((r) => r.status !== "pending" &&
+                                       state.keys[r.index] !== `${r.status}:${r.points}:${r.experiment_time_s}`);
+      const got = await Promise.all(changed.map((r) => get(`/api/scurve/${r.index}`)));
+      got.forEach((d, k) => { if (d) { state.scurves[d.index] = d; const r = changed[k];
+                                       state.keys[r.index] = `${r.status}:${r.points}:${r.experiment_time_s}`; } });
+      if (s.model && !state.model) {
+        const m = await get("/api/model");
+        if (m) { state.model = m; }
+      }
+      if (changed.length || state.model) { drawScurves(); }
+      drawLatest(await get("/api/latest"));
+      const ck = JSON.stringify(s.curves.map((c) => [c.name, c.points, c.status]));
+      if (ck !== state.curvesKey) { state.curvesKey = ck; drawCurves(await get("/api/curves")); }
+    } else if (s.model && !state.model) {
+      const m = await get("/api/model");
+      if (m) { state.model = m; drawScurves(); }
+    }
+  } catch (e) {
+    $("note").textContent = `the view server does not answer (${e.message}); the run may have ended`;
+  } finally {
+    setTimeout(tick, POLL_MS);
+  }
+}
+
+tick();
