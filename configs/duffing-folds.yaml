@@ -1,6 +1,6 @@
 # The folds of a Duffing's S-curves followed in frequency and force by the experiment itself
 # (docs: Folds and the cusp): seeded by a stepped S-curve at 68 Hz, the upper folds followed down to
-# the cusp (~64.67 Hz), the lower ones at the same frequencies; ~52 s of rig time.
+# the cusp (~64.67 Hz), the lower ones at the same frequencies; ~38 s of rig time.
 name: duffing-folds
 system:
   mass: 1.7

@@ -150,38 +150,100 @@ def test_cbc_plot_draws_the_fold_curves(tmp_path):
     assert wide == pytest.approx(1.5, rel=0.02)
 
 
-def test_the_experiment_follows_the_folds_through_the_cusp():
-    """strategies.folds.track_folds on the simulated rig (the held-out Duffing, seeded at 68 Hz,
-    toward 64 Hz), against harmonic balance of the model at each measured fold's frequency and
-    kind. The issue's bars: force within 0.5 % median / 2 % max, amplitude 1 % median, at least 8
-    points on each branch, the cusp's frequency within 0.3 %, the whole curve in at most 60 s of
-    rig time. Measured: 11 + 11 points, 0.079 % / 0.27 %, amplitude 0.051 %, the cusp 0.04 % off,
-    51.9 s of rig time (the seeding S-curve 9.6 s of it)."""
+# Duffings for the experiment's fold curve: "held-out" is the issue's (the other tests' too); the
+# others were not in the method's design: a heavier slower one, a light fast one (rig times
+# scale with the period). (mass kg, f_n Hz, zeta, k3 N/m^3, f_start, f_stop Hz, step, stop m)
+FOLD_SYSTEMS = {
+    "held-out": (1.7, 64.0, 0.006, 1.2e11, 68.0, 64.0, 1e-5, 6.5e-4),
+    "heavier": (2.5, 45.0, 0.005, 5e10, 48.0, 44.0, 2e-5, 1.1e-3),
+    "lighter": (0.8, 95.0, 0.004, 4e11, 100.0, 95.0, 1e-5, 6e-4),
+}
+
+
+def _fold_config(name, **experiment):
+    m, fn, z, k3, f0, f1, step, stop = FOLD_SYSTEMS[name]
+    system = {"mass": m, "natural_frequency": fn, "damping_ratio": z,
+              "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: k3}}]}
+    strategy = {"type": "stepped", "amplitude_start": step, "amplitude_stop": stop, "amplitude_step": step}
+    if experiment:
+        strategy["tol_convergence"] = "auto"
+    cfg = parse_config({"system": system, "controller": {"kp": 0.0, "kd": 400.0}, "strategy": strategy,
+                        "experiment": {"frequencies": [f0], **experiment}})
+    return cfg, f0, f1, (step, 1.3 * stop)
+
+
+def _scored(name, **experiment):
+    """track_folds on the simulated rig against harmonic balance of the model at each measured
+    fold's frequency and kind: (track, force errors, amplitude errors, |error| / force_std, cusp
+    error) over the points where the model has a fold of that kind (a point a few mHz past the
+    model's cusp has none: it is checked to be that close)."""
     from cbc_cli.strategies.folds import track_folds
 
-    system = {"mass": 1.7, "natural_frequency": 64.0, "damping_ratio": 0.006,
-              "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: K3}}]}
-    data = {"system": system, "controller": {"kp": 0.0, "kd": 400.0},
-            "strategy": {"type": "stepped", "amplitude_start": 1e-5, "amplitude_stop": 6.5e-4, "amplitude_step": 1e-5},
-            "experiment": {"frequencies": [68.0]}}
-    track = track_folds(parse_config(data), 68.0, 64.0)
+    cfg, f0, f1, rng = _fold_config(name, **experiment)
+    model = Model.from_config(cfg)
+    track = track_folds(cfg, f0, f1)
+    fc, _, force_c = F.cusp(model, (min(f0, f1), max(f0, f1)), rng)
+    ef, ex, z = [], [], []
+    for q in track.points:
+        match = [p for p in F.folds_at(model, q.frequency_hz, rng)[0] if p[2] == q.kind]
+        if not match:
+            assert abs(q.frequency_hz / fc - 1) < 0.003, (q.frequency_hz, fc)
+            continue
+        ef.append(abs(q.force_amplitude / match[0][1] - 1))
+        ex.append(abs(q.response_amplitude / match[0][0] - 1))
+        z.append(abs(q.force_amplitude - match[0][1]) / q.force_std)
+    track.cusp_force_error = abs(track.cusp_force / force_c - 1)
+    return track, np.array(ef), np.array(ex), np.array(z), abs(track.cusp_frequency_hz / fc - 1)
+
+
+@pytest.mark.parametrize("name, rig_time", [("held-out", 60.0), ("heavier", 60.0), ("lighter", 60.0)])
+def test_the_experiment_follows_the_folds_through_the_cusp(name, rig_time):
+    """strategies.folds.track_folds on three Duffings. The issue's bars: force within 0.5 % median /
+    2 % max, amplitude 1 % median, at least 8 points on each branch, the cusp's frequency within
+    0.3 %, the whole curve in at most 60 s of rig time; and the true fold within 2 force_std at
+    every point (force_std holds the points' bias bound, strategies.folds.local_extremum).
+    Measured: held-out 11 + 11 points, 0.089 % / 0.25 %, amplitude 0.052 %, cusp 0.09 %, 38.0 s;
+    heavier 10 + 10, 0.17 % / 0.69 %, 0.10 %, 0.017 %, 57.6 s; lighter 11 + 11, 0.22 % / 1.3 %,
+    0.15 %, 0.017 %, 21.3 s; every point within 2 force_std; the cusp's force within 0.0-0.7 %."""
+    track, ef, ex, z, cusp = _scored(name)
     d = track.arrays()
     upper, lower = d["kind"] == 1, d["kind"] == -1
     assert upper.sum() >= 8 and lower.sum() >= 8, track.message
     # ordered along the curve: the upper branch down to the cusp, the lower one back up
     assert np.all(np.diff(d["frequency_hz"][upper]) < 0) and np.all(np.diff(d["frequency_hz"][lower]) > 0)
-    ef, ex = [], []
-    for f, x, force, k in zip(d["frequency_hz"], d["response_amplitude"], d["force_amplitude"], d["kind"]):
-        match = [p for p in F.folds_at(MODEL, f, RANGE)[0] if p[2] == k]
-        assert match, (f, k)
-        ef.append(abs(force / match[0][1] - 1))
-        ex.append(abs(x / match[0][0] - 1))
-    assert np.median(ef) <= 0.005 and max(ef) <= 0.02, (np.median(ef), max(ef))
+    assert np.median(ef) <= 0.005 and ef.max() <= 0.02, (np.median(ef), ef.max())
     assert np.median(ex) <= 0.01
-    fc, _, _ = F.cusp(MODEL, (64.0, 66.0), RANGE)
-    assert abs(track.cusp_frequency_hz / fc - 1) <= 0.003, (track.cusp_frequency_hz, fc)
-    assert track.rig_time_s <= 60.0
-    assert np.all(d["force_std"] >= 0.0) and np.all(np.isfinite(d["force_std"]))
+    assert cusp <= 0.003, cusp
+    assert track.cusp_force_error <= 0.02, track.cusp_force_error   # not an issue bar: measured 0.0-0.7 %
+    assert track.rig_time_s <= rig_time, track.rig_time_s
+    assert np.all(z <= 2.0), z
+    assert np.all(d["force_std"] > 0.0) and np.all(np.isfinite(d["force_std"]))
+
+
+def test_the_folds_uncertainty_under_measurement_noise():
+    """With measurement noise (1e-7 m on the held-out Duffing, tol_convergence auto) the true fold
+    lies within 2 force_std at every point where the model has one (measured 18 of 18; the fit's
+    standard error alone covered 1 of 22), and the forces stay within the bars."""
+    track, ef, ex, z, cusp = _scored("held-out", measurement_noise=1e-7)
+    assert len(z) >= 16 and np.all(z <= 2.0), z
+    assert np.median(ef) <= 0.005 and ef.max() <= 0.02
+    assert cusp <= 0.003
+
+
+def test_the_seed_ends_past_its_lower_fold():
+    """The seeding S-curve is stepped CBC that ends SEED_MARGIN points after its force's minimum
+    along X_f (the heavier Duffing's at 48 Hz: its lower fold at 8.4e-4 m of a 1.1e-3 m range)."""
+    from cbc_cli.strategies.folds import SEED_MARGIN, _Seed, seed_folds
+
+    cfg, f0, _, _ = _fold_config("heavier")
+    s = _Seed().run(cfg, f0)
+    f = s.force_amplitude
+    turns = seed_folds(s)
+    assert [k for _, k in turns] == [1, -1]
+    low = int(np.nonzero(s.response_amplitude == turns[1][0])[0][0])
+    assert s.status == "complete" and f.size - 1 - low == SEED_MARGIN
+    assert s.response_amplitude[-1] < 0.9 * cfg.strategy.amplitude_stop
+    assert np.all(np.diff(f[low:]) > 0)
 
 
 def test_cbc_run_of_a_folds_config_writes_the_seed_and_the_fold_curve(tmp_path):
@@ -248,8 +310,8 @@ def _score_target_curve(track):
 @pytest.mark.slow
 def test_the_folds_through_a_helic_standard_target():
     """The fold curve through `cbc target serve` in helic-daq's StandardProgram dialect (8 kHz, the
-    laser in mm, no LMS: the host's cancellation). Measured: 11 + 11 points, force 0.012 % /
-    1.1 %, amplitude 0.014 %, the cusp 0.005 % off, 55.1 s of rig time."""
+    laser in mm, no LMS: the host's cancellation). Measured: 11 + 11 points, force 0.004 % /
+    0.06 %, amplitude 0.007 %, the cusp 0.008 % off, 47.8 s of rig time."""
     from tests.test_helic import CHANNELS
 
     _score_target_curve(_target_curve({"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0},
@@ -259,5 +321,5 @@ def test_the_folds_through_a_helic_standard_target():
 @pytest.mark.slow
 def test_the_folds_through_a_cbc_target():
     """The same through a cbc target (the LMS on the target) at pace 5. Measured: 11 + 11
-    points, force 0.084 % / 0.28 %, amplitude 0.067 %, the cusp 0.04 % off, 54.3 s of rig time."""
+    points, force 0.088 % / 0.24 %, amplitude 0.040 %, the cusp 0.087 % off, 40.5 s of rig time."""
     _score_target_curve(_target_curve(None))

@@ -1,20 +1,20 @@
 """Folds followed in frequency and force by the experiment itself (``strategy.type: folds``).
 
-From a seeding S-curve at ``frequency_start`` (stepped CBC over the config's amplitude range),
-each fold is located from a few measured points of a *local* S-curve: ``POINTS`` references
-``spacing`` apart around the predicted X_f, each stepped to at steady state as stepped CBC does
-(the LMS on), and a cubic F_f(X_f) least-squares fitted through them. The fold is the cubic's
-extremum of the fold's kind (+1 a local maximum of F_f along X_f, the upper fold; -1 a local
-minimum), its force's standard error from the fit's covariance (at an extremum dF/dX = 0, so X's
-own error does not enter to first order: var F* = g' C g with g = [u^3, u^2, u, 1]).
+From a seeding S-curve at ``frequency_start`` (stepped CBC from amplitude_start, ended past its
+first fold pair: :class:`_Seed`), each fold is located from a few measured points of a *local*
+S-curve: ``POINTS`` references ``spacing`` apart around the predicted X_f, each stepped to at
+steady state as stepped CBC does (the LMS on), and a cubic F_f(X_f) least-squares fitted through
+them. The fold is the cubic's extremum of the fold's kind (+1 a local maximum of F_f along X_f,
+the upper fold; -1 a local minimum); its force's standard error holds the fit's and a bound on
+the points' common bias (:func:`local_extremum`).
 
 The next frequency is predicted along the branch (the secant of its last two points), the step
 grown by STEP_GROWTH where the fold landed within the window's middle half and halved where it
-did not or where no extremum was found. Near the cusp the two folds of the local S-curve merge:
-the derivative of the cubic, a quadratic, loses its real roots. Where the step falls below
-STEP_MIN the branch has met the cusp; its frequency is where the quadratic's discriminant,
-extrapolated linearly over the branch's last points, is zero, its force the cubic's at its
-inflection. The curve then turns onto the other branch and goes back to where it started.
+did not. Near the cusp the two folds of the local S-curve merge and the window rises with no
+extremum: the fold has vanished. From the first vanished fold on, the cusp is bracketed, and
+each local S-curve halves the bracket until it is 2 STEP_MIN_FRACTION of the span. The cusp is
+where the two branches' separation squared, linear in frequency, vanishes (:func:`_cusp`). The
+lower branch is followed at the upper one's frequencies.
 
 ``cbc run`` of a ``strategy.type: folds`` config runs :func:`track_folds` and writes the seeding
 S-curve to /scurves/0/ and the fold curve to /folds/0/ (:func:`folds_group`), committed after each
@@ -28,15 +28,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..analysis.harmonics import fundamental_amplitude
+from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..rig import MODE_LMS, open_rig
 from .base import calibrate_tolerance, failed
+from .stepped import Stepped
 
-POINTS = 9            # references of a local S-curve
+POINTS = 7            # references of a local S-curve
 STEP_GROWTH = 1.4     # the frequency step's growth after a fold found where predicted
 STEP_MAX_FRACTION = 0.12   # the step at most this fraction of the span
-STEP_MIN_FRACTION = 0.004  # below this fraction of the span a branch has ended (the cusp)
+STEP_MIN_FRACTION = 0.01   # below this fraction of the span a branch has ended (the cusp)
 SHIFTS = 2            # a fold found near its window's edge is measured again about itself this often
+BIAS_SHARE = 0.5      # of a fold's bias bound counted as one standard error (local_extremum)
 
 
 @dataclass
@@ -50,6 +52,8 @@ class FoldPoint:
     coefficients: tuple = ()     # the local cubic in u = (X - centre) / spacing
     centre: float = 0.0
     spacing: float = 0.0
+    force_se: float = 0.0        # the cubic fit's standard error of the force [N]
+    force_bound: float = 0.0     # the bound on its bias from the points' invasiveness [N]
 
 
 @dataclass
@@ -72,9 +76,23 @@ class FoldTrack:
                 "time": np.array([q.time for q in p])}
 
 
-def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float):
-    """(X*, F*, std F*, coefficients) of the cubic through (amplitudes, forces) at its extremum of
-    ``kind`` within the points' span, or None where it has none there."""
+def local_extremum_coefficients(amplitudes, forces, centre: float, spacing: float):
+    """The local cubic's coefficients [c3, c2, c1, c0] in u = (X - centre) / spacing."""
+    u = (np.asarray(amplitudes) - centre) / spacing
+    return tuple(np.linalg.lstsq(np.vander(u, 4), forces, rcond=None)[0])
+
+
+def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float, invasiveness=None):
+    """(X*, F*, std F*, coefficients, (fit's standard error, bias bound)) of the cubic through
+    (amplitudes, forces) at its extremum of ``kind`` within the points' span, or None where it has
+    none there.
+
+    F* is linear in the forces at the extremum (its position's own error does not enter to first
+    order, dF/dX = 0 there): F* = w . forces with w = g (A'A)^-1 A'. The fit's standard error
+    comes from the residuals; the points' common bias does not show in them, so each point's error
+    is bounded by its control force's non-fundamental part (``invasiveness``, max|F_nf| [N]: the
+    forcing the structure feels beyond the fundamental, what makes a CBC point depart from the
+    structure's own orbit), giving the bound B = sum |w_j| F_nf,j. std F* = sqrt(se^2 + (BIAS_SHARE B)^2)."""
     u = (np.asarray(amplitudes) - centre) / spacing
     a = np.vander(u, 4)
     coef, *_ = np.linalg.lstsq(a, forces, rcond=None)
@@ -93,8 +111,36 @@ def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float)
     g = np.array([best ** 3, best ** 2, best, 1.0])
     dof = max(len(u) - 4, 1)
     resid = forces - a @ coef
-    cov = float(resid @ resid) / dof * np.linalg.pinv(a.T @ a)
-    return centre + best * spacing, float(g @ coef), math.sqrt(max(float(g @ cov @ g), 0.0)), tuple(coef)
+    inv_normal = np.linalg.pinv(a.T @ a)
+    cov = float(resid @ resid) / dof * inv_normal
+    se = math.sqrt(max(float(g @ cov @ g), 0.0))
+    weights = g @ inv_normal @ a.T
+    bound = float(np.abs(weights) @ np.asarray(invasiveness, dtype=float)) if invasiveness is not None else 0.0
+    std = math.hypot(se, BIAS_SHARE * bound)
+    return centre + best * spacing, float(g @ coef), std, tuple(coef), (se, bound)
+
+
+SEED_MARGIN = 3      # the seeding S-curve ends this many points past its lower fold
+
+
+class _Seed(Stepped):
+    """The seeding S-curve: stepped CBC that ends SEED_MARGIN points after its force has passed a
+    maximum and then a minimum along X_f (both folds bracketed; the rest of the range would be
+    rig time spent for nothing)."""
+
+    enough_message = "ended past the lower fold (the folds strategy's seed)"
+
+    def enough(self, recorder) -> bool:
+        if len(recorder.f) < SEED_MARGIN + 3:
+            return False
+        d = np.sign(np.diff(fundamental_amplitude(np.concatenate(recorder.f))))
+        turns = list(np.nonzero(d[1:] != d[:-1])[0] + 1)        # where F_f turns along X_f
+        kinds = [1 if d[j - 1] > 0 else -1 for j in turns]
+        if 1 not in kinds or -1 not in kinds[kinds.index(1):]:
+            return False
+        first = kinds.index(1)
+        low = turns[first + kinds[first:].index(-1)]
+        return len(d) - low >= SEED_MARGIN and bool(np.all(d[low:] > 0))
 
 
 def seed_folds(scurve):
@@ -119,7 +165,8 @@ class _Local:
             calibrate_tolerance(self.rig, None)
 
     def measure(self, frequency_hz: float, centre: float, spacing: float):
-        """(amplitudes, forces) of the local S-curve at ``frequency_hz`` (None where a point failed)."""
+        """(amplitudes [m], forces [N], invasiveness max|F_nf| [N]) of the local S-curve at
+        ``frequency_hz`` (None where a point failed)."""
         if frequency_hz != self.frequency:
             self.rig.retune(frequency_hz)
             self.frequency = frequency_hz
@@ -128,7 +175,7 @@ class _Local:
         if not self.ascending:      # a snake: no long jump of the reference between frequencies
             refs = refs[::-1]
         self.ascending = not self.ascending
-        xs, fs = [], []
+        xs, fs, inv = [], [], []
         for a in refs:
             self.rig.reference[:] = (a, 0.0)
             seg = self.rig.wait_steady(MODE_LMS)
@@ -137,7 +184,8 @@ class _Local:
             x, f, _ = seg.point()
             xs.append(float(fundamental_amplitude(x)))
             fs.append(float(fundamental_amplitude(f)))
-        return np.array(xs), np.array(fs)
+            inv.append(float(invasiveness(f[None, :])[0]))
+        return np.array(xs), np.array(fs), np.array(inv)
 
     def close(self):
         self.rig.close()
@@ -157,7 +205,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     from . import get
 
     track = FoldTrack()
-    seed = get("stepped").run(config.with_strategy("stepped"), frequency_start)
+    seed = _Seed().run(config.with_strategy("stepped"), frequency_start)
     track.seed = seed
     track.rig_time_s = seed.experiment_time_s
     if on_seed is not None:
@@ -185,18 +233,35 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     local = _Local(config.with_strategy("stepped"), frequency_start)
     rig_time0 = seed.experiment_time_s
 
-    def locate(f, centre, kind, shifts=SHIFTS):
+    def locate(f, centre, kind, shifts=SHIFTS, search=False):
         """The fold of ``kind`` at ``f`` from a local S-curve about ``centre``; one found near the
         window's edge is measured again about itself (at most ``shifts`` times): a branch that
-        moves faster than its secant predicts."""
+        moves faster than its secant predicts. ``search`` (a fold known to exist: the seed's): a
+        window with no extremum is moved uphill (a maximum) or downhill (a minimum) by its half
+        width and measured again, within the same ``shifts``."""
+        point, inside = None, False
         for _ in range(shifts + 1):
             got = local.measure(f, centre, s)
-            found = None if got is None else local_extremum(*got, kind, centre, s)
+            found = None if got is None else local_extremum(got[0], got[1], kind, centre, s, got[2])
+            if found is None and got is not None:
+                # none within the window: the cubic's own extremum of the kind beyond its edge (the
+                # branch moved faster than predicted) is gone to; else uphill for a maximum,
+                # downhill for a minimum, by the window's half width, where the fold is sure to
+                # exist: a falling window lies between the pair (past the cusp the S-curve only
+                # rises), and the seed's fold (``search``) exists; a rising one is the fold vanished
+                ahead = _extremum_u(local_extremum_coefficients(got[0], got[1], centre, s), kind)
+                if ahead is not None and abs(ahead) <= 3.0 * (POINTS - 1):
+                    centre += float(np.clip(ahead, -(POINTS - 1), POINTS - 1)) * s
+                    continue
+                slope = np.polyfit(got[0], got[1], 1)[0]
+                if slope < 0.0 or search:
+                    centre += half * (1.0 if (slope > 0) == (kind == 1) else -1.0)
+                    continue
             if found is None:
                 return None, False
-            x, force, std, coef = found
+            x, force, std, coef, (se, bound) = found
             inside = abs(x - centre) <= 0.75 * half
-            point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s)
+            point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s, se, bound)
             if inside:
                 break
             centre = x
@@ -217,20 +282,30 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
 
     try:
         upper, f, centre, step = [], frequency_start, folds[1], 0.25 * step_max
+        beyond = None     # the nearest frequency where the fold was lost: the cusp lies before it
         while True:
-            point, inside = locate(f, centre, 1)
+            point, inside = locate(f, centre, 1, search=not upper)
             if point is not None and (inside or not upper):
                 upper.append(point)
                 keep(point)
-                if inside:
+                if inside and beyond is None:
                     step = min(step * STEP_GROWTH, step_max)
             elif not upper:
                 track.message = f"no upper fold near {centre:.3g} m at {f:g} Hz"
                 break
+            elif point is None:
+                beyond = f            # no maximum at all: the fold has vanished, the cusp is before f
             else:
-                step *= 0.5
+                step *= 0.5           # found, but away from where the secant said: a shorter step
                 if step < step_min:
+                    break
+            if beyond is not None:
+                # bisect between the last fold found and the nearest lost: each local S-curve
+                # halves the bracket that holds the cusp, until it is STEP_MIN wide
+                gap = abs(beyond - upper[-1].frequency_hz)
+                if gap < 2.0 * step_min:
                     break             # the branch has met the cusp
+                step = 0.5 * gap
             nxt = upper[-1].frequency_hz + direction * step
             if not lo <= nxt <= hi:
                 track.message = f"the upper branch reached {frequency_stop:g} Hz with no cusp"
@@ -247,7 +322,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                     guesses.insert(0 if len(lower) >= 2 and abs(other) <= 0.5 * (POINTS - 1) else 1,
                                    p.centre + other * p.spacing)
                 for centre in guesses:
-                    point, inside = locate(p.frequency_hz, centre, -1)
+                    point, inside = locate(p.frequency_hz, centre, -1, search=not lower)
                     if point is not None and (inside or not lower):
                         break
                     point = None
@@ -270,20 +345,25 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
 def _cusp(track: FoldTrack, upper: list, lower: list) -> None:
     """The cusp from the two branches' last common frequencies: their separation squared
     (X_lower - X_upper)^2 vanishes linearly in frequency at a cusp (the fold pair of a cubic normal
-    form); the force there by the same line through the pair's mean force."""
+    form); the force there on the lower branch's line. (Not held within the
+    bracket of the last fold found and the first lost: near the cusp a shallow fold is lost in
+    the points' own errors before it vanishes, and the line is the better estimate.)"""
     n = min(len(upper), len(lower))
     if n < 2:
         return
     k = min(n, 3)
     fr = np.array([p.frequency_hz for p in lower[n - k:n]])
     d2 = np.array([(q.response_amplitude - p.response_amplitude) ** 2 for p, q in zip(upper[n - k:n], lower[n - k:n])])
-    mean = np.array([0.5 * (p.force_amplitude + q.force_amplitude) for p, q in zip(upper[n - k:n], lower[n - k:n])])
     slope, icpt = np.polyfit(fr, d2, 1)
     if slope == 0.0:
         return
     fc = -icpt / slope
     track.cusp_frequency_hz = float(fc)
-    track.cusp_force = float(np.polyval(np.polyfit(fr, mean, 1), fc))
+    # its force on the lower branch's line: of the two branches' forces the lower one's varies the
+    # least with frequency near a cusp, so its line extrapolates the best (on four Duffings within
+    # 0.7 % of the model's cusp force; the pair's mean force within 2-10 %: it curves)
+    low = np.array([q.force_amplitude for q in lower[n - k:n]])
+    track.cusp_force = float(np.polyval(np.polyfit(fr, low, 1), fc))
 
 
 def _extremum_u(coefficients, kind: int):

@@ -61,7 +61,16 @@ class _StepAtSteadyState(ContinuationStrategy):
                 return "diverged", diverged_message(rig, seg)
             if on_point is not None:
                 on_point(j + 1, len(amplitudes))
+            if self.enough(recorder):
+                return "complete", self.enough_message
         return "complete", ""
+
+    enough_message = ""
+
+    def enough(self, recorder) -> bool:
+        """True when the S-curve has what its user needs before amplitude_stop (a subclass's
+        early end; stepped CBC itself runs to amplitude_stop)."""
+        return False
 
 
 @register
