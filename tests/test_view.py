@@ -26,7 +26,7 @@ from typer.testing import CliRunner
 
 from cbc_cli import live
 from cbc_cli.cli import app
-from cbc_cli.store import ResultsError, ResultsWriter, read_results
+from cbc_cli.store import ResultsWriter, read_results
 from cbc_cli.strategies import get
 from cbc_cli.view.data import FileView
 from cbc_cli.view.server import make_server
@@ -314,6 +314,37 @@ def test_the_view_keeps_its_last_reading_while_the_writer_replaces_the_file(fini
     assert seen <= {("finished", 1), ("finished", 2), ("busy", 1), ("busy", 2)}, seen
 
 
+def test_the_merge_at_a_runs_end_never_hides_an_s_curve(tmp_path):
+    """A reader polling as fast as it can while the writer merges the journal into one file (the
+    file replaced, then its journal removed) sees every committed S-curve at every reading, 15
+    merges over: a reading that meets a link into a journal already gone is busy, not shorter."""
+    cfg = beam_config(frequencies=(82.0, 83.0, 84.0), amplitude_stop=1e-4)
+    curves = [_scurve(cfg, f) for f in (82.0, 83.0, 84.0)]
+    for j in range(15):
+        out = tmp_path / f"m{j}.h5"
+        writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": "simulated"})
+        for i, c in enumerate(curves):
+            writer.commit(i, c)
+        v = FileView(out)
+        assert [r["points"] for r in v.refresh()["scurves"]] == [c.points for c in curves]
+        stop = threading.Event()
+        counts = []
+
+        def poll():
+            while not stop.is_set():
+                s = v.refresh()
+                counts.append(sum(r["points"] for r in s["scurves"] if r["status"] != "pending"))
+
+        t = threading.Thread(target=poll)
+        t.start()
+        writer.finish()
+        time.sleep(0.01)
+        stop.set()
+        t.join()
+        assert set(counts) == {sum(c.points for c in curves)}, counts
+        assert v.refresh()["state"] == "finished"
+
+
 def test_run_with_view_grows_while_it_runs(tmp_path):
     """cbc run --view on `cbc target serve` at pace 5: the serving line comes first, the summary
     shows a running S-curve's points one by one (points seen between 0 and the S-curve's last),
@@ -342,8 +373,8 @@ def test_run_with_view_grows_while_it_runs(tmp_path):
                 try:
                     s = get_json(address_view, "/api/summary")
                     seen.append([(r["status"], r["points"]) for r in s["scurves"]])
-                except (OSError, AssertionError, ValueError):
-                    pass
+                except (OSError, http.client.HTTPException, AssertionError, ValueError):
+                    pass    # the page stops with the run: the last request may be cut
                 time.sleep(0.05)
             rest = proc.stdout.read()
         finally:
@@ -353,7 +384,7 @@ def test_run_with_view_grows_while_it_runs(tmp_path):
     running = {p for rows in seen for st, p in rows if st == "running"}
     assert any(0 < p < 15 for p in running), running        # points shown before the S-curve ended
     totals = [sum(p for _, p in rows) for rows in seen]
-    assert totals == sorted(totals) and len(set(totals)) >= 4 and totals[-1] == 30
+    assert totals == sorted(totals) and len(set(totals)) >= 4 and totals[-1] == 30, (totals, seen)
     with pytest.raises(OSError):   # the page stopped with the run
         request(address_view, "/api/summary")
     # the link's health, as the file holds it

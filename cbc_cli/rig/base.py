@@ -22,7 +22,6 @@ response beyond the runaway limit (RUNAWAY) or non-finite (NON_FINITE) ends the 
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 

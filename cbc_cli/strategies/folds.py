@@ -202,7 +202,6 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     ``spacing`` [m]: of a local S-curve's references (default half the config's amplitude_step).
     ``on_seed(scurve)`` after the seeding S-curve, ``on_point(track)`` after each fold point (the
     run's commits); a Ctrl-C ends the curve with the points so far (``interrupted``)."""
-    from . import get
 
     track = FoldTrack()
     seed = _Seed().run(config.with_strategy("stepped"), frequency_start)

@@ -47,7 +47,6 @@ def _open(path: Path) -> h5py.File:
         return open_results(path)
 
 
-CURVE_POINTS = ("frequency_hz",)
 
 
 class FileView:
@@ -64,6 +63,8 @@ class FileView:
         self._curves: dict = {}
         self._model: Optional[dict] = None
         self._model_thread: Optional[threading.Thread] = None
+        self._scurve_rows: dict[int, dict] = {}   # the latest reading's S-curves (committed)
+        self._live: dict[int, dict] = {}          # ... and its running ones (live files)
         with open_results(self.path) as f:       # missing, a directory, not HDF5: one line now
             if "config" not in f.attrs and not any(k in f for k in ("scurves", "frc", "folds", "backbone")):
                 raise ResultsError(f"{self.path}: not a cbc_cli results file (no config attribute, no /scurves)")
@@ -112,6 +113,7 @@ class FileView:
 
     # -- reading ---------------------------------------------------------------------------
     def _read(self) -> dict:
+        self._inode = self.path.stat().st_ino
         with _open(self.path) as f:
             attrs = f.attrs
             token = _text(attrs[JOURNAL_ATTR]) if JOURNAL_ATTR in attrs else None
@@ -161,7 +163,12 @@ class FileView:
                 continue
             try:
                 g = grp[name]
-            except KeyError:    # a link whose journal file is gone (a killed run's moved file)
+            except KeyError:
+                # a link whose journal file is gone: the run's merge replaced the file and removed
+                # its journal meanwhile (read again: busy), or a killed run's file was moved
+                # without its journal (left out)
+                if self.path.stat().st_ino != self._inode:
+                    raise OSError("the file was replaced while it was read") from None
                 continue
             a = g.attrs
             n = int(g["response_amplitude"].shape[0]) if "response_amplitude" in g else 0
@@ -215,8 +222,9 @@ class FileView:
             c = {"kind": kind, "points": int(freq.shape[0]), "frequency_hz": _list(freq),
                  "response_amplitude": _list(g["response_amplitude"][()]) if "response_amplitude" in g else [],
                  "status": _text(a["status"]) if "status" in a else "complete",
-                 "strategy": _text(a.get("strategy", "manifold" if name.startswith("manifold") or kind == "frc"
-                                         and "strategy" not in a else "")),
+                 # cbc manifold's FRC slices and fold curve carry no strategy: the manifold's
+                 "strategy": _text(a["strategy"]) if "strategy" in a else (
+                     "manifold" if name.startswith("manifold") or kind == "frc" else ""),
                  "message": _text(a.get("message", "")),
                  "experiment_time_s": _num(a.get("experiment_time_s")),
                  "frequency_span": [_num(freq.min()), _num(freq.max())] if freq.size else None}
@@ -231,14 +239,11 @@ class FileView:
         if "manifold" in f and "force_amplitude" in f["manifold"] and isinstance(f["manifold"]["force_amplitude"],
                                                                                 h5py.Dataset):
             m = f["manifold"]
+            grid = np.atleast_2d(m["force_amplitude"][()])
             out["manifold"] = {"kind": "manifold", "points": int(m.attrs.get("points", 0)), "status": "complete",
                                "frequency_hz": _list(m["frequency_hz"][()]),
                                "response_amplitude": _list(m["response_amplitude"][()]),
-                               "force_grid": np.where(np.isfinite(m["force_amplitude"][()]), m["force_amplitude"][()],
-                                                      np.nan).tolist(),
-                               "frequency_span": None, "message": ""}
-            out["manifold"]["force_grid"] = [[v if math.isfinite(v) else None for v in row]
-                                             for row in out["manifold"]["force_grid"]]
+                               "force_grid": [_list(row) for row in grid], "frequency_span": None, "message": ""}
         self._curves = out
         return out
 
@@ -289,12 +294,12 @@ class FileView:
         """One S-curve's points (committed, or running from its live file)."""
         self.refresh()
         with self._lock:
-            rows = getattr(self, "_scurve_rows", {})
+            rows = self._scurve_rows
             if index in rows:
                 r = rows[index]
                 return {k: r[k] for k in ("index", "frequency_hz", "status", "points", "response_amplitude",
                                           "force_amplitude", "time", "stable", "latest")}
-            lv = getattr(self, "_live", {}).get(index)
+            lv = self._live.get(index)
             if lv is None:
                 return None
             return {"index": index, "frequency_hz": _num(lv.get("frequency_hz")), "status": "running",
@@ -312,8 +317,8 @@ class FileView:
         of the S-curve measured last."""
         self.refresh()
         with self._lock:
-            live = [v for v in getattr(self, "_live", {}).values() if v.get("latest")]
-            rows = getattr(self, "_scurve_rows", {})
+            live = [v for v in self._live.values() if v.get("latest")]
+            rows = self._scurve_rows
             live = [v for v in live if int(v["index"]) not in rows]
             if live:
                 v = max(live, key=lambda d: d.get("published", 0.0))

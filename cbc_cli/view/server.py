@@ -67,7 +67,7 @@ class ViewServer(ThreadingHTTPServer):
 
     def __init__(self, view: FileView, host: str, port: int, watched=None):
         self.view = view
-        self.watched = watched      # a shared double: when /api/summary was last served (time.time())
+        self.watched = watched      # a shared double: when the last /api/summary served began reading (time.time())
         self.assets = {"/": ("text/html; charset=utf-8", _asset("page.html")),
                        "/assets/view.js": ("text/javascript; charset=utf-8", _asset("view.js"))}
         self._plotly: Optional[bytes] = None
@@ -137,9 +137,10 @@ class Handler(BaseHTTPRequestHandler):
             if path == "/assets/plotly.min.js":
                 return self._send(200, self.server.plotly(), "text/javascript; charset=utf-8", head, cache=True)
             if path == "/api/summary":
+                asked = time.time()     # the summary holds the file as it was from this moment on
                 summary = view.refresh()
                 if self.server.watched is not None:
-                    self.server.watched.value = time.time()
+                    self.server.watched.value = asked
                 return self._json(summary, head)
             if path == "/api/curves":
                 return self._json(view.curves(), head)
