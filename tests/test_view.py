@@ -162,6 +162,25 @@ def test_summary_and_endpoints_against_the_file(finished):
     assert hashlib.sha256(out.read_bytes()).hexdigest() == digest   # never changed by the view
 
 
+def test_the_models_scurves_on_demand(finished):
+    """/api/model: null until the server has computed it, then the harmonic-balance S-curves of the
+    file's stored config at its frequencies, as cbc_cli.reference computes them."""
+    from cbc_cli.reference.api import reference_scurve
+
+    cfg, out = finished
+    with served(out) as address:
+        deadline = time.time() + 60
+        m = get_json(address, "/api/model")
+        while m is None and time.time() < deadline:
+            time.sleep(0.2)
+            m = get_json(address, "/api/model")
+    assert m is not None and m["message"] == ""
+    lo, hi = cfg.amplitude_range
+    for i, f in enumerate(cfg.experiment.frequency_list):
+        ref = reference_scurve(cfg, f, np.linspace(lo, hi, 80))
+        np.testing.assert_allclose(m["scurves"][str(i)]["force_amplitude"], ref.force_amplitude, rtol=1e-12)
+
+
 def test_curves_of_a_reference_file(tmp_path):
     """/api/curves lists the FRC and the fold curve (with its cusp) of `cbc reference`'s file."""
     cfg = beam_config(frequencies=(77.0, 86.0), amplitude_stop=5e-4)   # the cusp near 78.8 Hz within

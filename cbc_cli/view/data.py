@@ -332,9 +332,8 @@ class FileView:
 
     def model(self) -> Optional[dict]:
         """The model's S-curves at the file's frequencies (harmonic balance of the stored config),
-        computed once in the background when asked for (``--model``); None until ready."""
-        if not self.model_wanted:
-            return None
+        computed once in the background when first asked for (the page's model box; ``--model``
+        ticks it from the start); None until ready."""
         with self._lock:
             if self._model is not None:
                 return self._model

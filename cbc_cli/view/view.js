@@ -4,11 +4,11 @@
 const POLL_MS = 400;
 const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
                 "#7f7f7f", "#bcbd22"];
-const LAYOUT = { margin: { l: 64, r: 16, t: 8, b: 44 }, hovermode: "closest", showlegend: true,
+const LAYOUT = { margin: { l: 64, r: 16, t: 30, b: 44 }, hovermode: "closest", showlegend: true,
                  legend: { font: { size: 10 } }, font: { size: 11 } };
 const CONFIG = { responsive: true, displaylogo: false, displayModeBar: "hover" };
 
-const state = { version: -1, scurves: {}, keys: {}, curvesKey: "", model: null, modelAsked: false };
+const state = { version: -1, scurves: {}, keys: {}, curvesKey: "", model: null, modelTicked: null };
 
 const $ = (id) => document.getElementById(id);
 const fmt = (v, d) => (v === null || v === undefined ? "" : Number(v).toPrecision(d));
@@ -67,7 +67,7 @@ function drawHeader(s) {
 
 function drawScurves() {
   const traces = [];
-  const model = state.model && state.model.scurves ? state.model.scurves : {};
+  const model = $("model-box").checked && state.model && state.model.scurves ? state.model.scurves : {};
   const indices = Object.keys(state.scurves).map(Number).sort((a, b) => a - b);
   for (const i of indices) {
     const m = model[String(i)];
@@ -139,6 +139,14 @@ function drawCurves(c) {
   }
 }
 
+async function fetchModel() {
+  // the model is computed by the server when first asked for (a few seconds), null until then
+  if (!$("model-box").checked || state.model) { return false; }
+  const m = await get("/api/model");
+  if (m) { state.model = m; return true; }
+  return false;
+}
+
 function transpose(grid) {
   // manifold force_amplitude is (frequency, amplitude); plotly's z is (y, x)
   if (!grid || !grid.length) { return grid; }
@@ -158,17 +166,14 @@ async function tick() {
       const got = await Promise.all(changed.map((r) => get(`/api/scurve/${r.index}`)));
       got.forEach((d, k) => { if (d) { state.scurves[d.index] = d; const r = changed[k];
                                        state.keys[r.index] = `${r.status}:${r.points}:${r.experiment_time_s}`; } });
-      if (s.model && !state.model) {
-        const m = await get("/api/model");
-        if (m) { state.model = m; }
-      }
+      if (state.modelTicked === null) { state.modelTicked = true; $("model-box").checked = !!s.model; }
+      await fetchModel();
       if (changed.length || state.model) { drawScurves(); }
       drawLatest(await get("/api/latest"));
       const ck = JSON.stringify(s.curves.map((c) => [c.name, c.points, c.status]));
       if (ck !== state.curvesKey) { state.curvesKey = ck; drawCurves(await get("/api/curves")); }
-    } else if (s.model && !state.model) {
-      const m = await get("/api/model");
-      if (m) { state.model = m; drawScurves(); }
+    } else if ($("model-box").checked && !state.model) {
+      if (await fetchModel()) { drawScurves(); }
     }
   } catch (e) {
     $("note").textContent = `the view server does not answer (${e.message}); the run may have ended`;
@@ -177,4 +182,5 @@ async function tick() {
   }
 }
 
+$("model-box").addEventListener("change", async () => { await fetchModel(); drawScurves(); });
 tick();
