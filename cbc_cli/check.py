@@ -320,7 +320,8 @@ class _Checker:
                 self.stability(c, where, m)
                 if "folds" in c:
                     self.fold_points(c["folds"], f"{where}/folds", FOLD_POINT)
-                known += ("folds",)
+                self.samples(c, where, m)
+                known += ("folds", "samples")
             self.unknown(c, where, known)
 
     def backbone(self, g):
@@ -336,7 +337,8 @@ class _Checker:
         self.hypot_of(g["response_amplitude"][()] if "response_amplitude" in g else None, x, where,
                       "response_amplitude")
         self.stability(g, where, m)
-        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics") + STABILITY)
+        self.samples(g, where, m)
+        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics", "samples") + STABILITY)
 
     def manifold(self, g):
         where = "/manifold"
@@ -355,14 +357,14 @@ class _Checker:
             self.fold_points(g["fold_curve"], f"{where}/fold_curve", FOLD_POINT + ("kind",), kind=True)
         self.unknown(g, where, ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "fold_curve"))
 
-    def fold_points(self, g, where, names, kind=False):
+    def fold_points(self, g, where, names, kind=False, extra=()):
         """Fold points: the 1-D datasets ``names`` of one length (and kind in +1 / -1)."""
         m = self.first_length(g, names)
         for name in names:
             self.vector(g, where, name, m, kind="int" if name == "kind" else "float")
         if kind and "kind" in g and not np.all(np.isin(g["kind"][()], (-1, 1))):
             self.problem(f"{where}/kind", "values other than +1 and -1")
-        self.unknown(g, where, names)
+        self.unknown(g, where, tuple(names) + tuple(extra))
         return m
 
     def folds(self, g):
@@ -378,7 +380,8 @@ class _Checker:
                 if a not in c.attrs:
                     self.problem(where, f"attribute '{a}' missing")
             # ordered along the curve, through the cusp: ``time`` (when each was measured) need not grow
-            self.fold_points(c, where, FOLD_CURVE, kind=True)
+            m = self.fold_points(c, where, FOLD_CURVE, kind=True, extra=("samples",))
+            self.samples(c, where, m)
 
     def compare(self, g, scurves):
         self.attr_text(g, "/compare", "table_markdown")

@@ -185,6 +185,7 @@ class Curve:
     floquet_multipliers: Optional[np.ndarray] = None  # (m, d) complex: stability from data
     stable_from_data: Optional[np.ndarray] = None     # (m,) int8
     bifurcations: Optional[str] = None                # JSON list of the crossings found
+    samples: Optional[Samples] = None                 # each point's last steady period, sample by sample
 
     @property
     def points(self) -> int:

@@ -92,6 +92,8 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
             _dataset(group, name, np.asarray(getattr(curve, name)))
     if curve.bifurcations is not None:
         group.attrs["bifurcations"] = curve.bifurcations
+    if curve.samples is not None:
+        write_samples(group, curve.samples)
     if curve.kind == "backbone":
         _dataset(group, "force_amplitude", np.asarray(curve.force_amplitude, dtype=float))
     else:
@@ -119,6 +121,7 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
                  message=_text(a.get("message", "")),
                  **{n: group[n][()] for n in STABILITY_DATASETS if n in group},
                  **({"bifurcations": _text(a["bifurcations"])} if "bifurcations" in a else {}),
+                 **({"samples": _read_samples(group["samples"])} if "samples" in group else {}),
                  **{n: int(a[n]) for n in LINK_ATTRS if n in a})
 
 
@@ -192,9 +195,12 @@ def read_scurve(group: h5py.Group) -> SCurve:
         h = group["history"]
         kwargs["history"] = History(*(h[n][()] for n in HISTORY_FIELDS))
     if "samples" in group:
-        g = group["samples"]
-        kwargs["samples"] = Samples(g["x"][()], g["f"][()], float(g.attrs.get("sample_rate_hz", np.nan)))
+        kwargs["samples"] = _read_samples(group["samples"])
     return SCurve(**kwargs)
+
+
+def _read_samples(g: h5py.Group) -> Samples:
+    return Samples(g["x"][()], g["f"][()], float(g.attrs.get("sample_rate_hz", np.nan)))
 
 
 @dataclass
@@ -362,7 +368,10 @@ class ResultsWriter:
             for key, value in attrs.items():
                 g.attrs[key] = value
             for key, value in datasets.items():
-                _dataset(g, key, np.asarray(value))
+                if isinstance(value, Samples):   # <name>/samples/: each point's last steady period
+                    write_samples(g, value)
+                else:
+                    _dataset(g, key, np.asarray(value))
         os.replace(tmp, target)
         self._link(name, (self.journal.link_name(target.name), "/group"))
 

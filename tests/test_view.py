@@ -114,6 +114,57 @@ def test_samples_are_each_points_last_period():
         assert abs(math.hypot(cf[1], cf[2]) - s.force_amplitude[j]) < 1e-3 * s.force_amplitude[j] + 1e-6
 
 
+def _fundamental(row, rate, frequency_hz, harmonics):
+    """The least-squares fundamental amplitude of one stored period (its NaN padding dropped)."""
+    x = row[np.isfinite(row)].astype(float)
+    theta = 2 * np.pi * frequency_hz * np.arange(x.size) / rate
+    q = np.column_stack([np.ones_like(theta), *[fn(k * theta) for k in range(1, harmonics + 1)
+                                                for fn in (np.sin, np.cos)]])
+    c = np.linalg.lstsq(q, x, rcond=None)[0]
+    return math.hypot(c[1], c[2])
+
+
+def test_curve_and_fold_curve_samples(tmp_path):
+    """/backbone/samples/ (the PLL's kernel) and /folds/0/samples/: each point's last steady period
+    has the point's fundamental within 3 tol_convergence (the steady test bounds each coefficient's
+    spread over the buffer by tol: one period is within 2 tol of their mean, per coefficient); a
+    fold point's period is its local S-curve's point nearest the fold, within half the spacing."""
+    from cbc_cli.config import load_config
+    from cbc_cli.store import read_curves, read_fold_curves
+    from cbc_cli.strategies.folds import folds_group, track_folds
+
+    from .helpers import CONFIGS
+
+    cfg = load_config(CONFIGS / "beam-cubic-backbone.yaml")
+    out = tmp_path / "bb.h5"
+    res = runner.invoke(app, ["run", str(CONFIGS / "beam-cubic-backbone.yaml"), "-o", str(out), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert runner.invoke(app, ["check", str(out)]).exit_code == 0
+    bb = read_curves(out)["backbone"]
+    assert bb.samples.x.shape[0] == bb.points and bb.samples.sample_rate_hz == cfg.experiment.sample_rate
+    tol = cfg.strategy.tol_convergence
+    for j in range(bb.points):
+        a = _fundamental(bb.samples.x[j], bb.samples.sample_rate_hz, bb.frequency_hz[j], cfg.experiment.harmonics)
+        assert abs(a - bb.response_amplitude[j]) <= 3 * tol, j
+    # the fold curve's
+    fcfg = load_config(CONFIGS / "duffing-folds.yaml")
+    track = track_folds(fcfg, 68.0, 64.0)
+    attrs, data = folds_group(track, 0.0)
+    smp = data["samples"]
+    assert smp.x.shape[0] == len(track.points)
+    tol = fcfg.strategy.tol_convergence
+    for j, q in enumerate(track.points):
+        a = _fundamental(smp.x[j], smp.sample_rate_hz, q.frequency_hz, fcfg.experiment.harmonics)
+        assert abs(a - q.response_amplitude) <= 0.5 * q.spacing + 3 * tol, (j, a, q.response_amplitude)
+    w = ResultsWriter(tmp_path / "f.h5", fcfg.to_yaml(), attrs={"rig": "simulated"})
+    w.commit_group("folds/0", attrs, data)
+    w.finish()
+    assert runner.invoke(app, ["check", str(tmp_path / "f.h5")]).exit_code == 0
+    with h5py.File(tmp_path / "f.h5", "r") as f:
+        assert f["folds/0/samples/x"].shape == smp.x.shape
+    assert "samples" not in read_fold_curves(tmp_path / "f.h5")["folds/0"]
+
+
 def test_samples_are_in_the_file_and_checked(finished):
     cfg, out = finished
     res = runner.invoke(app, ["check", str(out)])

@@ -53,14 +53,16 @@ N_PLL = 12
 
 @njit(cache=True, fastmath=FAST)
 def advance(plant, poly, terms, settings, options, pll, state, counters, delay_line, drift, wx, wf,
-            out_x, out_f, out_time, out_frequency, out_error, out_lowest):
+            out_x, out_f, out_time, out_frequency, out_error, out_lowest, out_last):
     """Run the phase-locked loop period by period until the stop rule fires.
 
     plant, poly, terms, settings, options, state, counters, delay_line, drift: as
     :func:`cbc_cli.kernels.loop.advance` (the CBC gains, reference and S_OMEGA unused).
     pll: see the P_* indices. wx, wf: (2H+1,) LMS weights of the response and of the force, in/out.
     out_*: one row per period: x and f coefficients, end time [s], mean frequency [Hz], largest
-    |phase error| [rad]; out_lowest[0]: the lowest Fig. 10 indicator of the call's checks.
+    |phase error| [rad]; out_lowest[0]: the lowest Fig. 10 indicator of the call's checks, [2]: the
+    samples of its last period, which out_last (2, P) holds (the measured displacement [m] and the
+    applied force [N]; each period overwrites it from column 0).
     Stop rule: every ``interval`` periods (once ``buffer`` are done), steady when the indicator is
     below settings[S_TOL], |e| stayed below the phase tolerance over the buffer and so is the steady
     lag the buffer's lags relax to (:func:`steady_lag_error`; tol <= 0: run ``max_periods`` periods).
@@ -101,6 +103,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     status = NOT_CONVERGED
     written = 0
     out_lowest[0] = math.inf
+    room = out_last.shape[1]
 
     while written < max_periods:
         for b in range(nb):
@@ -116,6 +119,9 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
             fill_basis(q, s1, c1, harmonics)
             xm, du, dd = measure_displacement(x, noise, use_drift, a_drift, b_drift, du, dd, qx, range_x)
             f, clipped = actuate(force * s1, i, delay, delay_line, gain, vlimit)
+            if n < room:
+                out_last[0, n] = xm
+                out_last[1, n] = f
             ex = xm
             ef = f
             for b in range(nb):
@@ -162,6 +168,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
         out_time[written] = i * dt
         out_frequency[written] = w_sum / n / two_pi
         out_error[written] = worst
+        out_lowest[2] = min(n, room)
         p += 1
         written += 1
         if tol > 0.0 and written % interval == 0 and written >= buffer:

@@ -736,6 +736,7 @@ class RemotePllRig(RemoteRig):
         try:
             for period in cycles:
                 n = len(period)
+                self._last_period = period
                 self._project(period, 2 * math.pi * self.frequency_hz * self.dt, out_x[written], out_f[written])
                 x, f = out_x[written], out_f[written]
                 lag = math.atan2(f[2] * x[1] - f[1] * x[2], f[1] * x[1] + f[2] * x[2])

@@ -248,9 +248,13 @@ class SimulatedPllRig(SimulatedRig):
         out_t, out_w, out_e = np.empty(periods), np.empty(periods), np.empty(periods)
         self.settings[loop.S_TOL] = self._tolerance if steady else 0.0
         self.options[loop.O_MAX_PERIODS] = periods
+        room = int(math.ceil(2.0 * math.pi / (self.pll[pll_kernel.P_OMEGA_MIN] * self.dt))) + 1
+        if self._last.shape[1] < room:   # a period at the lock's lowest frequency fits
+            self._last = np.zeros((2, room))
+        self._stats[2] = 0
         code, n = pll_kernel.advance(self.plant, self.poly, self.terms, self.settings, self.options, self.pll,
                                      self.state, self.counters, self.delay_line, self.drift, self.wx, self.wf,
-                                     out_x, out_f, out_t, out_w, out_e, self._stats)
+                                     out_x, out_f, out_t, out_w, out_e, self._stats, self._last)
         return int(code), out_x[:n], out_f[:n], out_w[:n], out_e[:n]
 
     @property

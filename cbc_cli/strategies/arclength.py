@@ -198,7 +198,9 @@ class Arclength(CurveStrategy):
             correction[1:3] = 0.0
             rig.reference_nf[:] = correction  # offline: X*_nf := X_nf (eq. 17)
             corrections += 1
-        return _Eval(np.array(u, dtype=float), x, fc, f, rig.time, self.force, self.x_scale)
+        ev = _Eval(np.array(u, dtype=float), x, fc, f, rig.time, self.force, self.x_scale)
+        ev.samples = rig.last_period()
+        return ev
 
     def _settle_force(self, seg):
         """Wait on, an interval at a time, until the residual itself has settled: F_f's mean over the
@@ -363,7 +365,7 @@ class Arclength(CurveStrategy):
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _take(self, points, p, stable, on_point, total):
-        points.add(p.x, p.f, p.frequency_hz, p.time, stable)
+        points.add(p.x, p.f, p.frequency_hz, p.time, stable, samples=p.samples)
         if self.probe is not None:
             self.probe.measure(self.rig, p.x, True, self.mode)
         if on_point is not None:
@@ -413,6 +415,7 @@ class _Eval:
     def __init__(self, u, x, f, frequency_hz, time, force, x_scale):
         self.u, self.x, self.f = u, x, f
         self.frequency_hz, self.time = frequency_hz, time
+        self.samples = None   # its last steady period (x, f) sample by sample (for /frc/<j>/samples/)
         X, F = complex(x[1], x[2]), complex(f[1], f[2])
         self.r = abs(F) / force - 1.0
         self.D = F / X if X != 0 else complex(math.inf, 0.0)

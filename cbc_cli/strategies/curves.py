@@ -11,7 +11,7 @@ import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude, phase_lag_deg
 from ..config import Config
-from ..results import Curve
+from ..results import Curve, Samples
 from ..rig import LinkLost, RigError
 from .base import link_counters, stability_seed
 from .stability import probe_for, stability_results
@@ -25,20 +25,23 @@ PHASE_UNIT = math.radians(15.0)   # the phase lag's unit in a curve's scaled coo
 class CurvePoints:
     """The points of a curve as they are taken: coefficients of x and f, frequency, time, labels."""
 
-    def __init__(self, harmonics: int):
+    def __init__(self, harmonics: int, sample_rate_hz: float = math.nan):
         self.nb = 2 * harmonics + 1
+        self.sample_rate_hz = sample_rate_hz
         self.x: list[np.ndarray] = []
         self.f: list[np.ndarray] = []
         self.frequency: list[float] = []
         self.time: list[float] = []
         self.stable: list[bool] = []
+        self.samples: list = []    # per point: its last steady period (x, f) sample by sample, or None
 
-    def add(self, x, f, frequency_hz: float, t: float, stable: bool = True) -> None:
+    def add(self, x, f, frequency_hz: float, t: float, stable: bool = True, samples=None) -> None:
         self.x.append(np.asarray(x, dtype=float))
         self.f.append(np.asarray(f, dtype=float))
         self.frequency.append(float(frequency_hz))
         self.time.append(float(t))
         self.stable.append(bool(stable))
+        self.samples.append(samples)
 
     def __len__(self) -> int:
         return len(self.frequency)
@@ -53,7 +56,9 @@ class CurvePoints:
                      phase_lag_deg=phase_lag_deg(x, f) if len(self) else np.zeros(0),
                      time=np.array(self.time, dtype=float), response_harmonics=x, force_harmonics=f,
                      stable=np.array(self.stable, dtype=bool) if kind == "frc" else None,
-                     set_force=float(set_force), message=message, folds=folds)
+                     set_force=float(set_force), message=message, folds=folds,
+                     samples=Samples.from_rows(self.samples, self.sample_rate_hz)
+                     if any(r is not None for r in self.samples) else None)
 
 
 class FoldTracker:
@@ -124,7 +129,7 @@ class CurveStrategy:
             checkpoint: Optional[Callable[[Curve], None]] = None) -> Curve:
         """Measure the curve; the points so far are kept whatever ends the run (a Diverged, a
         Ctrl-C), and committed every CHECKPOINT_POINTS points through ``checkpoint``."""
-        points = CurvePoints(config.experiment.harmonics)
+        points = CurvePoints(config.experiment.harmonics, config.experiment.sample_rate)
         start = time.perf_counter()
         self.rig = None
         self.extras = {}

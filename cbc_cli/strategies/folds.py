@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..analysis.harmonics import fundamental_amplitude, invasiveness
+from ..results import Samples
 from ..rig import MODE_LMS, open_rig
 from .base import calibrate_tolerance, failed
 from .stepped import Stepped
@@ -54,6 +55,7 @@ class FoldPoint:
     spacing: float = 0.0
     force_se: float = 0.0        # the cubic fit's standard error of the force [N]
     force_bound: float = 0.0     # the bound on its bias from the points' invasiveness [N]
+    samples: object = None       # the last steady period (x, f) of the local point nearest the fold
 
 
 @dataclass
@@ -65,6 +67,7 @@ class FoldTrack:
     seed: object = None          # the seeding S-curve (an SCurve)
     interrupted: bool = False
     rig_time_s: float = 0.0
+    dt: float = math.nan         # the rig's sample interval [s]
 
     def arrays(self) -> dict:
         p = self.points
@@ -176,6 +179,7 @@ class _Local:
             refs = refs[::-1]
         self.ascending = not self.ascending
         xs, fs, inv = [], [], []
+        self.samples = []
         for a in refs:
             self.rig.reference[:] = (a, 0.0)
             seg = self.rig.wait_steady(MODE_LMS)
@@ -185,7 +189,12 @@ class _Local:
             xs.append(float(fundamental_amplitude(x)))
             fs.append(float(fundamental_amplitude(f)))
             inv.append(float(invasiveness(f[None, :])[0]))
+            self.samples.append(self.rig.last_period())
         return np.array(xs), np.array(fs), np.array(inv)
+
+    def samples_near(self, amplitudes, x: float):
+        """The last measured local S-curve's point nearest ``x`` [m]: its last period's samples."""
+        return self.samples[int(np.argmin(np.abs(np.asarray(amplitudes) - x)))] if self.samples else None
 
     def close(self):
         self.rig.close()
@@ -230,6 +239,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     lo, hi = sorted((frequency_start, frequency_stop))
     half = 0.5 * s * (POINTS - 1)
     local = _Local(config.with_strategy("stepped"), frequency_start)
+    track.dt = local.rig.dt
     rig_time0 = seed.experiment_time_s
 
     def locate(f, centre, kind, shifts=SHIFTS, search=False):
@@ -260,7 +270,8 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                 return None, False
             x, force, std, coef, (se, bound) = found
             inside = abs(x - centre) <= 0.75 * half
-            point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s, se, bound)
+            point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s, se, bound,
+                              local.samples_near(got[0], x))
             if inside:
                 break
             centre = x
@@ -377,6 +388,8 @@ def _extremum_u(coefficients, kind: int):
 def folds_group(track: FoldTrack, wall_time_s: float):
     """(attrs, datasets) of /folds/0/ (DESIGN.md, Fourth round) for the curve so far."""
     d = track.arrays()
+    if any(q.samples is not None for q in track.points):
+        d["samples"] = Samples.from_rows([q.samples for q in track.points], 1.0 / track.dt)
     both = bool(np.any(d["kind"] == 1)) and bool(np.any(d["kind"] == -1))
     status = "interrupted" if track.interrupted else ("complete" if both else "diverged")
     attrs = {"strategy": "folds", "status": status, "experiment_time_s": float(track.rig_time_s),

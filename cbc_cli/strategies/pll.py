@@ -199,7 +199,8 @@ class _PhaseLocked(CurveStrategy):
             xm, fm = x[-b:].mean(axis=0), f[-b:].mean(axis=0)
             p = _Point(xm, fm, float(w[-b:].mean()), w_scale, x_scale)
             accepted.append(p)
-            points.add(xm, fm, p.frequency_hz, rig.time, points.stable[-1] if len(points) else True)
+            points.add(xm, fm, p.frequency_hz, rig.time, points.stable[-1] if len(points) else True,
+                       samples=rig.last_period())
             if self.kind == "frc":
                 tracker.update(accepted, points)
             drive_before = drive
