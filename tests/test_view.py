@@ -482,6 +482,28 @@ def test_stability_labels_reach_the_page(tmp_path):
         assert get_json(address, "/api/scurve/0")["stable"] == s.stable_from_data.tolist()
 
 
+def test_a_taken_view_port_is_a_warning_and_the_run_goes_on(tmp_path):
+    """cbc run --view on a port another program holds: one warning naming it, and the run, not
+    its page, is what counts (exit 0, the file written)."""
+    import socket
+
+    cfg = beam_config(amplitude_stop=5e-5)
+    path, out = tmp_path / "b.yaml", tmp_path / "b.h5"
+    path.write_text(cfg.to_yaml())
+    holder = socket.socket()
+    holder.bind(("127.0.0.1", 0))
+    holder.listen(1)
+    port = holder.getsockname()[1]
+    try:
+        proc = subprocess.run([CBC, "run", str(path), "-o", str(out), "--view", "--view-port", str(port), "--quiet"],
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        holder.close()
+    assert proc.returncode == 0, proc.stderr
+    assert f"--view: cannot serve on 127.0.0.1:{port}" in proc.stderr and "Traceback" not in proc.stderr
+    assert "serving" not in proc.stdout and out.exists()
+
+
 def test_the_page_in_chromium(finished, tmp_path):
     """The page as a browser shows it: headless Chromium renders it (its scripts run) and the
     status table holds the file's S-curves as text."""
