@@ -77,7 +77,7 @@ def run_batch(config: Config, indices: list[int], writer=None, workers: int = 1,
         from .distributed import run_on_dask
 
         events.begin()
-        outcome.interrupted = run_on_dask(config, indices, scheduler, events, sink.take)
+        outcome.interrupted = run_on_dask(config, indices, scheduler, events, sink.take, journal=sink.journal)
     elif workers <= 1 or len(indices) <= 1:
         _run_serial(config, indices, events, sink)
     else:

@@ -7,7 +7,9 @@ worker -- publishes its points so far to ``<results>.journal/<token>-<i>.live.js
 the amplitudes, each point's time, and the latest point's last period sample by sample. The
 file is written as a temporary and renamed, so a reader sees a whole one or none. It is never
 linked from the results file, never read by anything but the view, and goes with the journal
-when the run ends (or, after a kill, when ``--resume`` cleans the journal).
+when the run ends (or, after a kill, when ``--resume`` cleans the journal). A Dask worker, which
+need not share the client's disk, publishes through the scheduler instead and the client writes
+the file (:mod:`cbc_cli.distributed`).
 
 A run also leaves ``<token>.run`` in the journal (its process id and host), so that the view can
 tell a run in progress from a killed one's file.
@@ -79,8 +81,9 @@ class Publisher:
     publication comes LIVE_INTERVAL_S after the S-curve started: an S-curve that ends sooner (a
     fast simulation) writes no live file at all, and costs the run nothing but this object."""
 
-    def __init__(self, path: Path, index: int, frequency_hz: float, strategy: str):
+    def __init__(self, path: Optional[Path], index: int, frequency_hz: float, strategy: str, send=None):
         self.path = path
+        self.send = send if send is not None else (lambda data: write_json(self.path, data))
         self.index = int(index)
         self.frequency_hz = float(frequency_hz)
         self.strategy = strategy
@@ -113,10 +116,10 @@ class Publisher:
             data.update(index=self.index, frequency_hz=self.frequency_hz, strategy=self.strategy,
                         published=time.time())
             try:
-                write_json(self.path, data)
+                self.send(data)
                 self._seen = n
                 self.published = True
-            except OSError:   # the journal went away (the run is ending): nothing to show any more
+            except Exception:   # the journal (or the cluster) went away: the run is ending, nothing to show
                 pass
 
 
@@ -168,14 +171,16 @@ def snapshot(rec, n: int) -> dict:
 
 
 @contextlib.contextmanager
-def publishing(journal, index: int, frequency_hz: float, strategy: str):
+def publishing(journal, index: int, frequency_hz: float, strategy: str, send=None):
     """While the block runs, the S-curve ``index`` started in it publishes its points to the
-    journal (nothing without a journal: a run with no results file)."""
+    journal, or to ``send(data)`` (a Dask worker's: :func:`cbc_cli.distributed.watched_scurve`);
+    nothing without either (a run with no results file)."""
     global _active
-    if journal is None:
+    if journal is None and send is None:
         yield
         return
-    pub = Publisher(live_file(journal.directory, journal.token, index), index, frequency_hz, strategy)
+    path = None if journal is None else live_file(journal.directory, journal.token, index)
+    pub = Publisher(path, index, frequency_hz, strategy, send=send)
     _ensure_ticker()
     previous, _active = _active, pub
     try:

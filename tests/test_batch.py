@@ -94,6 +94,26 @@ def test_dask_local_cluster_equals_serial(serial):
     assert_same_scurves(out.scurves, serial)
 
 
+def test_dask_workers_report_their_points_while_they_run():
+    """A worker's S-curve publishes its progress through the scheduler every 0.2 s (no shared
+    disk): the client sees it grow and never past the S-curve it gets back; the scheduler keeps
+    nothing of the run afterwards. One S-curve of SLOW at 16x its sample rate: ~1.4 s of wall."""
+    from dask.distributed import LocalCluster
+
+    cfg = parse_config({**SLOW, "experiment": {**SLOW["experiment"], "frequencies": [0.64], "sample_rate": 3200.0}})
+    reports = []
+    events = batch.BatchEvents(point=lambda i, done, total: reports.append((i, done, total)))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      host="127.0.0.1") as cluster:
+        out = batch.run_batch(cfg, [0], scheduler=cluster.scheduler_address, events=events, keep=True)
+        left = cluster.scheduler.get_metadata(["cbc-live"], default={})
+    s = out.scurves[0]
+    assert s.status == "complete"
+    done = [d for _, d, _ in reports]
+    assert len(done) >= 2 and done == sorted(done) and 0 < done[0] < done[-1] <= s.points, (reports, s.points)
+    assert all(v is None for v in left.values()), left
+
+
 def test_unreachable_scheduler_is_one_line(tmp_path):
     res = CliRunner().invoke(app, ["run", str(write_config(tmp_path)), "-o", str(tmp_path / "r.h5"),
                                    "--scheduler", "tcp://127.0.0.1:9"])

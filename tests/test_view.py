@@ -5,6 +5,7 @@ target, and the page in headless Chromium (skipped where none is installed).
 Every server here binds 127.0.0.1 on a free port (port 0) and is shut down by its test; every
 request has a timeout."""
 
+import contextlib
 import hashlib
 import http.client
 import json
@@ -415,10 +416,13 @@ def test_the_merge_at_a_runs_end_never_hides_an_s_curve(tmp_path):
         assert v.refresh()["state"] == "finished"
 
 
-def test_run_with_view_grows_while_it_runs(tmp_path):
-    """cbc run --view on `cbc target serve` at pace 5: the serving line comes first, the summary
-    shows a running S-curve's points one by one (points seen between 0 and the S-curve's last),
-    grows, and ends as the file; the page stops with the run."""
+@pytest.mark.parametrize("dask", [False, True], ids=["local", "dask"])
+def test_run_with_view_grows_while_it_runs(tmp_path, dask):
+    """cbc run --view on `cbc target serve` at pace 5, in the run's process and on a Dask
+    cluster's worker (whose points come through the scheduler, not a shared disk): the serving
+    line comes first, the summary shows a running S-curve's points one by one (points seen
+    between 0 and the S-curve's last), each running S-curve shown is a prefix of the S-curve the
+    file ends with, the summary grows and ends as the file; the page stops with the run."""
     data = {"name": "held-out-beam",
             "system": {"mass": 1.0, "natural_frequency": 75.0, "damping_ratio": 0.004,
                        "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 2.0e11}}]},
@@ -427,10 +431,18 @@ def test_run_with_view_grows_while_it_runs(tmp_path):
             "experiment": {"frequencies": [80.0, 81.0], "sample_rate": 10000.0, "harmonics": 5}}
     path, out = tmp_path / "beam.yaml", tmp_path / "beam.h5"
     path.write_text(yaml.safe_dump(data))
-    with served_target(path, 5.0) as address:
+    with contextlib.ExitStack() as stack:
+        address = stack.enter_context(served_target(path, 5.0))
+        extra = []
+        if dask:
+            from dask.distributed import LocalCluster
+
+            cluster = stack.enter_context(LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                                       dashboard_address=None, host="127.0.0.1"))
+            extra = ["--scheduler", cluster.scheduler_address]
         proc = subprocess.Popen([CBC, "run", str(path), "--target", address, "-o", str(out), "--view",
-                                 "--view-port", "0", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+                                 "--view-port", "0", "--quiet", *extra], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
         timer = threading.Timer(120, proc.kill)
         timer.start()
         try:
@@ -438,11 +450,14 @@ def test_run_with_view_grows_while_it_runs(tmp_path):
             m = re.match(r"serving http://127\.0\.0\.1:(\d+)/ \((.*)\)$", line.strip())
             assert m and m.group(2) == str(out), line
             address_view = ("127.0.0.1", int(m.group(1)))
-            seen = []
+            seen, shown = [], []
             while proc.poll() is None:
                 try:
                     s = get_json(address_view, "/api/summary")
                     seen.append([(r["status"], r["points"]) for r in s["scurves"]])
+                    for r in s["scurves"]:
+                        if r["status"] == "running" and r["points"] > 0:
+                            shown.append(get_json(address_view, f"/api/scurve/{r['index']}"))
                 except (OSError, http.client.HTTPException, AssertionError, ValueError):
                     pass    # the page stops with the run: the last request may be cut
                 time.sleep(0.05)
@@ -457,6 +472,15 @@ def test_run_with_view_grows_while_it_runs(tmp_path):
     assert totals == sorted(totals) and len(set(totals)) >= 4 and totals[-1] == 30, (totals, seen)
     with pytest.raises(OSError):   # the page stopped with the run
         request(address_view, "/api/summary")
+    final = read_results(out).scurves
+    shown = [v for v in shown if v["status"] == "running"]
+    assert shown
+    for v in shown:   # what was shown running is what the file holds, point for point
+        n = len(v["response_amplitude"])
+        ref = final[v["index"]]
+        assert 0 < n <= ref.points
+        np.testing.assert_allclose(v["response_amplitude"], ref.response_amplitude[:n], rtol=1e-12)
+        np.testing.assert_allclose(v["force_amplitude"], ref.force_amplitude[:n], rtol=1e-12)
     # the link's health, as the file holds it
     with h5py.File(out, "r") as f:
         lost = sum(int(g.attrs["lost_packets"]) for g in f["scurves"].values())
