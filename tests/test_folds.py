@@ -157,6 +157,7 @@ FOLD_SYSTEMS = {
     "held-out": (1.7, 64.0, 0.006, 1.2e11, 68.0, 64.0, 1e-5, 6.5e-4),
     "heavier": (2.5, 45.0, 0.005, 5e10, 48.0, 44.0, 2e-5, 1.1e-3),
     "lighter": (0.8, 95.0, 0.004, 4e11, 100.0, 95.0, 1e-5, 6e-4),
+    "beam": (1.0, 78.3, 0.0035, 3e11, 84.0, 78.0, 1e-5, 6e-4),     # the shipped beam: sharp lower folds
 }
 
 
@@ -196,7 +197,7 @@ def _scored(name, **experiment):
     return track, np.array(ef), np.array(ex), np.array(z), abs(track.cusp_frequency_hz / fc - 1)
 
 
-@pytest.mark.parametrize("name, rig_time", [("held-out", 60.0), ("heavier", 60.0), ("lighter", 60.0)])
+@pytest.mark.parametrize("name, rig_time", [("held-out", 60.0), ("heavier", 60.0), ("lighter", 60.0), ("beam", 60.0)])
 def test_the_experiment_follows_the_folds_through_the_cusp(name, rig_time):
     """strategies.folds.track_folds on three Duffings. The issue's bars: force within 0.5 % median /
     2 % max, amplitude 1 % median, at least 8 points on each branch, the cusp's frequency within
@@ -218,6 +219,65 @@ def test_the_experiment_follows_the_folds_through_the_cusp(name, rig_time):
     assert track.rig_time_s <= rig_time, track.rig_time_s
     assert np.all(z <= 2.0), z
     assert np.all(d["force_std"] > 0.0) and np.all(np.isfinite(d["force_std"]))
+
+
+def test_the_cubics_truncation_is_estimated_by_the_quartic():
+    """local_extremum's truncation term against exact numbers: on a pure quartic F = 1 + u^2 +
+    0.3 u^3 + 0.4 u^4 (a minimum at u = 0, F* = 1) through 7 points, the quartic is exact, so the
+    term equals the cubic's own error to rounding; on a cubic it is zero (to rounding), and
+    force_std holds it."""
+    from cbc_cli.strategies.folds import local_extremum
+
+    u = np.arange(7) - 3.0
+    quartic = 1.0 + u ** 2 + 0.3 * u ** 3 + 0.4 * u ** 4
+    x, force, std, _, (se, bound, trunc) = local_extremum(u, quartic, -1, 0.0, 1.0)
+    assert abs(trunc - abs(force - 1.0)) <= 1e-9 and abs(force - 1.0) > 0.5   # the cubic is far off
+    assert std >= trunc and bound == 0.0
+    cubic = 1.0 + u ** 2 + 0.3 * u ** 3
+    x, force, std, _, (se, bound, trunc) = local_extremum(u, cubic, -1, 0.0, 1.0)
+    assert abs(force - 1.0) <= 1e-12 and abs(x) <= 1e-12 and trunc <= 1e-12
+
+
+def test_a_sharp_lower_fold_is_located_again_finer():
+    """The shipped beam's lower folds are sharp minima (near its backbone, as wide as its light
+    damping): a cubic over the default window misses them by up to 3.3 % (harmonic balance's own
+    points, tests/test_folds.py's FOLD_SYSTEMS["beam"] at 84 Hz). The folds strategy measures
+    those again at half the spacing: every point whose fold it kept at the default spacing has
+    its truncation within REFINE_FRACTION of its force, or was refined as often as allowed."""
+    from cbc_cli.strategies import folds as FS
+
+    track, ef, *_ = _scored("beam")
+    s = 0.5 * 1e-5
+    refined = [q for q in track.points if q.spacing < 0.99 * s]
+    assert refined and all(q.kind == -1 for q in refined)          # the lower folds, not the upper
+    for q in track.points:
+        assert q.force_truncation <= FS.REFINE_FRACTION * q.force_amplitude or \
+            q.spacing <= s * 0.5 ** FS.REFINEMENTS * 1.01, (q.frequency_hz, q.force_truncation, q.spacing)
+    assert ef.max() <= 0.01, ef.max()     # it was 3.0 % with the cubic at one spacing
+
+
+def test_the_cusp_is_where_the_separation_squared_vanishes_ahead_only():
+    """strategies.folds._cusp against exact numbers: branches whose separation squared is linear in
+    frequency, (X_l - X_u)^2 = 4e-9 (f - 64.6) on the way down from 66 Hz, give the cusp at
+    64.6 Hz to rounding and the force on the lower branch's line there; a separation that grows
+    the way the curve goes (branches lost apart, as on a two-mode S-curve's second fold pair) is
+    no cusp, nor is a zero beyond frequency_stop."""
+    from cbc_cli.strategies.folds import FoldPoint, FoldTrack, _cusp
+
+    def branches(fc, sign=1.0):
+        fr = np.array([66.0, 65.5, 65.0])
+        d = np.sqrt(4e-9 * sign * (fr - fc))
+        up = [FoldPoint(f, 3e-4 - 0.5 * x, 2.0, 0.01, 1, 0.0) for f, x in zip(fr, d)]
+        low = [FoldPoint(f, 3e-4 + 0.5 * x, 0.5 + 0.1 * (f - 64.0), 0.01, -1, 0.0) for f, x in zip(fr, d)]
+        return up, low
+
+    track = FoldTrack()
+    _cusp(track, *branches(64.6), 64.0)
+    assert abs(track.cusp_frequency_hz - 64.6) <= 1e-9 and abs(track.cusp_force - 0.56) <= 1e-9
+    for fc, stop, sign in [(66.4, 64.0, -1.0), (64.6, 64.8, 1.0)]:
+        track = FoldTrack()
+        _cusp(track, *branches(fc, sign), stop)
+        assert np.isnan(track.cusp_frequency_hz) and np.isnan(track.cusp_force)
 
 
 def test_the_folds_uncertainty_under_measurement_noise():

@@ -40,6 +40,8 @@ STEP_MAX_FRACTION = 0.12   # the step at most this fraction of the span
 STEP_MIN_FRACTION = 0.01   # below this fraction of the span a branch has ended (the cusp)
 SHIFTS = 2            # a fold found near its window's edge is measured again about itself this often
 BIAS_SHARE = 0.5      # of a fold's bias bound counted as one standard error (local_extremum)
+REFINE_FRACTION = 0.005   # a fold whose cubic and quartic disagree by more than this fraction of its
+REFINEMENTS = 2           # force is measured again at half the spacing, this often at most
 
 
 @dataclass
@@ -55,6 +57,7 @@ class FoldPoint:
     spacing: float = 0.0
     force_se: float = 0.0        # the cubic fit's standard error of the force [N]
     force_bound: float = 0.0     # the bound on its bias from the points' invasiveness [N]
+    force_truncation: float = 0.0    # the cubic's truncation error, estimated by a quartic [N]
     samples: object = None       # the last steady period (x, f) of the local point nearest the fold
 
 
@@ -86,16 +89,20 @@ def local_extremum_coefficients(amplitudes, forces, centre: float, spacing: floa
 
 
 def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float, invasiveness=None):
-    """(X*, F*, std F*, coefficients, (fit's standard error, bias bound)) of the cubic through
-    (amplitudes, forces) at its extremum of ``kind`` within the points' span, or None where it has
-    none there.
+    """(X*, F*, std F*, coefficients, (fit's standard error, bias bound, truncation)) of the cubic
+    through (amplitudes, forces) at its extremum of ``kind`` within the points' span, or None where
+    it has none there.
 
     F* is linear in the forces at the extremum (its position's own error does not enter to first
     order, dF/dX = 0 there): F* = w . forces with w = g (A'A)^-1 A'. The fit's standard error
     comes from the residuals; the points' common bias does not show in them, so each point's error
     is bounded by its control force's non-fundamental part (``invasiveness``, max|F_nf| [N]: the
     forcing the structure feels beyond the fundamental, what makes a CBC point depart from the
-    structure's own orbit), giving the bound B = sum |w_j| F_nf,j. std F* = sqrt(se^2 + (BIAS_SHARE B)^2)."""
+    structure's own orbit), giving the bound B = sum |w_j| F_nf,j. Nor does the cubic's own
+    truncation: a lower fold is a sharp minimum (near the backbone, as wide as the damping makes
+    it) whose quartic and higher terms move a cubic's extremum by percent over a window a few
+    points wide. The quartic through the same points estimates it, T = |F*_quartic - F*|
+    (:func:`_truncation`). std F* = sqrt(se^2 + (BIAS_SHARE B)^2 + T^2)."""
     u = (np.asarray(amplitudes) - centre) / spacing
     a = np.vander(u, 4)
     coef, *_ = np.linalg.lstsq(a, forces, rcond=None)
@@ -119,8 +126,30 @@ def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float,
     se = math.sqrt(max(float(g @ cov @ g), 0.0))
     weights = g @ inv_normal @ a.T
     bound = float(np.abs(weights) @ np.asarray(invasiveness, dtype=float)) if invasiveness is not None else 0.0
-    std = math.hypot(se, BIAS_SHARE * bound)
-    return centre + best * spacing, float(g @ coef), std, tuple(coef), (se, bound)
+    force = float(g @ coef)
+    trunc = _truncation(u, np.asarray(forces, dtype=float), kind, best, force)
+    std = math.sqrt(se ** 2 + (BIAS_SHARE * bound) ** 2 + trunc ** 2)
+    return centre + best * spacing, force, std, tuple(coef), (se, bound, trunc)
+
+
+def _truncation(u, forces, kind: int, near: float, force: float) -> float:
+    """|F*_quartic - F*_cubic|: the quartic through the same points (5 of them at least) at its
+    extremum of ``kind`` nearest the cubic's, within the points' span; the cubic's truncation error
+    to leading order (the quartic's own is an order smaller). 0 with too few points; where the
+    quartic has no such extremum there, its value at the cubic's extremum."""
+    if len(u) < 6:
+        return 0.0
+    c = np.polyfit(u, forces, 4)
+    d1, d2 = np.polyder(c), np.polyder(c, 2)
+    best = None
+    for r in np.roots(d1):
+        if abs(np.imag(r)) > 1e-9:
+            continue
+        r = float(np.real(r))
+        if (np.polyval(d2, r) < 0.0) == (kind == 1) and u.min() <= r <= u.max() and (
+                best is None or abs(r - near) < abs(best - near)):
+            best = r
+    return abs(float(np.polyval(c, near if best is None else best)) - force)
 
 
 SEED_MARGIN = 3      # the seeding S-curve ends this many points past its lower fold
@@ -167,19 +196,21 @@ class _Local:
         if config.strategy.tol_convergence == "auto":    # the noise floor, as the seed's S-curve took it
             calibrate_tolerance(self.rig, None)
 
-    def measure(self, frequency_hz: float, centre: float, spacing: float):
-        """(amplitudes [m], forces [N], invasiveness max|F_nf| [N]) of the local S-curve at
-        ``frequency_hz`` (None where a point failed)."""
+    def measure(self, frequency_hz: float, centre: float, spacing: float, refs=None):
+        """(amplitudes [m], forces [N], invasiveness max|F_nf| [N], samples) of the local S-curve
+        at ``frequency_hz`` (None where a point failed): POINTS references ``spacing`` apart about
+        ``centre``, or the references ``refs`` [m]. ``samples``: each point's last period."""
         if frequency_hz != self.frequency:
             self.rig.retune(frequency_hz)
             self.frequency = frequency_hz
-        refs = centre + spacing * (np.arange(POINTS) - 0.5 * (POINTS - 1))
+        if refs is None:
+            refs = centre + spacing * (np.arange(POINTS) - 0.5 * (POINTS - 1))
+        refs = np.sort(np.asarray(refs, dtype=float))
         refs = refs[refs > 0.0]
         if not self.ascending:      # a snake: no long jump of the reference between frequencies
             refs = refs[::-1]
         self.ascending = not self.ascending
-        xs, fs, inv = [], [], []
-        self.samples = []
+        xs, fs, inv, samples = [], [], [], []
         for a in refs:
             self.rig.reference[:] = (a, 0.0)
             seg = self.rig.wait_steady(MODE_LMS)
@@ -189,12 +220,8 @@ class _Local:
             xs.append(float(fundamental_amplitude(x)))
             fs.append(float(fundamental_amplitude(f)))
             inv.append(float(invasiveness(f[None, :])[0]))
-            self.samples.append(self.rig.last_period())
-        return np.array(xs), np.array(fs), np.array(inv)
-
-    def samples_near(self, amplitudes, x: float):
-        """The last measured local S-curve's point nearest ``x`` [m]: its last period's samples."""
-        return self.samples[int(np.argmin(np.abs(np.asarray(amplitudes) - x)))] if self.samples else None
+            samples.append(self.rig.last_period())
+        return np.array(xs), np.array(fs), np.array(inv), samples
 
     def close(self):
         self.rig.close()
@@ -248,7 +275,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
         moves faster than its secant predicts. ``search`` (a fold known to exist: the seed's): a
         window with no extremum is moved uphill (a maximum) or downhill (a minimum) by its half
         width and measured again, within the same ``shifts``."""
-        point, inside = None, False
+        point, inside, got = None, False, None
         for _ in range(shifts + 1):
             got = local.measure(f, centre, s)
             found = None if got is None else local_extremum(got[0], got[1], kind, centre, s, got[2])
@@ -268,14 +295,44 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                     continue
             if found is None:
                 return None, False
-            x, force, std, coef, (se, bound) = found
+            x, force, std, coef, (se, bound, trunc) = found
             inside = abs(x - centre) <= 0.75 * half
             point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s, se, bound,
-                              local.samples_near(got[0], x))
+                              trunc, _nearest(got, x))
             if inside:
                 break
             centre = x
+        if inside:
+            point = refine(point, got)
         return point, inside
+
+    def refine(point, got):
+        """A fold whose cubic its quartic disagrees with by over REFINE_FRACTION of its force (a
+        sharp minimum) located again at half the spacing, REFINEMENTS times at most: the window's
+        points within the finer window's span kept, the rest of its POINTS references measured
+        between them; the finer fold kept where it lies well inside its window."""
+        for _ in range(REFINEMENTS):
+            if point.force_truncation <= REFINE_FRACTION * abs(point.force_amplitude):
+                break
+            sp, x0 = 0.5 * point.spacing, point.response_amplitude
+            wanted = x0 + sp * (np.arange(POINTS) - 0.5 * (POINTS - 1))
+            reach = 0.5 * sp * (POINTS - 1) + 0.25 * sp
+            keep_old = np.abs(got[0] - x0) <= reach
+            have = got[0][keep_old]
+            refs = [a for a in wanted if not np.any(np.abs(have - a) < 0.5 * sp)]
+            new = local.measure(point.frequency_hz, x0, sp, refs=refs)
+            if new is None:
+                break
+            old_samples = [q for q, k in zip(got[3], keep_old) if k]
+            got = (np.r_[have, new[0]], np.r_[got[1][keep_old], new[1]], np.r_[got[2][keep_old], new[2]],
+                   old_samples + new[3])
+            found = local_extremum(got[0], got[1], point.kind, x0, sp, got[2])
+            if found is None or abs(found[0] - x0) > 0.75 * 0.5 * sp * (POINTS - 1):
+                break
+            x, force, std, coef, (se, bound, trunc) = found
+            point = FoldPoint(point.frequency_hz, x, force, std, point.kind, rig_time0 + local.rig.time, coef,
+                              x0, sp, se, bound, trunc, _nearest(got, x))
+        return point
 
     def keep(point):
         track.points.append(point)
@@ -340,7 +397,7 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                     break
                 lower.append(point)
                 keep(point)
-        _cusp(track, upper, lower)
+        _cusp(track, upper, lower, frequency_stop)
         track.points = upper + lower[::-1]
         if not track.message and not np.isfinite(track.cusp_frequency_hz):
             track.message = "the branches ended before they met: no cusp estimated"
@@ -352,12 +409,14 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
     return track
 
 
-def _cusp(track: FoldTrack, upper: list, lower: list) -> None:
+def _cusp(track: FoldTrack, upper: list, lower: list, frequency_stop: float) -> None:
     """The cusp from the two branches' last common frequencies: their separation squared
     (X_lower - X_upper)^2 vanishes linearly in frequency at a cusp (the fold pair of a cubic normal
     form); the force there on the lower branch's line. (Not held within the
     bracket of the last fold found and the first lost: near the cusp a shallow fold is lost in
-    the points' own errors before it vanishes, and the line is the better estimate.)"""
+    the points' own errors before it vanishes, and the line is the better estimate.) A line whose
+    zero lies behind the branches' last common frequency, or beyond ``frequency_stop``, is no
+    cusp (the separation growing, or the branches lost apart): none is estimated."""
     n = min(len(upper), len(lower))
     if n < 2:
         return
@@ -368,12 +427,23 @@ def _cusp(track: FoldTrack, upper: list, lower: list) -> None:
     if slope == 0.0:
         return
     fc = -icpt / slope
+    last = lower[n - 1].frequency_hz
+    room = 0.5 * abs(last - lower[n - 2].frequency_hz)     # the points' own errors: half a step behind
+    ahead = (fc - last) * np.sign(frequency_stop - last)
+    if not -room <= ahead <= abs(frequency_stop - last):
+        return
     track.cusp_frequency_hz = float(fc)
     # its force on the lower branch's line: of the two branches' forces the lower one's varies the
     # least with frequency near a cusp, so its line extrapolates the best (on four Duffings within
     # 0.7 % of the model's cusp force; the pair's mean force within 2-10 %: it curves)
     low = np.array([q.force_amplitude for q in lower[n - k:n]])
     track.cusp_force = float(np.polyval(np.polyfit(fr, low, 1), fc))
+
+
+def _nearest(got, x: float):
+    """The last period's samples of a local S-curve's point nearest ``x`` [m]."""
+    samples = got[3]
+    return samples[int(np.argmin(np.abs(np.asarray(got[0]) - x)))] if samples else None
 
 
 def _extremum_u(coefficients, kind: int):
