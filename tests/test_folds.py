@@ -202,10 +202,12 @@ def test_the_experiment_follows_the_folds_through_the_cusp(name, rig_time):
     """strategies.folds.track_folds on three Duffings. The issue's bars: force within 0.5 % median /
     2 % max, amplitude 1 % median, at least 8 points on each branch, the cusp's frequency within
     0.3 %, the whole curve in at most 60 s of rig time; and the true fold within 2 force_std at
-    every point (force_std holds the points' bias bound, strategies.folds.local_extremum).
-    Measured: held-out 11 + 11 points, 0.089 % / 0.25 %, amplitude 0.052 %, cusp 0.09 %, 38.0 s;
-    heavier 10 + 10, 0.17 % / 0.69 %, 0.10 %, 0.017 %, 57.6 s; lighter 11 + 11, 0.22 % / 1.3 %,
-    0.15 %, 0.017 %, 21.3 s; every point within 2 force_std; the cusp's force within 0.0-0.7 %."""
+    every point (force_std holds the points' bias bound and the cubic's truncation,
+    strategies.folds.local_extremum). Measured: held-out 11 + 11 points, 0.089 % / 0.25 %,
+    amplitude 0.052 %, cusp 0.09 %, 38.0 s; heavier 10 + 10, 0.17 % / 0.69 %, 0.10 %, 0.017 %,
+    57.6 s; lighter 11 + 11, 0.14 % / 0.75 %, 0.13 %, 0.019 %, 22.4 s; beam 11 + 11, 0.095 % /
+    0.68 %, 0.17 %, 0.04 %, 30.8 s; every point within 2 force_std (|error| / force_std at most
+    0.97, 1.78, 0.36, 0.43); the cusp's force within 0.0-0.7 %."""
     track, ef, ex, z, cusp = _scored(name)
     d = track.arrays()
     upper, lower = d["kind"] == 1, d["kind"] == -1
@@ -370,8 +372,8 @@ def _score_target_curve(track):
 @pytest.mark.slow
 def test_the_folds_through_a_helic_standard_target():
     """The fold curve through `cbc target serve` in helic-daq's StandardProgram dialect (8 kHz, the
-    laser in mm, no LMS: the host's cancellation). Measured: 11 + 11 points, force 0.004 % /
-    0.06 %, amplitude 0.007 %, the cusp 0.008 % off, 47.8 s of rig time."""
+    laser in mm, no LMS: the host's cancellation). Measured: 11 + 11 points, force 0.003 % /
+    0.06 %, amplitude 0.007 %, the cusp 0.008 % off, 47.6 s of rig time."""
     from tests.test_helic import CHANNELS
 
     _score_target_curve(_target_curve({"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0},
@@ -381,5 +383,5 @@ def test_the_folds_through_a_helic_standard_target():
 @pytest.mark.slow
 def test_the_folds_through_a_cbc_target():
     """The same through a cbc target (the LMS on the target) at pace 5. Measured: 11 + 11
-    points, force 0.088 % / 0.24 %, amplitude 0.040 %, the cusp 0.087 % off, 40.5 s of rig time."""
+    points, force 0.095 % / 0.24 %, amplitude 0.044 %, the cusp 0.087 % off, 39.3 s of rig time."""
     _score_target_curve(_target_curve(None))
