@@ -148,8 +148,10 @@ def _ensure_ticker() -> None:
 def snapshot(rec, n: int) -> dict:
     """The first ``n`` points of a :class:`~cbc_cli.strategies.base.Recorder` as the live file holds
     them: X_f, F_f [N] and time [s] per point (thinned to LIVE_MAX_POINTS), the latest point's
-    period (x [m], f [N] at the sample rate)."""
+    period (x [m], f [N] at the sample rate), and a target's lost datagrams and recaptured periods
+    so far."""
     from .analysis.harmonics import fundamental_amplitude
+    from .strategies.base import link_counters
 
     x = np.concatenate(list(rec.x))[:n] if rec.x else np.zeros((0, rec.nb))
     f = np.concatenate(list(rec.f))[:n] if rec.f else np.zeros((0, rec.nb))
@@ -159,12 +161,16 @@ def snapshot(rec, n: int) -> dict:
     keep = np.unique(np.r_[np.linspace(0, n - 1, LIVE_MAX_POINTS).astype(int), n - 1]) if n > LIVE_MAX_POINTS else slice(None)
     latest = next((s for s in reversed(rec.samples[:n]) if s is not None), None)
     rig = rec.rig
+    link = link_counters(rig)
     return {
         "points": int(n),
         "response_amplitude": fundamental_amplitude(x)[keep].tolist(),
         "force_amplitude": fundamental_amplitude(f)[keep].tolist(),
         "time": t[keep].tolist() if len(t) == n else [],
         "experiment_time_s": float(rig.time) if rig is not None else 0.0,
+        # a target's link so far (a remote rig's counters; none for the simulated rig)
+        "lost_packets": link.get("lost_packets"),
+        "recaptured_periods": link.get("recaptured_periods"),
         "latest": None if latest is None else {"x": np.asarray(latest[0]).tolist(), "f": np.asarray(latest[1]).tolist(),
                                                "sample_rate_hz": 1.0 / rig.dt if rig is not None else None},
     }

@@ -422,7 +422,9 @@ def test_run_with_view_grows_while_it_runs(tmp_path, dask):
     cluster's worker (whose points come through the scheduler, not a shared disk): the serving
     line comes first, the summary shows a running S-curve's points one by one (points seen
     between 0 and the S-curve's last), each running S-curve shown is a prefix of the S-curve the
-    file ends with, the summary grows and ends as the file; the page stops with the run."""
+    file ends with, the summary grows and ends as the file; the page stops with the run. The
+    target drops 2 % of its datagrams: the link's lost datagrams show while an S-curve runs,
+    never fall, and end as the file's."""
     data = {"name": "held-out-beam",
             "system": {"mass": 1.0, "natural_frequency": 75.0, "damping_ratio": 0.004,
                        "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 2.0e11}}]},
@@ -432,7 +434,7 @@ def test_run_with_view_grows_while_it_runs(tmp_path, dask):
     path, out = tmp_path / "beam.yaml", tmp_path / "beam.h5"
     path.write_text(yaml.safe_dump(data))
     with contextlib.ExitStack() as stack:
-        address = stack.enter_context(served_target(path, 5.0))
+        address = stack.enter_context(served_target(path, 5.0, "--drop-packets", "0.02"))
         extra = []
         if dask:
             from dask.distributed import LocalCluster
@@ -450,11 +452,13 @@ def test_run_with_view_grows_while_it_runs(tmp_path, dask):
             m = re.match(r"serving http://127\.0\.0\.1:(\d+)/ \((.*)\)$", line.strip())
             assert m and m.group(2) == str(out), line
             address_view = ("127.0.0.1", int(m.group(1)))
-            seen, shown = [], []
+            seen, shown, lost, lost_running = [], [], [], []
             while proc.poll() is None:
                 try:
                     s = get_json(address_view, "/api/summary")
                     seen.append([(r["status"], r["points"]) for r in s["scurves"]])
+                    lost.append(s["link"]["lost_packets"])
+                    lost_running += [r["lost_packets"] for r in s["scurves"] if r["status"] == "running"]
                     for r in s["scurves"]:
                         if r["status"] == "running" and r["points"] > 0:
                             shown.append(get_json(address_view, f"/api/scurve/{r['index']}"))
@@ -481,12 +485,14 @@ def test_run_with_view_grows_while_it_runs(tmp_path, dask):
         assert 0 < n <= ref.points
         np.testing.assert_allclose(v["response_amplitude"], ref.response_amplitude[:n], rtol=1e-12)
         np.testing.assert_allclose(v["force_amplitude"], ref.force_amplitude[:n], rtol=1e-12)
-    # the link's health, as the file holds it
+    # the link's health, as the file holds it, and shown while the S-curves ran
     with h5py.File(out, "r") as f:
-        lost = sum(int(g.attrs["lost_packets"]) for g in f["scurves"].values())
+        lost_file = sum(int(g.attrs["lost_packets"]) for g in f["scurves"].values())
         recaptured = sum(int(g.attrs["recaptured_periods"]) for g in f["scurves"].values())
     link = FileView(out).refresh()["link"]
-    assert (link["lost_packets"], link["recaptured_periods"], link["safety"]) == (lost, recaptured, [])
+    assert (link["lost_packets"], link["recaptured_periods"], link["safety"]) == (lost_file, recaptured, [])
+    assert lost_file > 0 and any(n for n in lost_running), (lost_file, lost_running)   # not only at a commit
+    assert lost == sorted(lost) and lost[-1] <= lost_file, lost
 
 
 def test_stability_labels_reach_the_page(tmp_path):

@@ -142,7 +142,8 @@ class FileView:
                              "status": "running" if running else "interrupted", "points": int(lv.get("points", 0)),
                              "experiment_time_s": _num(lv.get("experiment_time_s")), "wall_time_s": None,
                              "message": "" if running else "the run stopped before this S-curve finished",
-                             "lost_packets": None, "recaptured_periods": None, "live": True})
+                             "lost_packets": lv.get("lost_packets"), "recaptured_periods": lv.get("recaptured_periods"),
+                             "live": True})
         pending = self._pending(config_text, rows) if running else []
         self._live = live
         link = self._link(rig, rows, curves)
