@@ -151,7 +151,6 @@ def snapshot(rec, n: int) -> dict:
     period (x [m], f [N] at the sample rate), and a target's lost datagrams and recaptured periods
     so far."""
     from .analysis.harmonics import fundamental_amplitude
-    from .strategies.base import link_counters
 
     x = np.concatenate(list(rec.x))[:n] if rec.x else np.zeros((0, rec.nb))
     f = np.concatenate(list(rec.f))[:n] if rec.f else np.zeros((0, rec.nb))
@@ -161,7 +160,7 @@ def snapshot(rec, n: int) -> dict:
     keep = np.unique(np.r_[np.linspace(0, n - 1, LIVE_MAX_POINTS).astype(int), n - 1]) if n > LIVE_MAX_POINTS else slice(None)
     latest = next((s for s in reversed(rec.samples[:n]) if s is not None), None)
     rig = rec.rig
-    link = link_counters(rig)
+    link = rig.link_counters() if rig is not None else {}
     return {
         "points": int(n),
         "response_amplitude": fundamental_amplitude(x)[keep].tolist(),

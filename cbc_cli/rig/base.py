@@ -154,6 +154,12 @@ class Rig:
     lost_packets = 0           # stream datagrams lost (a remote rig), per S-curve or curve
     recaptured_periods = 0     # periods measured again because of them
 
+    def link_counters(self) -> dict:
+        """The stream's lost datagrams and recaptured periods so far ({} for the simulated rig)."""
+        if self.where == "simulated":
+            return {}
+        return {"lost_packets": int(self.lost_packets), "recaptured_periods": int(self.recaptured_periods)}
+
     def run(self, mode: int, max_periods: int, ramp: float = 0.0) -> Segment:
         """Run whole periods until the stop rule fires (ramp: X*1s rate [m/s])."""
         raise NotImplementedError

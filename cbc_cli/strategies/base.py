@@ -215,9 +215,7 @@ def stability_seed(seed: int, frequency_hz: float) -> int:
 
 def link_counters(rig) -> dict:
     """The stream's lost datagrams and recaptured periods of a remote rig (none for the simulated one)."""
-    if rig is None or rig.where == "simulated":
-        return {}
-    return {"lost_packets": int(rig.lost_packets), "recaptured_periods": int(rig.recaptured_periods)}
+    return {} if rig is None else rig.link_counters()
 
 
 def warm(config: Config) -> None:
