@@ -127,16 +127,21 @@ def run_on_dask(config, indices, address, events, take, timeout: float = 10.0, j
                 with lock:
                     watcher.taken.add(index)
                     take(index, scurve)
-                client.set_metadata([LIVE_KEY, run, str(index)], None)
+                _quietly(client.set_metadata, [LIVE_KEY, run, str(index)], None)   # its published points go
         except KeyboardInterrupt:
             client.cancel(futures)
             return True
     finally:
         watcher.halt.set()
         watcher.join(timeout=2.0)
-        try:
-            client.set_metadata([LIVE_KEY, run], None)   # the run's published points go
-        except Exception:
-            pass
+        _quietly(client.set_metadata, [LIVE_KEY, run], None)   # and the run's
         client.close()
     return False
+
+
+def _quietly(call, *args):
+    """The live view's housekeeping on the scheduler: never what ends a run."""
+    try:
+        call(*args)
+    except Exception:
+        pass

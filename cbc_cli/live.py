@@ -91,6 +91,7 @@ class Publisher:
         self.started = time.perf_counter()
         self.published = False
         self._seen = -1
+        self.stopped = False
         self._lock = threading.Lock()
 
     def tick(self) -> None:
@@ -100,12 +101,16 @@ class Publisher:
     def stop(self) -> None:
         if self.published:   # the live file then holds every point until the S-curve is committed
             self.publish()
+        with self._lock:     # a tick caught before the stop publishes nothing after it
+            self.stopped = True
 
     def publish(self) -> None:
         rec = self.recorder
         if rec is None:
             return
         with self._lock:
+            if self.stopped:
+                return
             n = len(rec.samples)
             if n == self._seen:
                 return
