@@ -495,6 +495,46 @@ def test_run_with_view_grows_while_it_runs(tmp_path, dask):
     assert lost == sorted(lost) and lost[-1] <= lost_file, lost
 
 
+def test_a_folds_run_with_view_shows_the_fold_curve_growing(tmp_path):
+    """cbc run of the shipped folds config with --view through `cbc target serve` at pace 10: the
+    seeding S-curve's points while it runs, then the fold curve point by point (each fold point
+    is committed as it is found), never shrinking, ending as the file's /folds/0."""
+    from cbc_cli.config import safe_load
+
+    from .helpers import CONFIGS
+
+    data = safe_load((CONFIGS / "duffing-folds.yaml").read_text())
+    path, out = tmp_path / "folds.yaml", tmp_path / "folds.h5"
+    path.write_text(yaml.safe_dump(data))
+    with served_target(path, 10.0) as address:
+        proc = subprocess.Popen([CBC, "run", str(path), "--target", address, "-o", str(out), "--view",
+                                 "--view-port", "0", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        timer = threading.Timer(120, proc.kill)
+        timer.start()
+        try:
+            m = re.match(r"serving http://127\.0\.0\.1:(\d+)/", proc.stdout.readline().strip())
+            assert m
+            address_view = ("127.0.0.1", int(m.group(1)))
+            seed_running, folds = [], []
+            while proc.poll() is None:
+                try:
+                    s = get_json(address_view, "/api/summary")
+                    seed_running += [r["points"] for r in s["scurves"] if r["status"] == "running"]
+                    folds.append(sum(c["points"] for c in s["curves"] if c["name"].startswith("folds/")))
+                except (OSError, http.client.HTTPException, AssertionError, ValueError):
+                    pass
+                time.sleep(0.05)
+        finally:
+            timer.cancel()
+    assert proc.returncode == 0, proc.stderr.read()
+    with h5py.File(out, "r") as f:
+        n_file = len(f["folds/0/force_amplitude"])
+        n_seed = len(f["scurves/0/response_amplitude"])
+    assert any(0 < n < n_seed for n in seed_running), seed_running       # the seed while it ran
+    assert folds == sorted(folds) and len(set(folds)) >= 5 and folds[-1] == n_file >= 16, folds
+
+
 def test_stability_labels_reach_the_page(tmp_path):
     """An S-curve's stable_from_data goes to /api/scurve/<i> point for point (here the one-mode
     rule, stable where dF_f/dX_f > 0, as labels)."""
