@@ -234,22 +234,32 @@ def test_the_models_scurves_on_demand(finished):
 
 
 def test_curves_of_a_reference_file(tmp_path):
-    """/api/curves lists the FRC and the fold curve (with its cusp) of `cbc reference`'s file."""
-    cfg = beam_config(frequencies=(77.0, 86.0), amplitude_stop=5e-4)   # the cusp near 78.8 Hz within
-    path, out = tmp_path / "beam.yaml", tmp_path / "ref.h5"
-    path.write_text(cfg.to_yaml())
-    res = runner.invoke(app, ["reference", str(path), "-o", str(out), "--harmonics", "3", "--points", "20",
-                              "--force", "1.0", "--folds"])
-    assert res.exit_code == 0, res.output
+    """/api/curves lists the FRC and the fold curve (with its cusp) of `cbc reference`'s file, each
+    with its type, and the fold curve's points' kinds as the file holds them."""
+    out = _reference_file(tmp_path)
     with h5py.File(out, "r") as f:
         frc_n, folds_n = f["frc/0/frequency_hz"].shape[0], f["folds/0/frequency_hz"].shape[0]
         cusp = float(f["folds/0"].attrs["cusp_frequency_hz"])
+        kinds = f["folds/0/kind"][()].tolist()
     with served(out) as address:
         s = get_json(address, "/api/summary")
         assert {c["name"]: c["points"] for c in s["curves"]} == {"frc/0": frc_n, "folds/0": folds_n}
         c = get_json(address, "/api/curves")
         assert math.isfinite(cusp) and c["folds/0"]["cusp_frequency_hz"] == pytest.approx(cusp, rel=1e-12)
         assert len(c["frc/0"]["stable"]) == frc_n
+        assert (c["frc/0"]["type"], c["folds/0"]["type"]) == ("frc", "folds")   # what the page draws them by
+        assert c["folds/0"]["kind"] == kinds and set(kinds) == {1, -1}
+
+
+def _reference_file(tmp_path):
+    """`cbc reference --folds --force 1.0` of the beam over 77-86 Hz (the cusp near 78.8 Hz within)."""
+    cfg = beam_config(frequencies=(77.0, 86.0), amplitude_stop=5e-4)
+    path, out = tmp_path / "beam.yaml", tmp_path / "ref.h5"
+    path.write_text(cfg.to_yaml())
+    res = runner.invoke(app, ["reference", str(path), "-o", str(out), "--harmonics", "3", "--points", "20",
+                              "--force", "1.0", "--folds"])
+    assert res.exit_code == 0, res.output
+    return out
 
 
 @pytest.mark.parametrize("path", [
@@ -594,3 +604,16 @@ def test_the_page_in_chromium(finished, tmp_path):
     cells = [[re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", r, re.S)] for r in rows]
     assert [(c[0], float(c[1]), c[2], int(c[3])) for c in cells] == truth
     assert 'class="main-svg"' in dom    # plotly drew
+    # a file with curves: the FRC and the fold curve drawn in their own sections, the fold curve's
+    # 2 force_std bars and its cusp among them
+    (tmp_path / "ref").mkdir()
+    ref = _reference_file(tmp_path / "ref")
+    with served(ref) as (host, port):
+        dom = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu",
+                              f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=6000", "--dump-dom",
+                              f"http://{host}:{port}/"], capture_output=True, text=True, timeout=120).stdout
+    for box in ("frc-box", "folds-box"):
+        start = dom.find(f'<section id="{box}"')
+        section = dom[start:dom.find("</section>", start)]
+        assert start >= 0 and "hidden" not in section[:section.find(">")] and 'class="main-svg"' in section, box
+    assert "folds/0 cusp" in dom     # the cusp's trace, by its legend

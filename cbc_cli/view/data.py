@@ -151,7 +151,7 @@ class FileView:
                 "scurves": rows + pending,
                 "curves": [{"name": name, "points": c["points"], "status": c.get("status"),
                             "frequency_hz": c.get("frequency_span"), "experiment_time_s": c.get("experiment_time_s"),
-                            "message": c.get("message", "")} for name, c in curves.items() if c["kind"] != "manifold"],
+                            "message": c.get("message", "")} for name, c in curves.items() if c["type"] != "manifold"],
                 "link": link, "model": self.model_wanted}
 
     def _read_scurves(self, f) -> dict:
@@ -220,7 +220,8 @@ class FileView:
                 continue
             a = g.attrs
             freq = g["frequency_hz"][()]
-            c = {"kind": kind, "points": int(freq.shape[0]), "frequency_hz": _list(freq),
+            # "type" the curve's (frc, backbone, folds); a fold curve's own "kind" is its points' (+1, -1)
+            c = {"type": kind, "points": int(freq.shape[0]), "frequency_hz": _list(freq),
                  "response_amplitude": _list(g["response_amplitude"][()]) if "response_amplitude" in g else [],
                  "status": _text(a["status"]) if "status" in a else "complete",
                  # cbc manifold's FRC slices and fold curve carry no strategy: the manifold's
@@ -241,7 +242,7 @@ class FileView:
                                                                                 h5py.Dataset):
             m = f["manifold"]
             grid = np.atleast_2d(m["force_amplitude"][()])
-            out["manifold"] = {"kind": "manifold", "points": int(m.attrs.get("points", 0)), "status": "complete",
+            out["manifold"] = {"type": "manifold", "points": int(m.attrs.get("points", 0)), "status": "complete",
                                "frequency_hz": _list(m["frequency_hz"][()]),
                                "response_amplitude": _list(m["response_amplitude"][()]),
                                "force_grid": [_list(row) for row in grid], "frequency_span": None, "message": ""}

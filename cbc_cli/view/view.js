@@ -99,7 +99,9 @@ function drawLatest(p) {
     { x: t, y: p.x, name: "x [m]", mode: "lines", line: { color: "#1f77b4" } },
     { x: t, y: p.f, name: "f [N]", mode: "lines", yaxis: "y2", line: { color: "#d62728" } },
   ], { ...LAYOUT, xaxis: { title: { text: "t [ms]" } }, yaxis: { title: { text: "x [m]" }, exponentformat: "e" },
-       yaxis2: { title: { text: "f [N]" }, overlaying: "y", side: "right" }, margin: { ...LAYOUT.margin, r: 60 } }, CONFIG);
+       yaxis2: { title: { text: "f [N]" }, overlaying: "y", side: "right" }, margin: { ...LAYOUT.margin, r: 60 },
+       // the legend above the plot: beside it, it would cover the right axis' numbers
+       legend: { ...LAYOUT.legend, orientation: "h", x: 0, y: 1.02, yanchor: "bottom" } }, CONFIG);
 }
 
 function drawCurves(c) {
@@ -107,12 +109,12 @@ function drawCurves(c) {
   let k = 0;
   for (const [name, v] of Object.entries(c)) {
     const color = COLORS[k++ % COLORS.length];
-    if (v.kind === "frc" || v.kind === "backbone") {
-      const label = v.kind === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`;
+    if (v.type === "frc" || v.type === "backbone") {
+      const label = v.type === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`;
       const sym = v.stable ? v.stable.map((s) => (s ? "circle" : "circle-open")) : "circle";
       frc.push({ x: v.frequency_hz, y: v.response_amplitude, name: label, mode: v.points > 300 ? "lines" : "lines+markers",
                  line: { color, width: 1.2 }, marker: { color, size: 4, symbol: sym } });
-    } else if (v.kind === "folds" && v.force_amplitude) {
+    } else if (v.type === "folds" && v.force_amplitude) {
       folds.push({ x: v.frequency_hz, y: v.force_amplitude, name: `${name} (${v.strategy || "measured"})`,
                    mode: "lines+markers", line: { color, width: 1.2 }, marker: { color, size: 5 },
                    error_y: v.force_std ? { array: v.force_std.map((s) => 2 * (s || 0)), visible: true, width: 2 } : undefined });
@@ -120,7 +122,7 @@ function drawCurves(c) {
         folds.push({ x: [v.cusp_frequency_hz], y: [v.cusp_force], name: `${name} cusp`, mode: "markers",
                      marker: { symbol: "star", size: 13, color } });
       }
-    } else if (v.kind === "manifold") {
+    } else if (v.type === "manifold") {
       $("manifold-box").classList.remove("hidden");
       Plotly.react("manifold", [{ type: "contour", x: v.frequency_hz, y: v.response_amplitude, z: transpose(v.force_grid),
                                   colorbar: { title: { text: "F_f [N]" } }, contours: { coloring: "heatmap" } }],
