@@ -147,6 +147,15 @@ def test_curve_and_fold_curve_samples(tmp_path):
     for j in range(bb.points):
         a = _fundamental(bb.samples.x[j], bb.samples.sample_rate_hz, bb.frequency_hz[j], cfg.experiment.harmonics)
         assert abs(a - bb.response_amplitude[j]) <= 3 * tol, j
+    # a curve run's file on the page: its latest period is the curve's point measured last
+    with served(out) as address:
+        latest = get_json(address, "/api/latest")
+        assert get_json(address, "/api/summary")["scurves"] == []
+    j = int(np.argmax(bb.time))
+    row = bb.samples.x[j][np.isfinite(bb.samples.x[j])]
+    assert (latest["curve"], latest["point"]) == ("backbone", j)
+    assert latest["frequency_hz"] == pytest.approx(bb.frequency_hz[j], rel=1e-12)
+    np.testing.assert_array_equal(np.float32(latest["x"]), row)
     # the fold curve's
     fcfg = load_config(CONFIGS / "duffing-folds.yaml")
     track = track_folds(fcfg, 68.0, 64.0)

@@ -32,6 +32,26 @@ def _num(v) -> Optional[float]:
     return v if math.isfinite(v) else None
 
 
+def _latest_of_curve(g, freq) -> Optional[dict]:
+    """A curve group's point measured last (the largest ``time``; else its last row): its stored
+    last period, or None where the curve stores none."""
+    if "samples" not in g or not freq.size:
+        return None
+    s = g["samples"]
+    n = int(s["x"].shape[0])
+    if not n:
+        return None
+    j = n - 1
+    if "time" in g and g["time"].shape[0] == n:
+        j = int(np.argmax(g["time"][()]))
+    x, fr = s["x"][j], s["f"][j]
+    keep = np.isfinite(x)
+    if not keep.any():
+        return None
+    return {"frequency_hz": _num(freq[j]), "point": j, "x": _list(x[keep]), "f": _list(fr[keep]),
+            "sample_rate_hz": _num(s.attrs.get("sample_rate_hz"))}
+
+
 def _list(a) -> list:
     """A float array as a JSON list (NaN as None)."""
     a = np.asarray(a, dtype=float).ravel()
@@ -64,6 +84,7 @@ class FileView:
         self._model: Optional[dict] = None
         self._model_thread: Optional[threading.Thread] = None
         self._scurve_rows: dict[int, dict] = {}   # the latest reading's S-curves (committed)
+        self._curve_latest: dict[str, dict] = {}  # each curve's point measured last: its last period
         self._live: dict[int, dict] = {}          # ... and its running ones (live files)
         with open_results(self.path) as f:       # missing, a directory, not HDF5: one line now
             if "config" not in f.attrs and not any(k in f for k in ("scurves", "frc", "folds", "backbone")):
@@ -201,8 +222,8 @@ class FileView:
 
     def _read_curves(self, f) -> dict:
         """frc/<j>, backbone, folds/<j>, manifold/fold_curve, and the manifold's grid: each with its
-        points and arrays (small: read whole)."""
-        out = {}
+        points and arrays (small: read whole), and each one's point measured last."""
+        out, lasts = {}, {}
         groups = []
         for top in ("frc", "folds"):
             if top in f:
@@ -237,6 +258,9 @@ class FileView:
             for at in ("force_amplitude", "cusp_frequency_hz", "cusp_force", "lost_packets", "recaptured_periods"):
                 if at in a:
                     c["set_force" if at == "force_amplitude" else at] = _num(a[at])
+            latest = _latest_of_curve(g, freq)
+            if latest is not None:
+                lasts[name] = latest
             out[name] = c
         if "manifold" in f and "force_amplitude" in f["manifold"] and isinstance(f["manifold"]["force_amplitude"],
                                                                                 h5py.Dataset):
@@ -247,6 +271,7 @@ class FileView:
                                "response_amplitude": _list(m["response_amplitude"][()]),
                                "force_grid": [_list(row) for row in grid], "frequency_span": None, "message": ""}
         self._curves = out
+        self._curve_latest = lasts
         return out
 
     def _read_live(self, token: str) -> dict:
@@ -328,6 +353,10 @@ class FileView:
                         **v["latest"]}
             done = [r for r in rows.values() if r.get("latest")]
             if not done:
+                # a curve run's (pll, backbone, arclength, folds): the last curve's point measured last
+                if self._curve_latest:
+                    name = list(self._curve_latest)[-1]
+                    return {"curve": name, **self._curve_latest[name]}
                 return None
             r = max(done, key=lambda d: d["index"])
             return {"index": r["index"], "frequency_hz": r["frequency_hz"], "point": r["points"] - 1, **r["latest"]}

@@ -7,6 +7,8 @@ const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf"
 const LAYOUT = { margin: { l: 64, r: 16, t: 30, b: 44 }, hovermode: "closest", showlegend: true,
                  legend: { font: { size: 10 } }, font: { size: 11 } };
 const CONFIG = { responsive: true, displaylogo: false, displayModeBar: "hover" };
+// above the plot, not beside it: the narrow panels' plots keep their width, a right axis its numbers
+const TOP_LEGEND = { font: { size: 10 }, orientation: "h", x: 0, y: 1.02, yanchor: "bottom" };
 
 const state = { version: -1, scurves: {}, keys: {}, curvesKey: "", model: null, modelTicked: null };
 
@@ -49,7 +51,11 @@ function drawHeader(s) {
   st.className = s.state.split(" ")[0];
   const done = s.scurves.filter((r) => !["running", "pending"].includes(r.status)).length;
   const points = s.scurves.reduce((a, r) => a + (r.points || 0), 0);
-  $("meta").textContent = `${s.rig} rig · ${done}/${s.scurves.length} S-curves · ${points} points`;
+  const curveOnly = !s.scurves.length && s.curves.length;   // a pll, backbone or arclength run's file
+  $("scurves-box").classList.toggle("hidden", !!curveOnly);
+  $("meta").textContent = curveOnly
+    ? `${s.rig} rig · ${s.curves.length} curve(s) · ${s.curves.reduce((a, c) => a + (c.points || 0), 0)} points`
+    : `${s.rig} rig · ${done}/${s.scurves.length} S-curves · ${points} points`;
   $("note").textContent = s.note || "";
   const link = $("link");
   if (s.link) {
@@ -92,16 +98,17 @@ function drawScurves() {
 
 function drawLatest(p) {
   if (!p || !p.x) { return; }
+  $("latest-box").classList.remove("hidden");
   const rate = p.sample_rate_hz || 1;
   const t = p.x.map((_, j) => (1e3 * j) / rate);
-  $("latest-title").textContent = `Latest point: S-curve ${p.index} (${fmt(p.frequency_hz, 5)} Hz), point ${p.point}, its last period`;
+  const which = p.curve ? p.curve : `S-curve ${p.index}`;
+  $("latest-title").textContent = `Latest point: ${which} (${fmt(p.frequency_hz, 5)} Hz), point ${p.point}, its last period`;
   Plotly.react("latest", [
     { x: t, y: p.x, name: "x [m]", mode: "lines", line: { color: "#1f77b4" } },
     { x: t, y: p.f, name: "f [N]", mode: "lines", yaxis: "y2", line: { color: "#d62728" } },
   ], { ...LAYOUT, xaxis: { title: { text: "t [ms]" } }, yaxis: { title: { text: "x [m]" }, exponentformat: "e" },
        yaxis2: { title: { text: "f [N]" }, overlaying: "y", side: "right" }, margin: { ...LAYOUT.margin, r: 60 },
-       // the legend above the plot: beside it, it would cover the right axis' numbers
-       legend: { ...LAYOUT.legend, orientation: "h", x: 0, y: 1.02, yanchor: "bottom" } }, CONFIG);
+       legend: TOP_LEGEND }, CONFIG);
 }
 
 function drawCurves(c) {
@@ -112,12 +119,21 @@ function drawCurves(c) {
     if (v.type === "frc" || v.type === "backbone") {
       const label = v.type === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`;
       const sym = v.stable ? v.stable.map((s) => (s ? "circle" : "circle-open")) : "circle";
-      frc.push({ x: v.frequency_hz, y: v.response_amplitude, name: label, mode: v.points > 300 ? "lines" : "lines+markers",
+      frc.push({ x: v.frequency_hz, y: v.response_amplitude, name: label, mode: v.points > 150 ? "lines" : "lines+markers",
                  line: { color, width: 1.2 }, marker: { color, size: 4, symbol: sym } });
     } else if (v.type === "folds" && v.force_amplitude) {
-      folds.push({ x: v.frequency_hz, y: v.force_amplitude, name: `${name} (${v.strategy || "measured"})`,
-                   mode: "lines+markers", line: { color, width: 1.2 }, marker: { color, size: 5 },
-                   error_y: v.force_std ? { array: v.force_std.map((s) => 2 * (s || 0)), visible: true, width: 2 } : undefined });
+      // each branch by itself, in frequency: the upper folds (+1) filled, the lower (-1) open (a
+      // manifold's fold curve comes from a contour, its points in no order along the curve)
+      for (const [kind, label, symbol] of [[1, "upper", "circle"], [-1, "lower", "circle-open"]]) {
+        const idx = v.frequency_hz.map((_, j) => j).filter((j) => (v.kind ? v.kind[j] === kind : kind === 1))
+          .sort((a, b) => v.frequency_hz[a] - v.frequency_hz[b]);
+        if (!idx.length) { continue; }
+        const pick = (a) => idx.map((j) => a[j]);
+        folds.push({ x: pick(v.frequency_hz), y: pick(v.force_amplitude), name: `${name} ${label} (${v.strategy || "measured"})`,
+                     mode: idx.length > 150 ? "lines" : "lines+markers", line: { color, width: 1.2 },
+                     marker: { color, size: 6, symbol },
+                     error_y: v.force_std ? { array: pick(v.force_std).map((s) => 2 * (s || 0)), visible: true, width: 2 } : undefined });
+      }
       if (v.cusp_frequency_hz != null && v.cusp_force != null) {
         folds.push({ x: [v.cusp_frequency_hz], y: [v.cusp_force], name: `${name} cusp`, mode: "markers",
                      marker: { symbol: "star", size: 13, color } });
@@ -131,13 +147,13 @@ function drawCurves(c) {
   }
   if (frc.length) {
     $("frc-box").classList.remove("hidden");
-    Plotly.react("frc", frc, { ...LAYOUT, xaxis: { title: { text: "f [Hz]" } }, yaxis: { title: { text: "X_f [m]" }, exponentformat: "e" } },
-                 CONFIG);
+    Plotly.react("frc", frc, { ...LAYOUT, legend: TOP_LEGEND, xaxis: { title: { text: "f [Hz]" } },
+                               yaxis: { title: { text: "X_f [m]" }, exponentformat: "e" } }, CONFIG);
   }
   if (folds.length) {
     $("folds-box").classList.remove("hidden");
-    Plotly.react("folds", folds, { ...LAYOUT, xaxis: { title: { text: "f [Hz]" } }, yaxis: { title: { text: "F_f [N]" }, type: "log" } },
-                 CONFIG);
+    Plotly.react("folds", folds, { ...LAYOUT, legend: TOP_LEGEND, xaxis: { title: { text: "f [Hz]" } },
+                                   yaxis: { title: { text: "F_f [N]" }, type: "log" } }, CONFIG);
   }
 }
 
