@@ -644,13 +644,42 @@ def view_figures(add, shot=None):
         server.stop()
         if shot_at[0] is not None:
             shot_at[0].join()
-    # a point is on the page from the first summary that counts it (its S-curve at >= its number)
-    first = {}
-    for (i, n), t in seen.items():
-        for k in range(1, n + 1):
-            first[(i, k)] = min(first.get((i, k), math.inf), t)
-    lat = np.array([first[k] - t for k, t in measured.items() if k in first])
-    missed = sum(1 for k in measured if k not in first)
+        # the same on a Dask cluster's worker (a LocalCluster's, in this process so that the
+        # strategy's progress can be timed here): its points reach the client through the
+        # scheduler's metadata, the client's journal, then the page
+        from dask.distributed import LocalCluster
+
+        from cbc_cli import tasks
+
+        out = tmp / "latency-dask.h5"
+        writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": f"helic-v3://{address}"})
+        server = ViewProcess(out, "127.0.0.1", 0)
+        measured_dask, seen_dask, stop = {}, {}, threading.Event()
+        poller = threading.Thread(target=page, args=(server.url, stop, seen_dask), daemon=True)
+        poller.start()
+        original = tasks.guarded_scurve
+
+        def timed(config, index, on_point=None):
+            def on(done, total):
+                measured_dask[(index, done)] = time.perf_counter()
+                if on_point is not None:
+                    on_point(done, total)
+            return original(config, index, on)
+
+        tasks.guarded_scurve = timed
+        try:
+            with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                              dashboard_address=None, host="127.0.0.1") as cluster:
+                batch.run_batch(cfg, [0, 1, 2], writer, scheduler=cluster.scheduler_address)
+        finally:
+            tasks.guarded_scurve = original
+        writer.finish()
+        time.sleep(2 * VIEW_POLL_S)
+        stop.set()
+        poller.join()
+        server.stop()
+    lat, missed = _latency(measured, seen)
+    lat_dask, missed_dask = _latency(measured_dask, seen_dask)
     without, with_ = min(walls[False]), min(walls[True])
     add("## The live view (`cbc run --view` through `cbc target serve` at real time)")
     add("")
@@ -670,6 +699,21 @@ def view_figures(add, shot=None):
         f"the page does, over {lat.size} points ({missed} not seen): median **{np.median(lat):.2f} s**, 95th percentile {np.percentile(lat, 95):.2f} s, "
         f"largest **{lat.max():.2f} s** (target < 1 s).")
     add("")
+    add(f"The same campaign on a Dask worker (one, of a LocalCluster), whose points come through the scheduler: over "
+        f"{lat_dask.size} points ({missed_dask} not seen), median **{np.median(lat_dask):.2f} s**, 95th percentile "
+        f"{np.percentile(lat_dask, 95):.2f} s, largest **{lat_dask.max():.2f} s**.")
+    add("")
+
+
+def _latency(measured, seen):
+    """A point is on the page from the first summary that counts it (its S-curve at >= its
+    number): (each point's delay [s] from its measurement, how many were never seen)."""
+    first = {}
+    for (i, n), t in seen.items():
+        for k in range(1, n + 1):
+            first[(i, k)] = min(first.get((i, k), math.inf), t)
+    lat = np.array([first[k] - t for k, t in measured.items() if k in first])
+    return lat, sum(1 for k in measured if k not in first)
 
 
 def screenshot(url, png):
