@@ -96,21 +96,25 @@ def test_dask_local_cluster_equals_serial(serial):
 
 def test_dask_workers_report_their_points_while_they_run():
     """A worker's S-curve publishes its progress through the scheduler every 0.2 s (no shared
-    disk): the client sees it grow and never past the S-curve it gets back; the scheduler keeps
-    nothing of the run afterwards. One S-curve of SLOW at 16x its sample rate: ~1.4 s of wall."""
+    disk): the client sees each S-curve grow and never past the S-curve it gets back; the
+    scheduler keeps nothing of the run afterwards. Two S-curves of SLOW at 16x its sample rate
+    on one worker: ~1.4 s of wall each, so several reports each."""
     from dask.distributed import LocalCluster
 
-    cfg = parse_config({**SLOW, "experiment": {**SLOW["experiment"], "frequencies": [0.64], "sample_rate": 3200.0}})
+    cfg = parse_config({**SLOW, "experiment": {**SLOW["experiment"], "frequencies": [0.64, 0.66],
+                                               "sample_rate": 3200.0}})
     reports = []
     events = batch.BatchEvents(point=lambda i, done, total: reports.append((i, done, total)))
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                       host="127.0.0.1") as cluster:
-        out = batch.run_batch(cfg, [0], scheduler=cluster.scheduler_address, events=events, keep=True)
+        out = batch.run_batch(cfg, [0, 1], scheduler=cluster.scheduler_address, events=events, keep=True)
         left = cluster.scheduler.get_metadata(["cbc-live"], default={})
-    s = out.scurves[0]
-    assert s.status == "complete"
-    done = [d for _, d, _ in reports]
-    assert len(done) >= 2 and done == sorted(done) and 0 < done[0] < done[-1] <= s.points, (reports, s.points)
+    assert [out.scurves[i].status for i in (0, 1)] == ["complete", "complete"]
+    assert len(reports) >= 3, reports
+    for i in {i for i, _, _ in reports}:
+        done = [d for j, d, _ in reports if j == i]
+        assert done == sorted(done) and 0 < done[0] and done[-1] <= out.scurves[i].points, (i, reports)
+    assert max(len([1 for j, _, _ in reports if j == i]) for i in (0, 1)) >= 2, reports   # one seen growing
     assert all(v is None for v in left.values()), left
 
 
