@@ -437,7 +437,7 @@ def test_the_merge_at_a_runs_end_never_hides_an_s_curve(tmp_path):
 
 @pytest.mark.parametrize("dask", [False, True], ids=["local", "dask"])
 def test_run_with_view_grows_while_it_runs(tmp_path, dask):
-    """cbc run --view on `cbc target serve` at pace 5, in the run's process and on a Dask
+    """cbc run --view on `cbc target serve` at pace 5 (2), in the run's process and on a Dask
     cluster's worker (whose points come through the scheduler, not a shared disk): the serving
     line comes first, the summary shows a running S-curve's points one by one (points seen
     between 0 and the S-curve's last), each running S-curve shown is a prefix of the S-curve the
@@ -453,7 +453,9 @@ def test_run_with_view_grows_while_it_runs(tmp_path, dask):
     path, out = tmp_path / "beam.yaml", tmp_path / "beam.h5"
     path.write_text(yaml.safe_dump(data))
     with contextlib.ExitStack() as stack:
-        address = stack.enter_context(served_target(path, 5.0, "--drop-packets", "0.02"))
+        # pace 5 (2 on Dask: a worker's points take one more 0.2 s hop, and a 0.4 s S-curve would
+        # leave them a single chance to be seen running)
+        address = stack.enter_context(served_target(path, 2.0 if dask else 5.0, "--drop-packets", "0.02"))
         extra = []
         if dask:
             from dask.distributed import LocalCluster
