@@ -322,7 +322,7 @@ def test_another_host_is_warned_about(finished):
     from cbc_cli.view.server import is_loopback
 
     assert is_loopback("127.0.0.1") and is_loopback("localhost") and not is_loopback("192.0.2.1")
-    assert not is_loopback("0.0.0.0")
+    assert not is_loopback("198.51.100.7")    # TEST-NET-2: any address not loopback's is warned about
 
 
 def _scurve(cfg, f0=82.0):
