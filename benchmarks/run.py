@@ -570,9 +570,6 @@ def view_figures(add, shot=None):
 
     import yaml
 
-    from cbc_cli import batch
-    from cbc_cli.store import ResultsWriter
-    from cbc_cli.view.server import ViewProcess
     from tests.helpers import served_target
 
     tmp = Path(tempfile.mkdtemp())
@@ -619,65 +616,19 @@ def view_figures(add, shot=None):
                 stop.set()
                 if poller is not None:
                     poller.join()
-        # latency: the same campaign run here (serially, as a target run is), its points logged
-        # as the strategy reports them, the page served by a ViewProcess as cbc run --view does
-        cfg = parse_config(data).with_target(address)
-        out = tmp / "latency.h5"
-        writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": f"helic-v3://{address}"})
-        server = ViewProcess(out, "127.0.0.1", 0)
-        measured, seen, stop = {}, {}, threading.Event()
-        poller = threading.Thread(target=page, args=(server.url, stop, seen), daemon=True)
-        poller.start()
-        shot_at = [None]
-
-        def point(i, done, total):
-            measured[(i, done)] = time.perf_counter()
-            if shot is not None and i == 1 and done == total // 2 and shot_at[0] is None:
-                shot_at[0] = threading.Thread(target=screenshot, args=(server.url, shot), daemon=True)
-                shot_at[0].start()
-
-        batch.run_batch(cfg, [0, 1, 2], writer, workers=1, events=batch.BatchEvents(point=point))
-        writer.finish()
-        time.sleep(2 * VIEW_POLL_S)
-        stop.set()
-        poller.join()
-        server.stop()
-        if shot_at[0] is not None:
-            shot_at[0].join()
-        # the same on a Dask cluster's worker (a LocalCluster's, in this process so that the
-        # strategy's progress can be timed here): its points reach the client through the
-        # scheduler's metadata, the client's journal, then the page
+        # latency: the same campaign run here (serially, as a target run is), then on a Dask
+        # cluster's worker (a LocalCluster's, in this process so that the strategy's progress can
+        # be timed here: its points reach the client through the scheduler's metadata, then the
+        # client's journal); each point timed as the strategy reports it, the page served by a
+        # ViewProcess as cbc run --view does
         from dask.distributed import LocalCluster
 
-        from cbc_cli import tasks
-
-        out = tmp / "latency-dask.h5"
-        writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": f"helic-v3://{address}"})
-        server = ViewProcess(out, "127.0.0.1", 0)
-        measured_dask, seen_dask, stop = {}, {}, threading.Event()
-        poller = threading.Thread(target=page, args=(server.url, stop, seen_dask), daemon=True)
-        poller.start()
-        original = tasks.guarded_scurve
-
-        def timed(config, index, on_point=None):
-            def on(done, total):
-                measured_dask[(index, done)] = time.perf_counter()
-                if on_point is not None:
-                    on_point(done, total)
-            return original(config, index, on)
-
-        tasks.guarded_scurve = timed
-        try:
-            with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
-                              dashboard_address=None, host="127.0.0.1") as cluster:
-                batch.run_batch(cfg, [0, 1, 2], writer, scheduler=cluster.scheduler_address)
-        finally:
-            tasks.guarded_scurve = original
-        writer.finish()
-        time.sleep(2 * VIEW_POLL_S)
-        stop.set()
-        poller.join()
-        server.stop()
+        cfg = parse_config(data).with_target(address)
+        measured, seen = _timed_view_run(cfg, tmp / "latency.h5", page, shot, workers=1)
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                          dashboard_address=None, host="127.0.0.1") as cluster:
+            measured_dask, seen_dask = _timed_view_run(cfg, tmp / "latency-dask.h5", page, None,
+                                                       scheduler=cluster.scheduler_address)
     lat, missed = _latency(measured, seen)
     lat_dask, missed_dask = _latency(measured_dask, seen_dask)
     without, with_ = min(walls[False]), min(walls[True])
@@ -703,6 +654,49 @@ def view_figures(add, shot=None):
         f"{lat_dask.size} points ({missed_dask} not seen), median **{np.median(lat_dask):.2f} s**, 95th percentile "
         f"{np.percentile(lat_dask, 95):.2f} s, largest **{lat_dask.max():.2f} s**.")
     add("")
+
+
+def _timed_view_run(cfg, out, page, shot, **run):
+    """batch.run_batch of cfg's S-curves 0-2 into ``out`` (``run``: workers or scheduler) with its
+    page served and polled by ``page``: ({(S-curve, point): when the strategy reported it},
+    {(S-curve, points): when the page first saw it}); with ``shot``, a screenshot mid-run."""
+    import threading
+
+    from cbc_cli import batch, tasks
+    from cbc_cli.store import ResultsWriter
+    from cbc_cli.view.server import ViewProcess
+
+    writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": f"helic-v3://{cfg.target.host}:{cfg.target.port}"})
+    server = ViewProcess(out, "127.0.0.1", 0)
+    measured, seen, stop = {}, {}, threading.Event()
+    poller = threading.Thread(target=page, args=(server.url, stop, seen), daemon=True)
+    poller.start()
+    shot_at = []
+    original = tasks.guarded_scurve
+
+    def timed(config, index, on_point=None):
+        def on(done, total):
+            measured[(index, done)] = time.perf_counter()
+            if shot is not None and index == 1 and done == total // 2 and not shot_at:
+                shot_at.append(threading.Thread(target=screenshot, args=(server.url, shot), daemon=True))
+                shot_at[0].start()
+            if on_point is not None:
+                on_point(done, total)
+        return original(config, index, on)
+
+    tasks.guarded_scurve = timed
+    try:
+        batch.run_batch(cfg, [0, 1, 2], writer, **run)
+    finally:
+        tasks.guarded_scurve = original
+    writer.finish()
+    time.sleep(2 * VIEW_POLL_S)
+    stop.set()
+    poller.join()
+    server.stop()
+    for t in shot_at:
+        t.join()
+    return measured, seen
 
 
 def _latency(measured, seen):

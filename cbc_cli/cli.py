@@ -166,8 +166,8 @@ def run(
     for warning in _warnings(cfg, lms=True):
         typer.echo(f"warning: {warning}", err=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    viewing = _Viewing(out, view_port) if view else contextlib.nullcontext()
-    with viewing:
+    viewing = _Viewing(out, view_port) if view else None
+    with viewing or contextlib.nullcontext():
         if cfg.strategy.type == "folds":
             return _run_folds(cfg, out, resuming, quiet, viewing)
         if cfg.strategy.continuation:
@@ -206,7 +206,8 @@ class _Viewing:
 
 
 def _started(writer, viewing):
-    if isinstance(viewing, _Viewing):
+    """The writer, once --view's page (if asked for) serves the file it made."""
+    if viewing is not None:
         viewing.start()
     return writer
 

@@ -81,16 +81,14 @@ class Publisher:
     publication comes LIVE_INTERVAL_S after the S-curve started: an S-curve that ends sooner (a
     fast simulation) writes no live file at all, and costs the run nothing but this object."""
 
-    def __init__(self, path: Optional[Path], index: int, frequency_hz: float, strategy: str, send=None):
-        self.path = path
-        self.send = send if send is not None else (lambda data: write_json(self.path, data))
+    def __init__(self, send, index: int, frequency_hz: float, strategy: str):
+        self.send = send            # send(data): the live file written, or a Dask worker's message
         self.index = int(index)
         self.frequency_hz = float(frequency_hz)
         self.strategy = strategy
         self.recorder = None
         self.started = time.perf_counter()
-        self.published = False
-        self._seen = -1
+        self._seen = -1             # the points published last (-1: none yet)
         self.stopped = False
         self._lock = threading.Lock()
 
@@ -99,7 +97,7 @@ class Publisher:
             self.publish()
 
     def stop(self) -> None:
-        if self.published:   # the live file then holds every point until the S-curve is committed
+        if self._seen >= 0:  # the live file then holds every point until the S-curve is committed
             self.publish()
         with self._lock:     # a tick caught before the stop publishes nothing after it
             self.stopped = True
@@ -123,7 +121,6 @@ class Publisher:
             try:
                 self.send(data)
                 self._seen = n
-                self.published = True
             except Exception:   # the journal (or the cluster) went away: the run is ending, nothing to show
                 pass
 
@@ -189,8 +186,12 @@ def publishing(journal, index: int, frequency_hz: float, strategy: str, send=Non
     if journal is None and send is None:
         yield
         return
-    path = None if journal is None else live_file(journal.directory, journal.token, index)
-    pub = Publisher(path, index, frequency_hz, strategy, send=send)
+    if send is None:
+        path = live_file(journal.directory, journal.token, index)
+
+        def send(data):
+            write_json(path, data)
+    pub = Publisher(send, index, frequency_hz, strategy)
     _ensure_ticker()
     previous, _active = _active, pub
     try:

@@ -134,10 +134,7 @@ class SimulatedRig(Rig):
         self.settings[loop.S_RAMP] = ramp
         self.options[loop.O_MODE] = mode
         self.options[loop.O_MAX_PERIODS] = max_periods
-        room = int(math.ceil(2.0 * math.pi / (self.settings[loop.S_OMEGA] * self.dt))) + 1
-        if self._last.shape[1] < room:
-            self._last = np.zeros((2, room))
-        self._stats[2] = 0
+        self._make_room(self.settings[loop.S_OMEGA])
         code, written = self._advance(
             self.plant, self.poly, self.terms, self.settings, self.options, self.state,
             self.counters, self.reference, self.reference_nf, self.weights, self.delay_line, self.drift,
@@ -147,6 +144,13 @@ class SimulatedRig(Rig):
         self.history.n += written
         return Segment(int(code), self.history, start, written, float(self._stats[0]), int(self._stats[1]),
                        self._point.copy())
+
+    def _make_room(self, omega: float) -> None:
+        """``_last`` wide enough for a period at ``omega`` [rad/s], and emptied (before a run)."""
+        room = int(math.ceil(2.0 * math.pi / (omega * self.dt))) + 1
+        if self._last.shape[1] < room:
+            self._last = np.zeros((2, room))
+        self._stats[2] = 0
 
     def last_period(self):
         """The last whole period of the latest :meth:`run`, sample by sample: (x [m] as measured,
@@ -248,10 +252,7 @@ class SimulatedPllRig(SimulatedRig):
         out_t, out_w, out_e = np.empty(periods), np.empty(periods), np.empty(periods)
         self.settings[loop.S_TOL] = self._tolerance if steady else 0.0
         self.options[loop.O_MAX_PERIODS] = periods
-        room = int(math.ceil(2.0 * math.pi / (self.pll[pll_kernel.P_OMEGA_MIN] * self.dt))) + 1
-        if self._last.shape[1] < room:   # a period at the lock's lowest frequency fits
-            self._last = np.zeros((2, room))
-        self._stats[2] = 0
+        self._make_room(self.pll[pll_kernel.P_OMEGA_MIN])   # a period at the lock's lowest frequency fits
         code, n = pll_kernel.advance(self.plant, self.poly, self.terms, self.settings, self.options, self.pll,
                                      self.state, self.counters, self.delay_line, self.drift, self.wx, self.wf,
                                      out_x, out_f, out_t, out_w, out_e, self._stats, self._last)

@@ -105,18 +105,9 @@ def local_extremum(amplitudes, forces, kind: int, centre: float, spacing: float,
     (:func:`_truncation`). std F* = sqrt(se^2 + (BIAS_SHARE B)^2 + T^2)."""
     u = (np.asarray(amplitudes) - centre) / spacing
     a = np.vander(u, 4)
-    coef, *_ = np.linalg.lstsq(a, forces, rcond=None)
-    c3, c2, c1, _ = coef
-    roots = np.roots([3.0 * c3, 2.0 * c2, c1]) if abs(c3) > 0.0 else (np.array([-c1 / (2.0 * c2)]) if c2 else [])
-    best = None
-    for r in np.atleast_1d(roots):
-        if abs(np.imag(r)) > 1e-12:
-            continue
-        r = float(np.real(r))
-        curvature = 6.0 * c3 * r + 2.0 * c2
-        if (curvature < 0.0) == (kind == 1) and u.min() <= r <= u.max():
-            best = r
-    if best is None:
+    coef = np.array(local_extremum_coefficients(amplitudes, forces, centre, spacing))
+    best = _extremum_u(coef, kind)      # a cubic has one extremum of each kind at most
+    if best is None or not u.min() <= best <= u.max():
         return None
     g = np.array([best ** 3, best ** 2, best, 1.0])
     dof = max(len(u) - 4, 1)
@@ -295,13 +286,11 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                     continue
             if found is None:
                 return None, False
-            x, force, std, coef, (se, bound, trunc) = found
-            inside = abs(x - centre) <= 0.75 * half
-            point = FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, s, se, bound,
-                              trunc, _nearest(got, x))
+            point = found_point(f, kind, found, centre, s, got)
+            inside = abs(point.response_amplitude - centre) <= 0.75 * half
             if inside:
                 break
-            centre = x
+            centre = point.response_amplitude
         if inside:
             point = refine(point, got)
         return point, inside
@@ -329,10 +318,14 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
             found = local_extremum(got[0], got[1], point.kind, x0, sp, got[2])
             if found is None or abs(found[0] - x0) > 0.75 * 0.5 * sp * (POINTS - 1):
                 break
-            x, force, std, coef, (se, bound, trunc) = found
-            point = FoldPoint(point.frequency_hz, x, force, std, point.kind, rig_time0 + local.rig.time, coef,
-                              x0, sp, se, bound, trunc, _nearest(got, x))
+            point = found_point(point.frequency_hz, point.kind, found, x0, sp, got)
         return point
+
+    def found_point(f, kind, found, centre, spacing, got):
+        """The FoldPoint of local_extremum's ``found`` on the window ``got`` about ``centre``."""
+        x, force, std, coef, (se, bound, trunc) = found
+        return FoldPoint(f, x, force, std, kind, rig_time0 + local.rig.time, coef, centre, spacing, se, bound,
+                         trunc, _nearest(got, x))
 
     def keep(point):
         track.points.append(point)

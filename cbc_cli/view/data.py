@@ -67,8 +67,6 @@ def _open(path: Path) -> h5py.File:
         return open_results(path)
 
 
-
-
 class FileView:
     """The view of one results file (thread-safe: the server's threads share one)."""
 
@@ -86,6 +84,7 @@ class FileView:
         self._scurve_rows: dict[int, dict] = {}   # the latest reading's S-curves (committed)
         self._curve_latest: dict[str, dict] = {}  # each curve's point measured last: its last period
         self._live: dict[int, dict] = {}          # ... and its running ones (live files)
+        self._plan: Optional[tuple] = None        # (config text, its S-curve frequencies): _planned
         with open_results(self.path) as f:       # missing, a directory, not HDF5: one line now
             if "config" not in f.attrs and not any(k in f for k in ("scurves", "frc", "folds", "backbone")):
                 raise ResultsError(f"{self.path}: not a cbc_cli results file (no config attribute, no /scurves)")
@@ -288,18 +287,28 @@ class FileView:
 
     def _pending(self, config_text: str, rows: list) -> list:
         """The config's S-curves not started yet (status "pending"), from the stored config."""
+        seen = {r["index"] for r in rows}
+        return [{"index": i, "frequency_hz": float(fr), "status": "pending", "points": 0, "experiment_time_s": None,
+                 "wall_time_s": None, "message": "", "lost_packets": None, "recaptured_periods": None}
+                for i, fr in enumerate(self._planned(config_text)) if i not in seen]
+
+    def _planned(self, config_text: str) -> list:
+        """The stored config's S-curve frequencies (none for a curve's strategy or a config that does
+        not parse), parsed once per config text: a running file is read again every few tenths of
+        a second, its config never changes."""
+        cached = self._plan
+        if cached is not None and cached[0] == config_text:
+            return cached[1]
         from ..config import ConfigError, parse_config, safe_load
 
         try:
             cfg = parse_config(safe_load(config_text))
+            freqs = list(cfg.experiment.frequency_list) if cfg.strategy.type in (
+                "stepped", "swept", "offline", "uncorrected") else []
         except (ConfigError, ValueError, TypeError):
-            return []
-        if cfg.strategy.type not in ("stepped", "swept", "offline", "uncorrected"):
-            return []
-        seen = {r["index"] for r in rows}
-        return [{"index": i, "frequency_hz": float(fr), "status": "pending", "points": 0, "experiment_time_s": None,
-                 "wall_time_s": None, "message": "", "lost_packets": None, "recaptured_periods": None}
-                for i, fr in enumerate(cfg.experiment.frequency_list) if i not in seen]
+            freqs = []
+        self._plan = (config_text, freqs)
+        return freqs
 
     @staticmethod
     def _link(rig: str, rows: list, curves: dict) -> Optional[dict]:
