@@ -245,6 +245,93 @@ def test_commit_is_busy_while_a_swap_is_pending_and_mcu_reboot_takes_only_its_wo
         target.beacon.close()
 
 
+# every writable parameter of count 1 and a value its check accepts, unlike its power-on value;
+# the momentary actions (diag_reset, lms_reset, table_trigger) act and read 0; arm reads its state
+WALK = {"freq": 12.5, "table_freq": 3.0, "table_gain": 0.5, "table_interp": 0, "table_mode": 1, "table_mult": 2,
+        "table_phase": 0.25, "table_trigger": 1, "diag_reset": 1, "arm": 1, "ctrl_kp": 1.5, "ctrl_ki": 0.25,
+        "ctrl_kd": 3.0, "ctrl_tau_d": 1.0e-4, "trip_displacement": 0.01, "lms_mu": 1.0e-4, "lms_reset": 1}
+MOMENTARY = ("diag_reset", "lms_reset", "table_trigger")
+
+
+def _walk_registry(defs, set_value, get_value):
+    """Writes every writable parameter of count 1 (but mcu_reboot, which ends the connection) and
+    reads it back on the same connection: the value written, in its declared type (an int for
+    I/H/B/b/h/i, a float for f, which holds the value rounded to f32)."""
+    walked, found = [], {}
+    for d in defs:
+        if not d.writable or d.count != 1 or d.name == "mcu_reboot":
+            continue
+        value = WALK[d.name]
+        found[d.name] = get_value(d.name)
+        set_value(d.name, value)
+        got = get_value(d.name)
+        want = 0 if d.name in MOMENTARY else value
+        if d.type == "f":
+            assert isinstance(got, float) and got == struct.unpack("<f", struct.pack("<f", want))[0], (d.name, got)
+        else:
+            assert isinstance(got, int) and not isinstance(got, bool) and got == want, (d.name, got)
+        walked.append(d.name)
+    set_value("arm", 0)
+    assert get_value("arm") == 0
+    for name, value in reversed(found.items()):      # the module's target left as it was found
+        if name not in MOMENTARY and name != "arm":
+            set_value(name, value)
+    return walked
+
+
+@pytest.mark.parametrize("which", ["cbc", "standard"])
+def test_every_writable_parameter_reads_back_in_its_type_on_one_connection(request, which):
+    """The table uploaded first, then each writable parameter of count 1 written and read back
+    through the project's client on one connection, which stays up throughout (a written integer
+    used to read back as the float it was checked as: struct.error in the target's client thread,
+    the connection closed). Then the table's integer parameters written as floats by a host that
+    sends them raw, as helic-daq's upload_table does with its hold interpolation."""
+    address = request.getfixturevalue("cbc_target" if which == "cbc" else "standard")
+    c = client(address)
+    try:
+        c.upload_table(np.linspace(-1.0, 1.0, 64).astype(np.float32))
+        defs = [d for _, d in sorted(c.params.values(), key=lambda v: v[0])]
+        walked = _walk_registry(defs, c.set, c.get)
+        dialect = CBC_PARAMS if which == "cbc" else STANDARD_PARAMS
+        expected = [b[0] for b in BASE + dialect if b[3] and b[2] == 1 and b[0] != "mcu_reboot"]
+        assert walked == expected
+        assert c.get("table_len") == 64 and c.get("experiment")      # the same connection, still up
+    finally:
+        c.close()
+
+
+def test_a_failing_request_handler_answers_an_error_and_keeps_the_connection(tmp_path, capsys):
+    """A fault injected into the target's GetPar handler: the request gets error 6 (the code v3
+    has for a request the target cannot carry out), one log line on stderr however often it
+    recurs, and the next request on the same connection is answered."""
+    target = SoftwareTarget(parse_config(STANDARD), port=0)
+    server = threading.Thread(target=target.serve_forever, daemon=True)
+    server.start()
+    real = target._handle
+
+    def faulty(msg_type, payload, peer):
+        if msg_type == p.GET_PAR:
+            raise RuntimeError("injected")
+        return real(msg_type, payload, peer)
+
+    target._handle = faulty
+    c = Client("127.0.0.1", target.port, 2.0)
+    try:
+        for _ in range(3):
+            with pytest.raises(TargetRefused) as err:
+                c.get("freq")
+            assert err.value.code == p.BAD_VALUE
+        c.set("freq", 7.0)                                   # the connection is still up
+        target._handle = real
+        assert c.get("freq") == 7.0
+    finally:
+        c.close()
+        target.stop()
+        server.join(timeout=5.0)
+    logged = [line for line in capsys.readouterr().err.splitlines() if "injected" in line]
+    assert len(logged) == 1 and "GetPar" in logged[0] and "error 6" in logged[0], logged
+
+
 def test_mcu_reboot_over_the_wire_resets_the_target(standard):
     c = client(standard)
     c.set("freq", 12.0)
@@ -476,6 +563,28 @@ def test_helic_daqs_cli_against_cbc_target_serve(request, tmp_path, which):
             assert dev.get_parameter("table_len") == 2000 and dev.get_parameter("firmware").endswith("sil-cbc")
         found = find_devices(1.0, int(port) + 2, ["127.0.0.1"])
         assert [d.control_port for d in found] == [int(port)]
+    finally:
+        sys.path.remove(str(Path(HELIC) / "host-python"))
+
+
+@needs_helic
+@pytest.mark.parametrize("which", ["cbc", "standard"])
+def test_helic_daqs_device_walks_the_registry_on_one_connection(request, which):
+    """helic-daq's own Device: upload_table with hold interpolation and gain 0, then every
+    writable parameter of count 1 written and read back on one connection."""
+    address = request.getfixturevalue("cbc_target" if which == "cbc" else "standard")
+    sys.path.insert(0, str(Path(HELIC) / "host-python"))
+    try:
+        from helic_daq import Device
+
+        host, port = address.split(":")
+        with Device(host, int(port)) as dev:
+            dev.upload_table([0, 1, 0, -1], duration=0.1, interpolation="hold", gain=0.0)
+            assert dev.par.table_mode == 1 and dev.par.table_interp == 0
+            defs = [p.Param(q.name, q.type_code, q.count, q.writable)
+                    for q in dev.params]
+            _walk_registry(defs, dev.set_parameter, dev.get_parameter)
+            assert dev.get_parameter("table_len") == 4
     finally:
         sys.path.remove(str(Path(HELIC) / "host-python"))
 

@@ -141,6 +141,10 @@ class Param:
         vals = np.atleast_1d(np.asarray(values)).ravel()
         if vals.size != self.count:
             raise ProtocolError(f"{self.name}: {vals.size} values for {self.count} elements")
+        if self.type != "f":       # an integer type: a whole value held as a float packs as its int
+            if not np.all(np.isfinite(vals)) or np.any(vals != np.round(vals)):
+                raise ProtocolError(f"{self.name}: {vals.tolist()} is not a whole {self.type!r} value")
+            vals = vals.astype(np.int64)
         return struct.pack(f"<{self.count}{self.type}", *vals.tolist())
 
     def unpack(self, raw: bytes):

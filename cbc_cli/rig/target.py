@@ -22,6 +22,7 @@ import math
 import random
 import socket
 import struct
+import sys
 import threading
 import time
 from typing import Optional
@@ -45,6 +46,9 @@ WATCHDOG_S = 10.0           # a client silent this long is gone: disarmed and di
 SERIES_LEN = 2 * kernel.SERIES + 1
 REBOOT_DELAY_S = 0.05       # mcu_reboot: the reset follows its reply
 APPLY_WAIT_S = 0.5          # arm and diag_reset answer once the loop has applied them (at a sample boundary)
+# a request whose handler fails (a fault of the target's, not of the request) is answered with
+# this code, as a request the target cannot carry out; v3 has no code of its own for it
+HANDLER_FAULT = p.BAD_VALUE
 MAC = b"\x02CBC\x00\x01"  # a locally administered address for the beacon
 
 # helic-daq's base registry, in its order (protocol/helic-v3.md, A real helic-daq device):
@@ -162,7 +166,9 @@ class SoftwareTarget:
         self.start_time = time.monotonic()
         self.lock = threading.Lock()
         self.pending: list = []
-        self.written: dict = {}       # values of the writable parameters as last written (not arm: its state)
+        self.written: dict = {}       # values of the writable parameters as last written, in their declared
+        #                               types (not arm: its state)
+        self.faults: set = set()      # (message type, exception) of handler faults already logged
         self.stream_setup: Optional[tuple] = None
         self.stream_to: Optional[tuple] = None
         self.stream_seq = 0
@@ -505,6 +511,14 @@ class SoftwareTarget:
             body = self._handle(msg_type, payload, peer)
         except _Refused as exc:
             return p.encode_frame(p.ERROR, seq, p.encode_error(exc.code, msg_type))
+        except Exception as exc:     # a fault of the target's own: an error frame, the connection kept
+            key = (msg_type, type(exc).__name__)
+            if key not in self.faults:
+                self.faults.add(key)
+                print(f"target: {p.MESSAGE_NAMES.get(msg_type, msg_type)} request failed ({type(exc).__name__}: "
+                      f"{exc}); answered error {HANDLER_FAULT} ({p.ERROR_NAMES[HANDLER_FAULT]}), connection kept",
+                      file=sys.stderr, flush=True)
+            return p.encode_frame(p.ERROR, seq, p.encode_error(HANDLER_FAULT, msg_type))
         return p.encode_frame(msg_type, seq, body)
 
     def _handle(self, msg_type: int, payload: bytes, peer: str) -> bytes:
@@ -553,6 +567,7 @@ class SoftwareTarget:
             value = d.unpack(payload[2:])
             if self.check(d.name, value) is not None:
                 raise _Refused(p.BAD_VALUE)
+            typed = value                   # as the parameter's type reads it back
             value = np.asarray(value, dtype=float) if d.count > 1 else float(value)
             if d.name == "mcu_reboot":
                 self.reboot_due = True      # after the reply: disarmed, the stream stopped, reset
@@ -560,7 +575,7 @@ class SoftwareTarget:
             with self.lock:
                 self.pending.append((d.name, value))
                 if d.name not in ("arm", "diag_reset", "lms_reset", "table_trigger"):
-                    self.written[d.name] = value
+                    self.written[d.name] = typed
                 if d.name in UNCOUNTED:
                     # not counted in cmd_epoch: answered once the loop has applied it, so that what
                     # is read next (safety, the counters) shows it
