@@ -61,6 +61,7 @@ nav:
   - Reference:
       - Config: reference/config.md
       - Results file: reference/results.md
+      - JSON documents: reference/json.md
       - Python API: api.md
   - Speed: speed.md
   - Development: development.md

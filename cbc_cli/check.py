@@ -1,4 +1,4 @@
-"""``cbc check``: a results file against DESIGN.md's layout, every departure one line.
+"""``cbc check``: a results file against the results layout (docs/reference/results.md), every departure one line.
 
 The layout is the contract with tools outside the repository, so this checker is as strict as
 the design: required attributes and datasets, their shapes (``(n,)``, ``(n, 2H+1)``, one ``n``
@@ -368,7 +368,7 @@ class _Checker:
         return m
 
     def folds(self, g):
-        """/folds/<j>/: one continuous fold curve each (DESIGN.md, Fourth round)."""
+        """/folds/<j>/: one continuous fold curve each (docs/reference/results.md)."""
         for name in g:
             where = f"/folds/{name}"
             if not name.isdigit():

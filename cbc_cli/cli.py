@@ -395,7 +395,7 @@ def view(
 
 @app.command()
 def check(
-    results: List[Path] = typer.Argument(..., help="Results files (HDF5) to check against the layout of DESIGN.md."),
+    results: List[Path] = typer.Argument(..., help="Results files (HDF5) to check against the results layout (docs: Reference, Results file)."),
 ):
     """Check results files against the layout: every departure one line (exit 1), else 'ok' (exit 0).
 
@@ -500,7 +500,7 @@ def schema(
 @clean_errors
 def tune(
     config: Path = typer.Argument(..., help="YAML config file: its system, frequencies, amplitude range, sample rate, harmonics, delay and strategy settings are designed for."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON document on stdout (DESIGN.md, Second round) instead of the tables; progress goes to stderr."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON document on stdout (its keys: docs, Reference, JSON documents) instead of the tables; progress goes to stderr."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write the config with the recommended kd [N s/m], kp [N/m], lms_step [-], interval_periods and buffer_periods (YAML)."),
     plot_path: Optional[Path] = typer.Option(None, "--plot", help="PNG of the (kd, mu) plane: stable region, unfolding and stable bounds with margins, predicted time and accuracy contours, the recommendation, Table 3's point."),
     verify: bool = typer.Option(False, "--verify", help="Also simulate the config as configured (stepped and offline CBC, every frequency) and print predicted against measured."),
@@ -712,7 +712,7 @@ def identify(
     results: Path = typer.Argument(..., help="Results file with measured points: S-curves of any strategy, /frc/<j> and /backbone curves, or a file made by cbc import."),
     terms: List[str] = typer.Option(["auto"], "--terms", help="Nonlinear terms to fit (repeatable or comma-separated): auto (chosen from polynomial_stiffness:2,3,5, quadratic_damping, coulomb_friction, piecewise_linear), linear (none), or TYPE[:ARG] - polynomial_stiffness:N (exponent N), quadratic_damping, coulomb_friction, piecewise_linear[:CLEARANCE in m, else identified]."),
     mass: Optional[float] = typer.Option(None, "--mass", help="The modal mass [kg], when the data cannot separate it from the stiffness (points at one frequency, or at phase resonance only); then not identified."),
-    json_out: bool = typer.Option(False, "--json", help="Print one JSON document (DESIGN.md, Third round): the system, every parameter with its standard error, the terms, the residual."),
+    json_out: bool = typer.Option(False, "--json", help="Print one JSON document (its keys: docs, Reference, JSON documents): the system, every parameter with its standard error, the terms, the residual."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Write a config (YAML) with the identified system: the file's own config with system: replaced, or a stepped campaign over the measured range for imported data; cbc reference, tune and run accept it."),
     plot_path: Optional[Path] = typer.Option(None, "--plot", help="PNG: the measured points over the identified model's S-curves, FRC or backbone (with the amplitude-dependent natural frequency and damping ratio of a backbone)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Overwrite an existing -o config."),

@@ -1,4 +1,4 @@
-"""The YAML config of DESIGN.md as strict pydantic models; ``load_config`` is the only way in.
+"""The YAML config (docs/reference/config.md) as strict pydantic models; ``load_config`` is the only way in.
 
 Validation happens once, here: unknown keys, wrong types, non-finite numbers, impossible
 values and cross-field conflicts all raise :class:`ConfigError` with one line naming the field.
@@ -425,7 +425,7 @@ class Config(_Model):
     controller: Controller = Field(default_factory=Controller, description="the CBC controller's PD gains (eq. 5)")
     strategy: Strategy = Field(description="how the test proceeds: the strategy and its settings")
     experiment: Experiment = Field(description="frequencies, sampling, harmonics, noise")
-    rig: Hardware = Field(default_factory=Hardware, description="the rig's hardware beyond the paper's ideal one (an extension of DESIGN.md's schema; omitted: ideal)")
+    rig: Hardware = Field(default_factory=Hardware, description="the rig's hardware beyond the paper's ideal one (optional; omitted: an ideal rig)")
     target: Optional[Target] = Field(None, description="a real-time target (helic-daq protocol v3) to run on; absent: the simulated rig, in-process")
     stability: Optional[Stability] = Field(None, description="estimate each converged point's Floquet multipliers from data (absent: no estimate)")
     output: Optional[str] = Field(None, min_length=1, description="results file; default results/<name>.h5")
@@ -497,8 +497,9 @@ class Config(_Model):
     def resolved(self) -> dict:
         """The config with every default filled in (what ``cbc validate`` prints and files store).
 
-        The ``rig`` section appears only when it is not the ideal default, so that configs in
-        DESIGN.md's schema resolve to DESIGN.md's schema.
+        The ``rig`` section appears only when it is not the ideal default, so that a config
+        without one resolves to a config without one (tools that check configs from outside
+        know the core keys only).
         """
         data = self.model_dump(mode="json", exclude_none=True)
         data["strategy"]["lms_step"] = self.lms_step

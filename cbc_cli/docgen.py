@@ -22,9 +22,8 @@ stability); the keys each strategy needs (S-curve strategies: `amplitude_start`,
 arclength: `force_amplitude` and two frequencies; pll: `force_amplitude`, `phase_start`,
 `phase_stop` in (0, 180) deg and one frequency; backbone: `force_start`, `force_stop`), and steps
 whose sign leads from start to stop. `3.0e11` is read as a number (YAML 1.2 style), as the paper's
-coefficients are written. The `rig:` section is an extension of DESIGN.md's schema (every key
-optional, the default an ideal rig); a config without it resolves, and is stored, exactly in
-DESIGN.md's form."""
+coefficients are written. The `rig:` section is optional (every key optional, the default an
+ideal rig); a config without it resolves, and is stored, without a `rig:` section."""
 CONFIG_PAGE = "reference/config.md"
 
 

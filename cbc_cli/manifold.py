@@ -1,7 +1,7 @@
 """Response manifold over (frequency, X_f) from S-curves, FRCs at constant force, folds.
 
 Not the force magnitude: along the backbone |F| has a valley about 2 zeta f wide, narrower
-than any practical S-curve spacing, and a GP over |F| misses it (DESIGN.md, Manifold). The
+than any practical S-curve spacing, and a GP over |F| misses it (docs: Response manifold and FRCs). The
 fundamental force relative to the response phase is fitted instead, one GP each:
   F_p = (F1s X1s + F1c X1c) / X_f   (in phase, stiffness-like)
   F_q = (F1c X1s - F1s X1c) / X_f   (in quadrature, damping-like)
@@ -675,7 +675,7 @@ def write_manifold(path, report: ManifoldReport) -> None:
     }
     locus = dict(zip(("frequency_hz", "response_amplitude", "force_amplitude"), report.fold_locus))
     locus["kind"] = man.fold_kinds(locus["frequency_hz"], locus["response_amplitude"])
-    groups["manifold/fold_curve"] = {"datasets": locus}    # the surface's folds (DESIGN.md, Fourth round)
+    groups["manifold/fold_curve"] = {"datasets": locus}    # the surface's folds
     for j, c in enumerate(report.frcs):
         ff, fx = c.folds()
         groups[f"frc/{j}"] = {

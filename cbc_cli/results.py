@@ -1,4 +1,4 @@
-"""Result types: one per S-curve, whose fields are the HDF5 datasets of DESIGN.md one to one."""
+"""Result types: one per S-curve, whose fields are the HDF5 datasets of docs/reference/results.md one to one."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ class History:
 
 @dataclass
 class Samples:
-    """Each point's last steady period sample by sample: `/scurves/<i>/samples/` (DESIGN.md, *The
+    """Each point's last steady period sample by sample: `/scurves/<i>/samples/` (docs/reference/results.md; *The
     live view*). Rows are points; a row is NaN-padded to the longest period, and all NaN where the
     point has no steady period of its own (a swept ramp's periods, a rig that keeps none)."""
 

@@ -1,4 +1,4 @@
-"""The HDF5 results layout of DESIGN.md, read and written.
+"""The HDF5 results layout (docs/reference/results.md), read and written.
 
 Every write goes to ``<file>.tmp`` and is renamed over the target (``os.replace`` is atomic
 on POSIX), so a process killed at any moment leaves either the previous complete file or the
@@ -79,7 +79,7 @@ CURVE_DATASETS = ("frequency_hz", "response_amplitude", "phase_lag_deg", "time",
 
 
 def write_curve(group: h5py.Group, curve: Curve) -> None:
-    """Fill `/frc/<j>/` or /backbone/ from a :class:`Curve` (DESIGN.md, Second round)."""
+    """Fill `/frc/<j>/` or /backbone/ from a :class:`Curve` (docs/reference/results.md)."""
     for name in CURVE_ATTRS:
         group.attrs[name] = getattr(curve, name)
     for name in LINK_ATTRS:
@@ -295,7 +295,7 @@ class Journal:
 
 class ResultsWriter:
     """Commits a run's S-curves one by one at the cost of the S-curve, and ends with one
-    self-contained file in DESIGN.md's layout.
+    self-contained file in the results layout.
 
     While the run lasts, the results file holds the root attributes and, under /scurves, one
     HDF5 external link per finished S-curve into its :class:`Journal` file. A commit writes the

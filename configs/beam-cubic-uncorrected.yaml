@@ -1,7 +1,7 @@
 # The paper's beam mode 3 with the cubic stiffness of eq. (25), no invasiveness correction.
 name: beam-cubic-uncorrected
 system:
-  mass: 1.0                 # kg, modal mass (DESIGN.md: chosen so amplitudes and forces match the paper)
+  mass: 1.0                 # kg, modal mass (chosen so amplitudes and forces match the paper)
   natural_frequency: 78.3   # Hz (Table 2, mode 3)
   damping_ratio: 0.0035     # 0.35 % (Table 2)
   nonlinearity:

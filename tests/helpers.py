@@ -41,7 +41,7 @@ def shipped(name):
 
 
 def assert_layout(*paths):
-    """`cbc check` passes on each results file (DESIGN.md's layout, checked by the project)."""
+    """`cbc check` passes on each results file (the results layout, checked by the project)."""
     from typer.testing import CliRunner
 
     from cbc_cli.cli import app

@@ -1,4 +1,4 @@
-"""`cbc check`: the project's own layout checker. Every departure from DESIGN.md's layout is
+"""`cbc check`: the project's own layout checker. Every departure from the results layout is
 one line naming the group or dataset; clean files pass; missing and foreign files exit 2."""
 
 import shutil

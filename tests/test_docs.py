@@ -82,6 +82,20 @@ def test_readme_is_short_and_gives_the_two_commands():
     assert "make run" in text and "make test" in text
 
 
+def test_no_file_refers_a_user_outside_the_repository():
+    """The results layout, the config keys and the JSON documents are stated by the repository's
+    own pages (docs/reference/); no file of the repository names a document it does not carry."""
+    outside = "DESIGN" + ".md"
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    paths = [ROOT / f for f in files.stdout.splitlines()] if files.returncode == 0 else \
+        [q for q in ROOT.rglob("*") if q.is_file() and not {".git", ".venv", "site", "results"} & set(q.parts)]
+    named = [str(q.relative_to(ROOT)) for q in paths if q.is_file() and outside in q.read_text(errors="replace")]
+    assert named == []
+    assert (ROOT / "docs" / "reference" / "results.md").exists() and (ROOT / "docs" / "reference" / "json.md").exists()
+    help_text = runner.invoke(app, ["check", "--help"], terminal_width=200).output
+    assert "Results file" in help_text
+
+
 def test_package_import_graph_has_no_cycle():
     spec = importlib.util.spec_from_file_location("import_graph", ROOT / "tools" / "import_graph.py")
     mod = importlib.util.module_from_spec(spec)
@@ -96,7 +110,7 @@ def test_package_import_graph_has_no_cycle():
 
 
 def test_strategies_drive_a_rig_and_never_a_kernel():
-    """The rig seam (DESIGN.md, third round): strategies/ import cbc_cli.rig, not cbc_cli.kernels;
+    """The rig seam (docs: The simulated rig): strategies/ import cbc_cli.rig, not cbc_cli.kernels;
     kernels/ import no other part of cbc_cli; reference/ does not reach into strategies/."""
     spec = importlib.util.spec_from_file_location("import_graph", ROOT / "tools" / "import_graph.py")
     mod = importlib.util.module_from_spec(spec)

@@ -60,7 +60,7 @@ def test_fold_curve_has_both_branches_and_the_cusp_between():
 
 
 def test_cbc_reference_writes_the_models_fold_curve(tmp_path):
-    """`cbc reference --folds`: /folds/0 in DESIGN.md's layout (cbc check), one continuous curve
+    """`cbc reference --folds`: /folds/0 in the results layout (cbc check), one continuous curve
     (the upper folds down in frequency to the cusp, then the lower ones back up), its cusp within
     2e-5 of the one-harmonic closed form (the third harmonic's share, as above)."""
     import h5py
@@ -310,7 +310,7 @@ def test_the_seed_ends_past_its_lower_fold():
 
 def test_cbc_run_of_a_folds_config_writes_the_seed_and_the_fold_curve(tmp_path):
     """`cbc run` of the shipped folds config: /scurves/0 the seeding S-curve, /folds/0 the fold
-    curve in DESIGN.md's layout (cbc check), one line a fold point and the summary."""
+    curve in the results layout (cbc check), one line a fold point and the summary."""
     import h5py
     from typer.testing import CliRunner
 

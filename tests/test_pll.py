@@ -102,7 +102,7 @@ def test_frc_file_layout_and_plot(frc_run, tmp_path):
 
 
 def test_frc_file_passes_the_shared_checker(frc_run):
-    """DESIGN.md's checker from outside the repository, where it is beside this clone."""
+    """The layout's checker from outside the repository, where it is beside this clone."""
     _, out, _ = frc_run
     code, text = shared_checker_output(out)
     assert code == 0, text

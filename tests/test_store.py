@@ -1,4 +1,4 @@
-"""The HDF5 layout of DESIGN.md: round trip, exact names and shapes, the checkers; the journal."""
+"""The HDF5 results layout: round trip, exact names and shapes, the checkers; the journal."""
 
 import h5py
 import numpy as np

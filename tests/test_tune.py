@@ -231,7 +231,7 @@ def weight_decay_periods(cfg, frequency, harmonic, tau_guess):
 
 @pytest.mark.parametrize("mu", [3e-4, 1e-3])
 def test_lms_time_constants_against_the_weights_decay(mu):
-    # the averaged (small-mu) time constants of DESIGN.md against the weights' decay on the rig,
+    # the averaged (small-mu) time constants (docs/reference/json.md) against the weights' decay on the rig,
     # one sample of delay. At mu = 3e-4 every harmonic is within the issue's 5 %; at Table 3's
     # 1e-3 the harmonics are within 2 % and the mean within 7 %: the averaging drops the mean's
     # O(mu) coupling to the fundamental (measured +6.3 %)

@@ -35,7 +35,7 @@ def invasiveness(force_coefficients):
 
 
 def force_components(response_coefficients, force_coefficients):
-    """Fundamental force in phase and in quadrature with the response (DESIGN.md Manifold).
+    """Fundamental force in phase and in quadrature with the response (docs: Response manifold and FRCs).
 
     F_p = (F1s X1s + F1c X1c) / X_f  (stiffness-like),  F_q = (F1c X1s - F1s X1c) / X_f
     (damping-like; positive when the force leads the response, as for a damped oscillator).

@@ -18,7 +18,7 @@ from .predict import Settings, context, predict
 
 @dataclass
 class FrequencyDesign:
-    """The design figures at one frequency (the JSON of DESIGN.md, Second round, and more)."""
+    """The design figures at one frequency (cbc tune --json: docs/reference/json.md)."""
 
     frequency_hz: float
     kd_min_one_to_one: float

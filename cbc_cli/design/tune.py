@@ -13,7 +13,7 @@ For each frequency of a config, over its amplitude range (section 4.1 of the pap
 - **The LMS in the loop.** The largest stable step mu (the monodromy of plant + delay line +
   LMS weights over a whole number of samples), at small amplitude and about the orbits along
   the S-curve; the averaged e-folding time of each harmonic's weights, 1/(mu Re S(0)) samples
-  for the mean, 2/mu for the fundamental, 2/(mu Re S(k w)) for k >= 2, S = 1 - T (DESIGN.md).
+  for the mean, 2/mu for the fundamental, 2/(mu Re S(k w)) for k >= 2, S = 1 - T (docs/reference/json.md).
 - **Prediction.** The waits per point for stepped and offline CBC, from the loop's decay, the
   LMS lag (each step moves the harmonics the LMS must follow: their error decays as
   exp(-mu S n / 2) and leaves X_k off by T e), the corrections offline needs (each multiplies the

@@ -21,7 +21,7 @@ from .codes import TERM_PIECEWISE, TERM_POWER, TERM_QUADRATIC_DAMPING
 
 @njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
 def nonlinear_force(x, v, poly, terms):
-    """f_nl(x, v) [N] of the packed term list (DESIGN.md Physics; paper eqs. 24-29)."""
+    """f_nl(x, v) [N] of the packed term list (docs: The simulated rig; paper eqs. 24-29)."""
     # sum_n k_n |x|^n sgn(x) = x sum_n k_n |x|^(n-1) for n >= 1 (poly[0] is always 0): Horner
     # from the highest coefficient, and no sign branch, on the RK4 stages' critical path
     ax = abs(x)

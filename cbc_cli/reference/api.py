@@ -59,7 +59,7 @@ def fold_span(config) -> tuple:
 
 
 def reference_folds(config, harmonics: int = DEFAULT_HARMONICS, frequencies: int = FOLD_FREQUENCIES) -> dict:
-    """The model's fold curve as the /folds/<j>/ group (DESIGN.md, Fourth round): one continuous
+    """The model's fold curve as the /folds/<j>/ group (docs/reference/results.md): one continuous
     curve, the upper folds (kind +1) from the span's top down to the cusp, then the lower folds
     (-1) back up; force_std 0 (the model's)."""
     from .folds import fold_curve

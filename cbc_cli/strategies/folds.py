@@ -449,7 +449,7 @@ def _extremum_u(coefficients, kind: int):
 
 
 def folds_group(track: FoldTrack, wall_time_s: float):
-    """(attrs, datasets) of /folds/0/ (DESIGN.md, Fourth round) for the curve so far."""
+    """(attrs, datasets) of /folds/0/ (docs/reference/results.md) for the curve so far."""
     d = track.arrays()
     if any(q.samples is not None for q in track.points):
         d["samples"] = Samples.from_rows([q.samples for q in track.points], 1.0 / track.dt)

@@ -4,7 +4,7 @@ Routes (GET and HEAD only; anything else is 405, an unknown path 404):
 
 - ``/`` the page; ``/assets/view.js`` its script; ``/assets/plotly.min.js`` plotly.js from the
   installed plotly wheel (no CDN: a lab's rig PC has no internet);
-- ``/api/summary`` the status (DESIGN.md, *The live view*), ``/api/scurve/<i>`` an S-curve's
+- ``/api/summary`` the status (docs: Watching a campaign), ``/api/scurve/<i>`` an S-curve's
   points, ``/api/curves`` the FRCs, backbone, fold curves and manifold, ``/api/latest`` the
   latest point's period, ``/api/model`` the model's S-curves (``--model``).
 
