@@ -76,7 +76,7 @@ def test_serve_prints_its_line_and_probe_lists_the_design_parameters(held_out):
     info = json.loads(res.output)
     assert info["status"]["version"] == 3 and info["status"]["sample_rate"] == 10000.0
     params = {q["name"]: (q["type"], q["count"], q["writable"]) for q in info["parameters"]}
-    # DESIGN.md, third round: the names and types of cbc target serve's parameters
+    # docs/real-rig.md: the names and types of cbc target serve's parameters
     want = {"freq": ("f", 1), "target_coeffs": ("f", 33), "forcing_coeffs": ("f", 33), "ctrl_kp": ("f", 1),
             "ctrl_kd": ("f", 1), "arm": ("I", 1), "safety": ("I", 1), "diag_reset": ("I", 1), "overruns": ("I", 1),
             "tick_timeouts": ("I", 1), "clock_jitter": ("I", 1), "loop_time_max": ("I", 1),

@@ -54,6 +54,9 @@ MAX_LOCK_ERROR = math.radians(10.0)   # the host PLL's error, clipped
 # quarter near a fold; up by 2 at most off resonance, where the envelope beats at the detuning
 # delta_s / tan(lag) (9.8 rad/s at 10 deg on the beam) and a faster lock would ring with it
 SCHEDULE_DOWN, SCHEDULE_UP = 0.25, 2.0
+# the host's lateness behind the stream [periods] is averaged with this weight per period: the lock's
+# gains are placed for the detector's delay plus it (RemotePllRig.detector_bandwidth)
+LATE_WEIGHT = 0.02
 
 
 def uses_host_cancellation(link: Client, config) -> bool:
@@ -664,6 +667,8 @@ class RemotePllRig(RemoteRig):
         self.design = None            # bandwidth [rad/s] -> (kp, ki), from the strategy
         self._locks: list = []        # (lag [rad], w [rad/s]) of the points locked so far
         self.decay = lock_decay(config, frequency_hz)   # the mode's delta_s [1/s]: the gains' design point
+        self.stale_periods = 0        # periods the PI law did not act on: measured before its last command landed
+        self.late = 0.0               # [periods] how far behind the stream the host acts (its running mean)
         super().__init__(config, frequency_hz)
         # rare points of the host's lock take over 100 periods (150 on the beam's FRC)
         self.wait_budget = WAIT_BUDGET_FACTOR * self.wait_budget
@@ -672,9 +677,13 @@ class RemotePllRig(RemoteRig):
         return 0.0, 0.0      # no CBC controller: the drive is the forcing series alone
 
     def detector_bandwidth(self) -> float:
-        """The per-period detector's bandwidth [rad/s]: 1 / (DETECTOR_PERIODS T). (A bandwidth that
-        shrank with the measured landing latency was tried: it locked less reliably.)"""
-        return self.frequency_hz / self.DETECTOR_PERIODS
+        """The per-period detector's bandwidth [rad/s]: 1 / ((DETECTOR_PERIODS + late) T), late the
+        host's running lateness behind the stream in periods (zero on a quiet machine; on a busy
+        one, 0.5 median and 2 at the 90th percentile were measured beside one busy core). A host
+        that acts late adds that delay to the loop: gains placed for the quiet machine's delay rang
+        and missed the lock there. (A bandwidth that shrank with the command's landing latency, which
+        is the link's and the same busy or quiet, was tried: it locked less reliably.)"""
+        return self.frequency_hz / (self.DETECTOR_PERIODS + self.late)
 
     def _schedule(self) -> float:
         """The gains' factor for the plant's sensitivity of lag to frequency, dphi/dw: the gains are
@@ -732,11 +741,20 @@ class RemotePllRig(RemoteRig):
         kp, ki = self.gains if self.locked else (0.0, 0.0)
         kp, ki = kp * self._schedule(), ki * self._schedule()
         written, code = 0, status.NOT_CONVERGED
+        elapsed = 0.0        # [s] since the PI law last acted
         cycles = self._cycles()
         try:
             for period in cycles:
                 n = len(period)
                 self._last_period = period
+                # a period that ended before the last frequency command landed shows the lock as
+                # it was before that command: acting on it again would answer the same error twice
+                # (a host that reads late -- a loaded machine -- has several such periods queued, and
+                # each added an increment: the loop rang and lost its lock). It is measured and
+                # tested, and the law acts on the next period that shows the command applied.
+                fresh = period[-1, EPOCH] >= self._epoch - 0.5
+                behind = (self._last_index - period[-1, INDEX]) / n
+                self.late += LATE_WEIGHT * (behind - self.late)
                 self._project(period, 2 * math.pi * self.frequency_hz * self.dt, out_x[written], out_f[written])
                 x, f = out_x[written], out_f[written]
                 lag = math.atan2(f[2] * x[1] - f[1] * x[2], f[1] * x[1] + f[2] * x[2])
@@ -749,13 +767,18 @@ class RemotePllRig(RemoteRig):
                 out_w[written] = float(np.mean(np.diff(period[:, PHASE]) % 1.0)) / self.dt
                 out_e[written] = abs(err)
                 written += 1
-                self._omega_i += (ki * law + self.ramp) * T
-                omega = self._omega_i + kp * law
-                if not self.bounds[0] <= omega <= self.bounds[1]:
-                    code = status.LOCK_LOST
-                    break
-                self._set("freq", omega / (2 * math.pi))
-                self.frequency_hz = omega / (2 * math.pi)
+                elapsed += T
+                if fresh:
+                    self._omega_i += (ki * law + self.ramp) * elapsed
+                    elapsed = 0.0
+                    omega = self._omega_i + kp * law
+                    if not self.bounds[0] <= omega <= self.bounds[1]:
+                        code = status.LOCK_LOST
+                        break
+                    self._set("freq", omega / (2 * math.pi))
+                    self.frequency_hz = omega / (2 * math.pi)
+                else:
+                    self.stale_periods += 1
                 if tol > 0.0 and written % s.interval_periods == 0 and written >= s.buffer_periods:
                     b = s.buffer_periods
                     ind = float(np.max(out_x[written - b:written].std(axis=0)))
