@@ -32,7 +32,7 @@ gallery: $(STAMP)
 	$(BIN)/python tools/gallery.py
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 # the main job: the paper's beam-mode Duffing study (section 4.3): S-curves around mode 3,
 # the response manifold, FRCs at 1 N and 0.5 N against the model, plots

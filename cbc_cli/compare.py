@@ -388,3 +388,73 @@ def frc_markdown_table(scores, force: float, span) -> str:
     lines.append("Forcing error: the model's (harmonic balance) forcing at each measured (f, X_f) against the "
                  "force held; the manifold route's points are its GP slice.")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- the comparison's file
+
+
+def save_comparison(config, out, scores, curves, table: str):
+    """cbc compare's results file for S-curve strategies: every strategy's S-curves, /compare/<strategy>
+    with its scores, the table as Markdown (also beside the file as .md, whose path is returned)."""
+    from .store import Results, replace_groups, write_results
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_results(out, Results(config.to_yaml(), curves))
+    groups, index = {}, 0
+    for sc in scores:
+        n = len(sc.scurves)
+        groups[f"compare/{sc.strategy}"] = {"attrs": {
+            "scurves": np.arange(index, index + n), "experiment_time_s": sc.experiment_time_s,
+            "force_error_median": sc.force_error_median, "force_error_max": sc.force_error_max,
+            "invasiveness_median": sc.invasiveness_median, "invasiveness_max": sc.invasiveness_max}}
+        index += n
+    groups["compare"] = {"attrs": {"table_markdown": table}}
+    replace_groups(out, groups)
+    md = out.with_suffix(".md")
+    md.write_text(f"# {config.name}: strategy comparison\n\n{table}\n")
+    return md
+
+
+def save_frc_comparison(config, out, scores, force: float, table: str):
+    """cbc compare's results file for an FRC config: each measured route's curve, the manifold route's
+    S-curves and slice, /compare/<route> with its scores, the table (also beside it as .md, returned)."""
+    from .store import ResultsWriter, replace_groups, write_frc
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = ResultsWriter(out, config.to_yaml())
+    measured = [sc for sc in scores if sc.route != "manifold"]
+    for j, sc in enumerate(measured):
+        writer.commit_curve(sc.curve, j)
+    for sc in scores:
+        if sc.route == "manifold":
+            for i, measured_scurve in sc.scurves.items():
+                writer.commit(i, measured_scurve)
+    writer.finish()
+    manifold = [sc for sc in scores if sc.route == "manifold"]
+    if manifold:  # the manifold's slice beside the measured curves, as cbc manifold writes it
+        write_frc(out, [(force, manifold[0].curve)], first=len(measured))
+    scurve_index = {sc.route: np.array(sorted(sc.scurves), dtype=int) for sc in scores if sc.route == "manifold"}
+    groups = {f"compare/{sc.route}": {"attrs": {
+        **({"scurves": scurve_index[sc.route]} if sc.route in scurve_index else {}),
+        "experiment_time_s": sc.experiment_time_s, "points": sc.points, "unstable_points": sc.unstable,
+        "peak_error": sc.peak_error, "fold_error_hz": sc.fold_error_hz,
+        "force_error_median": sc.force_error_median, "force_error_max": sc.force_error_max}} for sc in scores}
+    groups["compare"] = {"attrs": {"table_markdown": table}}
+    replace_groups(out, groups)
+    md = out.with_suffix(".md")
+    md.write_text(f"# {config.name}: routes to the FRC\n\n{table}\n")
+    return md
+
+
+def score_file_stability(config, results) -> str:
+    """cbc reference --score-stability: the file's stability from data against the model's, as text."""
+    from .reference.harmonic_balance import Model
+    from .store import ResultsError, read_curves, read_results
+
+    res = read_results(results, require_scurves=False)
+    runs = [s for _, s in sorted(res.scurves.items())] + list(read_curves(results).values())
+    got = score_stability(Model.from_config(config), runs)
+    if got is None:
+        raise ResultsError(f"{results}: no stability from data to score (run with a stability: section)")
+    return got.text()
+

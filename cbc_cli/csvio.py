@@ -132,3 +132,17 @@ def write_frc_csv(directory, frcs) -> list[Path]:
                 w.writerow([f"{row[0]:.10g}", f"{row[1]:.10g}", f"{row[2]:.6g}", int(row[3])])
         out.append(path)
     return out
+
+
+def import_scurves_csv(csv_path, output) -> list:
+    """The S-curves of a measured CSV (:func:`read_scurves_csv`) written to the results file ``output``;
+    the S-curves returned."""
+    import yaml
+
+    from .store import Results, write_results
+
+    curves = read_scurves_csv(csv_path)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_results(output, Results(yaml.safe_dump({"imported_from": str(csv_path)}), dict(enumerate(curves))))
+    return curves
+

@@ -7,7 +7,6 @@ room for the rig's residual transients only. Folds within 0.2 Hz and the peak wi
 issue's figures; the fold's sensitivity to the forcing (0.21 f dF/F on the beam) makes 0.4 %
 of force worth 0.07 Hz."""
 
-import math
 
 import h5py
 import numpy as np

@@ -11,7 +11,6 @@ amplitude, force and phase, 0.1 % / 5 % / 3 %; the identified config's S-curves 
 
 import csv
 import json
-import math
 
 import numpy as np
 import pytest

@@ -1,8 +1,5 @@
 """Response manifold and FRCs against the harmonic-balance model (beam cubic, 16 S-curves)."""
 
-import math
-import subprocess
-import sys
 
 import h5py
 import numpy as np

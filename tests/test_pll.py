@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cbc_cli.cli import app
-from cbc_cli.config import ConfigError, load_config, parse_config
+from cbc_cli.config import load_config, parse_config
 from cbc_cli.reference.api import reference_frc
 from cbc_cli.reference.harmonic_balance import Model, frc, scurve_force, turning_points
 from cbc_cli.report import SYSTEMS

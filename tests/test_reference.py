@@ -1,8 +1,6 @@
 """Harmonic-balance reference: closed forms, convergence in H, time simulation, folds and stability."""
 
 import math
-import subprocess
-import sys
 
 import h5py
 import numpy as np

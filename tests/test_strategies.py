@@ -1,7 +1,5 @@
 """Offline, stepped, swept, uncorrected on the paper's beam cubic (Table 4, Figs. 11, 12, 14)."""
 
-import subprocess
-import sys
 
 import h5py
 import numpy as np

@@ -26,7 +26,7 @@ from cbc_cli.rig.client import Client as Link, TargetRefused
 from cbc_cli.rig.remote import STREAMED
 from cbc_cli.strategies import get, get_curve
 
-from .helpers import CONFIGS, assert_layout, served_target, shipped
+from .helpers import assert_layout, served_target, shipped
 
 runner = CliRunner()
 PACE = 5.0

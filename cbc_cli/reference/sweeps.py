@@ -57,3 +57,20 @@ def sweeps_up_down(config, force_amplitude: float, rate_hz_per_s: float = DEFAUL
     lo, hi = span if span else ((min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0]))
     return (sine_sweep(config, force_amplitude, lo, hi, rate_hz_per_s),
             sine_sweep(config, force_amplitude, hi, lo, rate_hz_per_s))
+
+
+def save_sweeps(config, out, sweeps) -> None:
+    """/sweeps/up and /sweeps/down into the results file ``out`` (created with the config if missing)."""
+    from ..store import Results, replace_groups, write_results
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.exists():
+        write_results(out, Results(config.to_yaml(), {}))
+    groups = {}
+    for sw in sweeps:
+        groups[f"sweeps/{sw.direction}"] = {
+            "attrs": {"force_amplitude": sw.force_amplitude, "rate_hz_per_s": sw.rate_hz_per_s},
+            "datasets": {"frequency_hz": sw.frequency_hz, "response_amplitude": sw.response_amplitude},
+        }
+    replace_groups(out, groups)
+
