@@ -46,7 +46,7 @@ class Outcome:
     """
 
     kind: str
-    path: Path
+    path: Optional[Path]          # None: a campaign run in memory
     status: str = "complete"
     scurves: dict = field(default_factory=dict)
     resumed: dict = field(default_factory=dict)
@@ -122,8 +122,12 @@ class LivePage:
 
 def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers: int = 0,
                  scheduler: Optional[str] = None, view: Optional[int] = None, quiet: bool = True,
-                 report: Optional[Callable[[str, bool], None]] = None) -> Outcome:
+                 report: Optional[Callable[[str, bool], None]] = None, warn: bool = True) -> Outcome:
     """Run the campaign of ``cfg`` into the results file ``out``, as ``cbc run`` does.
+
+    ``out`` None: in memory, no file (no journal, resume or live page): the Outcome holds the
+    SCurve and Curve objects themselves (``cbc compare`` and the paper's report run so).
+    ``warn``: check the settings first and say what is likely to disappoint (as ``cbc run``).
 
     ``resume``: continue a partial file (its complete and diverged S-curves kept, the rest run;
     a curve or fold curve is measured again in one piece); ``force``: overwrite an existing file
@@ -144,9 +148,13 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
         if report is not None:
             report(line, err)
 
-    out = Path(out)
     if workers < 0:
         raise InputError("--workers: must be >= 0")
+    if out is None:
+        if resume or view is not None:
+            raise InputError("resume and the live page need a results file (out)")
+        return _in_memory(cfg, workers, scheduler, quiet, say, warn, log)
+    out = Path(out)
     check_writable(out)
     if out.exists() and not (resume or force):
         raise InputError(f"{out}: exists; use --force to overwrite it or --resume to continue it")
@@ -164,10 +172,7 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
     resuming = resume and out.exists()
     if resuming and without_target(read_attrs(out).get("config", "")) != without_target(cfg.to_yaml()):
         raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
-    from .design.warnings import run_warnings
-
-    for warning in run_warnings(cfg, lms=True):
-        say(f"warning: {warning}")
+    _warn(cfg, say, warn)
     out.parent.mkdir(parents=True, exist_ok=True)
     page = LivePage(out, view, say) if view is not None else None
     try:
@@ -180,6 +185,49 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
     finally:
         if page is not None:
             page.stop()
+    outcome.log = log
+    return outcome
+
+
+def _warn(cfg, say, warn: bool) -> None:
+    if warn:
+        from .design.warnings import run_warnings
+
+        for warning in run_warnings(cfg, lms=True):
+            say(f"warning: {warning}")
+
+
+def _in_memory(cfg, workers, scheduler, quiet, say, warn, log) -> Outcome:
+    """A campaign without a file: the S-curves, the curve or the fold curve as objects."""
+    _warn(cfg, say, warn)
+    if cfg.strategy.type == "folds":
+        from .strategies.folds import folds_group, track_folds
+
+        s = cfg.strategy
+        start = time.perf_counter()
+        outcome = Outcome("folds", None)
+        track = track_folds(cfg, s.frequency_start, s.frequency_stop,
+                            on_seed=lambda scurve: outcome.scurves.__setitem__(0, scurve))
+        attrs, data = folds_group(track, time.perf_counter() - start)
+        outcome.folds, outcome.wall_time_s, outcome.message = (attrs, data), float(attrs["wall_time_s"]), track.message
+        outcome.status = "interrupted" if track.interrupted else ("complete" if attrs["status"] == "complete" else "failed")
+    elif cfg.strategy.continuation:
+        from .progress import run_curve_with_progress
+
+        curve = run_curve_with_progress(cfg, None, quiet)
+        outcome = Outcome("curve", None, curves=[curve], wall_time_s=curve.wall_time_s)
+        outcome.status = {"complete": "complete", "interrupted": "interrupted"}.get(curve.status, "failed")
+    else:
+        from . import batch
+        from .progress import run_with_progress
+
+        todo = list(range(len(cfg.experiment.frequency_list)))
+        ran = run_with_progress(cfg, todo, None, workers or batch.default_workers(), scheduler, quiet)
+        outcome = Outcome("scurves", None, scurves=ran.scurves, wall_time_s=ran.wall_time_s)
+        if ran.interrupted:
+            outcome.status = "interrupted"
+        elif any(sc.status != "complete" for sc in ran.scurves.values()):
+            outcome.status = "failed"
     outcome.log = log
     return outcome
 

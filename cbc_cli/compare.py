@@ -138,12 +138,13 @@ def score(model, strategy, curves, wall) -> StrategyScore:
 
 
 def run_strategy(config, strategy: str, **changes):
-    from .tasks import run_scurve
+    """The config's S-curves by ``strategy`` (one campaign in memory, in this process), and its wall time."""
+    from .campaign import run_campaign
 
     cfg = config.with_strategy(strategy, **changes)
     start = time.perf_counter()
-    curves = [run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))]
-    return curves, time.perf_counter() - start
+    outcome = run_campaign(cfg, None, workers=1, warn=False)
+    return [s for _, s in sorted(outcome.scurves.items())], time.perf_counter() - start
 
 
 @dataclass
@@ -339,9 +340,9 @@ def run_frc_route(config, route: str, span, model_curve, workers: int = 1) -> Ro
     start = time.perf_counter()
     scurves = {}
     if route in ("arclength", "pll"):
-        from .strategies import get_curve
+        from .campaign import run_campaign
 
-        curve = get_curve(route).run(cfg, seed=cfg.experiment.seed)
+        curve = run_campaign(cfg, None, warn=False).curves[0]
         wall = time.perf_counter() - start
         f, x, stable, status, exp = (curve.frequency_hz, curve.response_amplitude, curve.stable, curve.status,
                                      curve.experiment_time_s)
@@ -349,11 +350,11 @@ def run_frc_route(config, route: str, span, model_curve, workers: int = 1) -> Ro
         if route == "pll":  # a phase-locked FRC's folds: where its frequency turns back
             folds = f[turning_points(f)] if f.size > 2 else []
     else:
+        from .campaign import run_campaign
         from .manifold import run_manifold
         from .store import Results
-        from .tasks import run_scurve
 
-        scurves = {i: run_scurve(cfg, i) for i in range(len(cfg.experiment.frequency_list))}
+        scurves = dict(sorted(run_campaign(cfg, None, workers=1, warn=False).scurves.items()))
         report = run_manifold(Results(cfg.to_yaml(), scurves), [force])
         wall = time.perf_counter() - start
         curve = report.frcs[0]

@@ -246,7 +246,8 @@ def print_tune(report):
 
 def run_curve_with_progress(cfg, writer, quiet):
     """Measure a pll, backbone or arclength curve with a progress bar of its points, committing
-    it to the results file every few points and at the end; returns the :class:`Curve`."""
+    it to the results file (``writer``; None: none) every few points and at the end; returns the
+    :class:`Curve`."""
     from .strategies import get_curve
 
     console = Console(stderr=True)
@@ -260,14 +261,16 @@ def run_curve_with_progress(cfg, writer, quiet):
         progress.update(task, completed=done, total=max(total, done))
 
     def checkpoint(curve):
-        writer.commit_curve(curve)
+        if writer is not None:
+            writer.commit_curve(curve)
 
     progress.start()
     try:
         curve = strategy.run(cfg, seed=cfg.experiment.seed, on_point=point, checkpoint=checkpoint)
     finally:
         progress.stop()
-    writer.commit_curve(curve)
+    if writer is not None:
+        writer.commit_curve(curve)
     return curve
 
 

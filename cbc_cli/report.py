@@ -159,7 +159,7 @@ def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
     ``edit(data) -> data`` (a variant of the rig), and the cubic's S-curves at 83.25 Hz per strategy."""
     import yaml
 
-    from . import batch
+    from .campaign import run_campaign
     from .config import load_config, parse_config
 
     times, table4 = {}, {}
@@ -169,8 +169,7 @@ def manifold_times(configs: Path, edit, workers: int = 2) -> dict:
             data = edit(yaml.safe_load(load_config(configs / f"{system}-{st}.yaml").to_yaml()))
             data.pop("output", None)
             cfg = parse_config(data)
-            got = batch.run_batch(cfg, list(range(len(cfg.experiment.frequency_list))), workers=workers,
-                                  keep=False)
+            got = run_campaign(cfg, None, workers=workers, warn=False)
             times[system][st] = sum(s.experiment_time_s for s in got.scurves.values())
             if system == "cubic":
                 table4[st] = min(got.scurves.values(), key=lambda c: abs(c.frequency_hz - TABLE4_FREQUENCY))

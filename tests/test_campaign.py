@@ -117,3 +117,19 @@ def test_the_cli_is_a_face_its_lines_are_the_outcomes(stepped_pair):
     assert got.status == "failed" and got.exit_code == 1 and got.kind == "curve"
     assert "did not complete" in got.messages[-1] and "no orbit with forcing 1 N" in got.messages[-1]
     assert got.statuses == {"frc/0": "diverged"} and got.points == 0
+
+
+def test_in_memory_the_same_scurves_without_a_file(stepped_pair):
+    """out=None (as cbc compare and the paper's report run): the SCurve objects themselves, the
+    same points as the file's, nothing written."""
+    _, _, d = stepped_pair
+    before = sorted(p.name for p in d.iterdir())
+    got = run_campaign(parse_config(_small_stepped()), None, workers=1, warn=False)
+    assert got.status == "complete" and got.path is None and sorted(got.scurves) == [0, 1]
+    for i in (0, 1):
+        stored = _datasets(d / "py.h5", f"scurves/{i}")
+        assert np.array_equal(got.scurves[i].force_amplitude, stored["force_amplitude"])
+        assert np.array_equal(got.scurves[i].response_harmonics, stored["response_harmonics"])
+    assert sorted(p.name for p in d.iterdir()) == before
+    with pytest.raises(InputError, match="need a results file"):
+        run_campaign(parse_config(_small_stepped()), None, resume=True)
