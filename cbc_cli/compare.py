@@ -14,12 +14,12 @@ import numpy as np
 
 from .analysis.bisect import log_bisect
 from .progress import mmss
-from .reference.harmonic_balance import Model, scurve
+from .reference.harmonic_balance import Model
+from .reference.scoring import REFERENCE_HARMONICS, model_at, score_scurve  # noqa: F401 (re-exported)
 from .results import duration_text
 
 # the paper's Table 4: time [s] to identify the S-curve at 83.25 Hz on the rig
 PAPER_TABLE4_S = {"swept": 13.0, "uncorrected": 17.0, "stepped": 18.0, "offline": 32.0}
-REFERENCE_HARMONICS = 9  # converged to 1e-12 for the cubic (README table)
 
 
 @dataclass
@@ -85,35 +85,6 @@ def score_stability(model: Model, runs) -> "StabilityScore | None":
         return None
     e = np.asarray(errors) if errors else np.array([np.nan])
     return StabilityScore(points, estimated, scored, right, float(np.median(e)), float(np.percentile(e, 90)))
-
-
-DENSE_POINTS = 300  # longer S-curves are scored against a spline through this many model points
-
-
-def model_at(model: Model, frequency_hz: float, amplitudes):
-    """(F_f, |X3|) of the model at the response amplitudes [m]: harmonic balance at each, or for
-    long curves a cubic spline through DENSE_POINTS solutions (smooth in X_f; error ~ h^4)."""
-    amplitudes = np.asarray(amplitudes, dtype=float)
-    if amplitudes.size <= DENSE_POINTS:
-        ref = scurve(model, frequency_hz, amplitudes, harmonics=REFERENCE_HARMONICS)
-        return ref.force_amplitude, np.hypot(ref.response_harmonics[:, 5], ref.response_harmonics[:, 6])
-    from scipy.interpolate import CubicSpline
-
-    grid = np.linspace(amplitudes.min(), amplitudes.max(), DENSE_POINTS)
-    ref = scurve(model, frequency_hz, grid, harmonics=REFERENCE_HARMONICS)
-    x3 = np.hypot(ref.response_harmonics[:, 5], ref.response_harmonics[:, 6])
-    return CubicSpline(grid, ref.force_amplitude)(amplitudes), CubicSpline(grid, x3)(amplitudes)
-
-
-def score_scurve(model: Model, s):
-    """(force errors, 3rd-harmonic errors) of one S-curve against the model at its X_f."""
-    force, r3 = model_at(model, s.frequency_hz, s.response_amplitude)
-    err = np.abs(s.force_amplitude / force - 1.0)
-    x3 = np.hypot(s.response_harmonics[:, 5], s.response_harmonics[:, 6]) if s.response_harmonics.shape[1] > 6 else None
-    if x3 is None:
-        return err, np.zeros(0)
-    sel = r3 > 0.01 * s.response_amplitude
-    return err, np.abs(x3[sel] / r3[sel] - 1.0)
 
 
 def score(model, strategy, curves, wall) -> StrategyScore:

@@ -102,7 +102,7 @@ def with_settings(config, s: Settings):
 
 def simulate(config, frequency_hz: float, strategy: str) -> dict:
     """One S-curve on the simulated rig, scored against the model (what --verify prints)."""
-    from ..compare import score_scurve
+    from ..reference.scoring import score_scurve
     from ..reference.harmonic_balance import Model
     from ..strategies import get
 
