@@ -98,12 +98,31 @@ class _Watcher(threading.Thread):
                 self.events.point(index, done, total)
 
 
+def _refused(address: str, timeout: float = 2.0) -> None:
+    """A tcp:// scheduler whose port refuses a connection fails at once (Dask's client would retry
+    it for its whole timeout); any other answer, or another protocol, is left to the client."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme != "tcp" or not parts.hostname or not parts.port:
+        return
+    try:
+        socket.create_connection((parts.hostname, parts.port), timeout=timeout).close()
+    except ConnectionRefusedError as exc:
+        raise SchedulerError(f"--scheduler {address}: cannot connect ({exc.__class__.__name__}: nothing listens "
+                             "there)") from None
+    except OSError:
+        return
+
+
 def run_on_dask(config, indices, address, events, take, timeout: float = 10.0, journal=None) -> bool:
     """Submit one task per S-curve; ``take(index, scurve)`` each as it completes (the running
     ones' points go to ``journal``'s live files meanwhile). Returns True when interrupted
     (Ctrl-C cancels the tasks not yet done)."""
     from dask.distributed import Client, as_completed
 
+    _refused(address)
     try:
         client = Client(address, timeout=timeout)
     except (OSError, TimeoutError) as exc:
