@@ -16,8 +16,12 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# modules that never call a kernel: they run while the kernels compile
-KERNEL_FREE = ("test_protocol.py", "test_docs.py", "test_robustness.py", "test_store.py")
+# tests that never call a kernel (whole modules, or tests by name): they run while the kernels compile
+KERNEL_FREE_MODULES = ("test_protocol.py", "test_docs.py")
+KERNEL_FREE_TESTS = ("test_any_yaml_document_is_a_config_or_a_config_error", "test_any_text_is_a_config_or_a_config_error",
+                     "test_mutated_valid_config_is_a_config_or_a_config_error", "test_registry_is_covered",
+                     "test_every_term_is_odd", "test_terms_are_continuous_where_the_papers_are",
+                     "test_bad_results_file_one_line_no_output")
 WARM_TIMEOUT_S = 600.0
 _warmers: list = []
 
@@ -30,12 +34,16 @@ def pytest_sessionstart(session):
                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
 
+def _kernel_free(item) -> bool:
+    return Path(str(item.fspath)).name in KERNEL_FREE_MODULES or item.originalname in KERNEL_FREE_TESTS
+
+
 def pytest_collection_modifyitems(session, config, items):
-    items.sort(key=lambda item: Path(str(item.fspath)).name not in KERNEL_FREE)   # stable: order kept within each
+    items.sort(key=lambda item: not _kernel_free(item))   # stable: the order kept within each part
 
 
 def pytest_runtest_setup(item):
-    if _warmers and Path(str(item.fspath)).name not in KERNEL_FREE:
+    if _warmers and not _kernel_free(item):
         _wait()
 
 
