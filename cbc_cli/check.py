@@ -303,7 +303,8 @@ class _Checker:
             for d in FRC_1D:
                 self.vector(c, where, d, m, kind="bool" if d == "stable" else "float")
             self.vector(c, where, "amplitude_std", m, required=False)
-            known = FRC_1D + ("amplitude_std", "response_harmonics", "force_harmonics")
+            self.branches(c, where, m)
+            known = FRC_1D + ("amplitude_std", "response_harmonics", "force_harmonics", "branch")
             # harmonics: optional for a model's or a manifold's FRC, required for a measured one
             x = self.matrix(c, where, "response_harmonics", m, required=measured)
             self.matrix(c, where, "force_harmonics", m, required=measured)
@@ -323,6 +324,45 @@ class _Checker:
                 self.samples(c, where, m)
                 known += ("folds", "samples")
             self.unknown(c, where, known)
+
+    def branches(self, c, where, m):
+        """An FRC's pieces (optional): ``branch`` (m,) integer, each piece's points contiguous and the
+        pieces numbered 0, 1, ... in order; attrs ``branch_closed`` (b,), ``isolas`` (the closed
+        pieces but the main one) and the per-piece peaks ``branch_peak_amplitude``,
+        ``branch_peak_frequency_hz`` (b,) when present."""
+        if "branch" not in c:
+            return
+        b = self.vector(c, where, "branch", m, kind="int")
+        if b is None or not b.size:
+            return
+        if not np.issubdtype(np.asarray(b).dtype, np.integer):
+            self.problem(f"{where}/branch", f"dtype {b.dtype}, want an integer type")
+            return
+        order = b[np.r_[True, b[1:] != b[:-1]]]
+        if not np.array_equal(order, np.arange(order.size)):
+            self.problem(f"{where}/branch", "the pieces must be contiguous and numbered 0, 1, ... in order")
+            return
+        n = order.size
+        closed = c.attrs.get("branch_closed")
+        if closed is None:
+            self.problem(where, "attribute 'branch_closed' missing (branch is present)")
+            return
+        closed = np.atleast_1d(np.asarray(closed)).astype(bool)
+        if closed.size != n:
+            self.problem(f"{where}.branch_closed", f"{closed.size} values for {n} pieces")
+            return
+        if "isolas" in c.attrs and int(c.attrs["isolas"]) != int(closed[1:].sum()):
+            self.problem(f"{where}.isolas", f"{int(c.attrs['isolas'])}, but {int(closed[1:].sum())} closed pieces apart "
+                                            "from the main branch")
+        f, x = c["frequency_hz"][()], c["response_amplitude"][()]
+        for k in np.nonzero(closed)[0]:
+            sel = b == k
+            if sel.sum() >= 2 and not np.allclose([f[sel][0], x[sel][0]], [f[sel][-1], x[sel][-1]],
+                                                  rtol=1e-6, atol=0.0):
+                self.problem(f"{where}/branch", f"piece {k} is marked closed but its last point is not its first")
+        for name in ("branch_peak_amplitude", "branch_peak_frequency_hz"):
+            if name in c.attrs and np.atleast_1d(c.attrs[name]).size != n:
+                self.problem(f"{where}.{name}", f"{np.atleast_1d(c.attrs[name]).size} values for {n} pieces")
 
     def backbone(self, g):
         where = "/backbone"

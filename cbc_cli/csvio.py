@@ -119,7 +119,8 @@ def write_scurves_csv(path, scurves) -> None:
 
 
 def write_frc_csv(directory, frcs) -> list[Path]:
-    """One CSV per FRC: frequency_hz, response_amplitude, amplitude_std, stable."""
+    """One CSV per FRC: frequency_hz, response_amplitude, amplitude_std, stable, branch (the piece:
+    0 the main branch; a closed piece's last row repeats its first)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     out = []
@@ -127,9 +128,9 @@ def write_frc_csv(directory, frcs) -> list[Path]:
         path = directory / f"frc_{j}_{c.force_amplitude:g}N.csv"
         with path.open("w", newline="", encoding="utf-8") as handle:
             w = csv.writer(handle)
-            w.writerow(["frequency_hz", "response_amplitude", "amplitude_std", "stable"])
-            for row in zip(c.frequency_hz, c.response_amplitude, c.amplitude_std, c.stable):
-                w.writerow([f"{row[0]:.10g}", f"{row[1]:.10g}", f"{row[2]:.6g}", int(row[3])])
+            w.writerow(["frequency_hz", "response_amplitude", "amplitude_std", "stable", "branch"])
+            for row in zip(c.frequency_hz, c.response_amplitude, c.amplitude_std, c.stable, c.branch):
+                w.writerow([f"{row[0]:.10g}", f"{row[1]:.10g}", f"{row[2]:.6g}", int(row[3]), int(row[4])])
         out.append(path)
     return out
 

@@ -31,7 +31,8 @@ from .errors import InputError
 GRID_FREQUENCIES = 161      # fine grid for the level sets (mean only; points are then refined)
 GRID_AMPLITUDES = 161
 HYPERPARAMETER_POINTS = 150  # the kernel is optimised on at most this many points, then fixed
-ISLAND_CELLS = 3            # closed contours smaller than this many grid cells are GP wiggles
+WIGGLE_SIGMAS = 2.0         # a closed contour is an isola when the surface inside it departs from F0 by
+#                             more than this many of the GP's standard deviations there; else a GP wiggle
 MAX_POINTS_PER_SCURVE = 60  # swept S-curves (one point per period) are thinned evenly to this
 SWEEP_RATE_WINDOW = 21      # points (periods) of the local line fit giving a swept point's dX_f/dt
 STD_GRID = 41               # coarser grid for the GP standard deviation stored in /manifold (n^2 a node)
@@ -53,10 +54,52 @@ class FRC:
     stable: np.ndarray              # (m,) bool, dF/dX_f > 0
     amplitude_std: np.ndarray       # (m,) [m], sigma_F / |dF/dX_f|, capped (see ResponseManifold.frc)
     force_error: np.ndarray         # (m,) |F(f, X) - F0| / F0 after refinement
+    branch: np.ndarray = None       # (m,) int16: the piece each point lies on (0: the main branch)
+    branch_closed: np.ndarray = None  # (b,) bool: the piece closes on itself
+    wiggles: int = 0                # closed contours dropped as GP wiggles (within WIGGLE_SIGMAS of F0)
+
+    def __post_init__(self):
+        if self.branch is None:
+            self.branch = np.zeros(self.frequency_hz.size, dtype=np.int16)
+        if self.branch_closed is None:
+            self.branch_closed = np.zeros(int(self.branch.max()) + 1 if self.branch.size else 1, dtype=bool)
+
+    @property
+    def branches(self) -> int:
+        return int(self.branch_closed.size)
+
+    @property
+    def isolas(self) -> int:
+        """Closed pieces apart from the main branch."""
+        return int(self.branch_closed[1:].sum())
+
+    def piece(self, b: int) -> slice:
+        """The points of piece ``b`` (contiguous)."""
+        idx = np.nonzero(self.branch == b)[0]
+        return slice(int(idx[0]), int(idx[-1]) + 1) if idx.size else slice(0, 0)
+
+    def branch_peaks(self):
+        """(amplitude [m], frequency [Hz]) of each piece's largest X_f, (b,) each."""
+        amp, freq = np.full(self.branches, np.nan), np.full(self.branches, np.nan)
+        for b in range(self.branches):
+            sl = self.piece(b)
+            if sl.stop > sl.start:
+                k = sl.start + int(np.argmax(self.response_amplitude[sl]))
+                amp[b], freq[b] = self.response_amplitude[k], self.frequency_hz[k]
+        return amp, freq
+
+    def spans(self):
+        """Per piece: (frequency min, max [Hz], amplitude min, max [m], closed)."""
+        out = []
+        for b in range(self.branches):
+            sl = self.piece(b)
+            f, x = self.frequency_hz[sl], self.response_amplitude[sl]
+            out.append((float(f.min()), float(f.max()), float(x.min()), float(x.max()), bool(self.branch_closed[b])))
+        return out
 
     def folds(self):
-        """(frequency_hz, response_amplitude) where the stability label changes."""
-        change = np.nonzero(self.stable[1:] != self.stable[:-1])[0]
+        """(frequency_hz, response_amplitude) where the stability label changes along a piece."""
+        change = np.nonzero((self.stable[1:] != self.stable[:-1]) & (self.branch[1:] == self.branch[:-1]))[0]
         f = 0.5 * (self.frequency_hz[change] + self.frequency_hz[change + 1])
         x = 0.5 * (self.response_amplitude[change] + self.response_amplitude[change + 1])
         return f, x
@@ -435,12 +478,18 @@ class ResponseManifold:
         lines = contourpy.contour_generator(fgrid, xgrid, z, line_type="Separate").lines(float(force_amplitude))
         fg, xg = self._grid_axes(GRID_FREQUENCIES, GRID_AMPLITUDES)
         cell = np.array([fg[1] - fg[0], xg[1] - xg[0]])
-        lines = [ln for ln in lines if len(ln) >= 2 and not _island(ln, cell)]
-        if not lines:
+        lines = [np.asarray(ln) for ln in lines if len(ln) >= 2]
+        kept = [ln for ln in lines if not _is_closed(ln) or self._significant(ln, fgrid, xgrid, force, mask,
+                                                                            float(force_amplitude))]
+        wiggles = len(lines) - len(kept)
+        if not kept:
             raise ManifoldError(f"--force {force_amplitude:g} N: no FRC at this level inside the measured "
                                 f"S-curves (their forces span {np.nanmin(force):.3g} to {np.nanmax(force):.3g} N)")
-        pts = _chain(lines, cell)
-        f, x = pts[:, 0].copy(), pts[:, 1].copy()
+        pieces = _order_pieces(kept)
+        f = np.concatenate([p[:, 0] for p in pieces])
+        x = np.concatenate([p[:, 1] for p in pieces])
+        branch = np.concatenate([np.full(len(p), b, dtype=np.int16) for b, p in enumerate(pieces)])
+        closed = np.array([_is_closed(p) for p in pieces], dtype=bool)
         # Newton along the scaled gradient: move each point onto F = F0
         f0, f1 = self.frequency_range_
         x0, x1 = self.amplitude_range_
@@ -454,10 +503,32 @@ class ResponseManifold:
             x = np.clip(x - step * gxs * sx, x0, x1)
         val, gf, gx = self._gradient(f, x)
         _, std = self.force(f, x, return_std=True)
-        stable = _debounce(gx > 0, f, x, cell)
+        stable = np.empty(f.size, dtype=bool)
+        for b in range(len(pieces)):
+            sel = branch == b
+            stable[sel] = _debounce(gx[sel] > 0, f[sel], x[sel], cell)
         # amplitude uncertainty sigma_F / |dF/dX|, capped at 10 % of X where dF/dX -> 0 (folds)
         amplitude_std = np.minimum(std / np.maximum(np.abs(gx), 1e-300), 0.1 * x)
-        return FRC(float(force_amplitude), f, x, stable, amplitude_std, np.abs(val / force_amplitude - 1))
+        return FRC(float(force_amplitude), f, x, stable, amplitude_std, np.abs(val / force_amplitude - 1),
+                   branch=branch, branch_closed=closed, wiggles=wiggles)
+
+    def _significant(self, line, fgrid, xgrid, force, mask, level: float) -> bool:
+        """Whether a closed contour at ``level`` encloses a real feature: the surface inside it
+        (the slicing grid's nodes within it, or its centroid) departs from the level by more
+        than WIGGLE_SIGMAS of the GP's standard deviation there. A GP wiggle -- a ripple of the
+        mean between S-curves -- stays within its own uncertainty."""
+        from matplotlib.path import Path as _Path
+
+        inside = _Path(line).contains_points(np.column_stack([fgrid.ravel(), xgrid.ravel()]))
+        inside &= ~np.asarray(mask).ravel()
+        if inside.any():
+            values = force.ravel()[inside]
+            k = int(np.argmax(np.abs(values - level)))
+            fe, xe = fgrid.ravel()[inside][k], xgrid.ravel()[inside][k]
+        else:
+            fe, xe = line[:, 0].mean(), line[:, 1].mean()
+        value, std = self.force(np.atleast_1d(fe), np.atleast_1d(xe), return_std=True)
+        return bool(abs(float(value[0]) - level) > WIGGLE_SIGMAS * float(std[0]))
 
     def band(self, force_amplitude: float, sigmas: float = 2.0):
         """Contours of F -+ sigmas*std = F0: the (lower, upper) curves of the uncertainty band."""
@@ -563,30 +634,33 @@ def _debounce(stable, f, x, cell):
     return stable
 
 
-def _island(line, cell) -> bool:
-    """A closed contour spanning fewer than ISLAND_CELLS grid cells both ways."""
-    closed = np.allclose(line[0], line[-1])
-    extent = (line.max(axis=0) - line.min(axis=0)) / cell
-    return closed and bool(np.all(extent < ISLAND_CELLS))
+def _is_closed(line) -> bool:
+    return len(line) > 3 and bool(np.allclose(line[0], line[-1]))
 
 
-def _chain(lines, cell) -> np.ndarray:
-    """Join contour pieces into one ordered curve: start at the lowest frequency, then append
-    the piece whose nearer end is closest (in grid cells) to the current end."""
-    pieces = [np.asarray(ln) for ln in lines]
-    start = min(range(len(pieces)), key=lambda j: min(pieces[j][0, 0], pieces[j][-1, 0]))
-    cur = pieces.pop(start)
-    if cur[-1, 0] < cur[0, 0]:
-        cur = cur[::-1]
-    out = [cur]
-    while pieces:
-        end = out[-1][-1]
-        dist = [(np.hypot(*((p[0] - end) / cell)), j, False) for j, p in enumerate(pieces)]
-        dist += [(np.hypot(*((p[-1] - end) / cell)), j, True) for j, p in enumerate(pieces)]
-        _, j, flip = min(dist)
-        p = pieces.pop(j)
-        out.append(p[::-1] if flip else p)
-    return np.concatenate(out)
+def _order_pieces(lines) -> list:
+    """The level set's pieces, never joined: the main branch first (the open piece spanning the
+    widest band of frequency, from the span's ends or the FRC's low-amplitude tails; a fragment
+    of a tail where the level set re-enters the measured S-curves is not it), then the others by
+    their lowest frequency. An open piece runs from its lower-frequency end; a closed one starts
+    at its lowest frequency and goes round with X_f rising first (its last point is its first)."""
+    pieces = []
+    for ln in lines:
+        p = np.asarray(ln, dtype=float)
+        if _is_closed(p):
+            ring = p[:-1]
+            k = int(np.argmin(ring[:, 0]))
+            ring = np.roll(ring, -k, axis=0)
+            if len(ring) > 2 and ring[1, 1] < ring[-1, 1]:
+                ring = np.concatenate([ring[:1], ring[1:][::-1]])
+            p = np.concatenate([ring, ring[:1]])
+        elif p[-1, 0] < p[0, 0]:
+            p = p[::-1]
+        pieces.append(p)
+    main = min(range(len(pieces)), key=lambda j: (_is_closed(pieces[j]), -np.ptp(pieces[j][:, 0]),
+                                                  pieces[j][:, 1].min()))
+    rest = sorted((p for j, p in enumerate(pieces) if j != main), key=lambda p: p[:, 0].min())
+    return [pieces[main]] + rest
 
 
 def fit_scurves(scurves, sweep_correction: bool = True, **kwargs) -> ResponseManifold:
@@ -678,9 +752,12 @@ def write_manifold(path, report: ManifoldReport) -> None:
     groups["manifold/fold_curve"] = {"datasets": locus}    # the surface's folds
     for j, c in enumerate(report.frcs):
         ff, fx = c.folds()
+        peak_x, peak_f = c.branch_peaks()
         groups[f"frc/{j}"] = {
-            "attrs": {"force_amplitude": c.force_amplitude, "fold_frequency_hz": ff, "fold_response_amplitude": fx},
+            "attrs": {"force_amplitude": c.force_amplitude, "fold_frequency_hz": ff, "fold_response_amplitude": fx,
+                      "branch_closed": c.branch_closed, "isolas": c.isolas, "branch_peak_amplitude": peak_x,
+                      "branch_peak_frequency_hz": peak_f, "wiggles": c.wiggles},
             "datasets": {"frequency_hz": c.frequency_hz, "response_amplitude": c.response_amplitude,
-                         "stable": c.stable, "amplitude_std": c.amplitude_std},
+                         "stable": c.stable, "amplitude_std": c.amplitude_std, "branch": c.branch},
         }
     replace_groups(path, groups)

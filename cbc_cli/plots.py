@@ -194,8 +194,10 @@ def plot_manifold(results, report, out: Path, sweeps=None) -> Path:
             ax3.plot(np.full(s.points, s.frequency_hz), s.response_amplitude * 1e3, s.force_amplitude,
                      ".", ms=1.5, color="k")
     for c in report.frcs:
-        ax3.plot(c.frequency_hz, c.response_amplitude * 1e3, np.full(c.frequency_hz.size, c.force_amplitude),
-                 color="r", lw=1.2)
+        for b in range(c.branches):     # each piece apart: no line joins two branches
+            sl = c.piece(b)
+            ax3.plot(c.frequency_hz[sl], c.response_amplitude[sl] * 1e3, np.full(sl.stop - sl.start, c.force_amplitude),
+                     color="r", lw=1.2)
     ax3.set_xlabel("frequency [Hz]")
     ax3.set_ylabel("$X_f$ [mm]")
     ax3.set_zlabel("$F_f$ [N]")
@@ -217,8 +219,12 @@ def plot_manifold(results, report, out: Path, sweeps=None) -> Path:
                     label=f"open-loop sweep {direction}, {float(sw['attrs'].get('force_amplitude', np.nan)):g} N")
     for j, c in enumerate(report.frcs):
         color = FRC_COLORS[j % len(FRC_COLORS)]
-        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, label=f"CBC manifold, {c.force_amplitude:g} N",
-                 zorder=3)
+        for b in range(c.branches):     # each piece its own curve; an isola closed on itself
+            sl = c.piece(b)
+            what = "" if b == 0 else (f", isola {b}" if c.branch_closed[b] else f", branch {b}")
+            plot_frc(ax, c.frequency_hz[sl], c.response_amplitude[sl], c.stable[sl], color,
+                     label=f"CBC manifold, {c.force_amplitude:g} N" + what if (b == 0 or c.branch_closed[b]) else None,
+                     zorder=3)
         lower, upper = man.band(c.force_amplitude)
         for k, piece in enumerate(lower + upper):
             ax.plot(piece[:, 0], piece[:, 1] * 1e3, color=color, lw=0.5, alpha=0.45, zorder=3,

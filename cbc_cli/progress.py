@@ -142,26 +142,38 @@ def print_manifold_summary(report, out):
     console = _console()
     man = report.manifold
     table = Table(title=f"manifold of {man.n_points_} points -> {out}")
-    cols = ["F0 [N]", "points", "peak X_f [m]", "at [Hz]", "folds [Hz]", "unstable"]
+    cols = ["F0 [N]", "points", "peak X_f [m]", "at [Hz]", "folds [Hz]", "unstable", "isolas"]
     if report.reference:
         cols += ["model peak [m]", "peak err", "model folds [Hz]"]
     for col in cols:
         table.add_column(col, justify="right")
+    isolas = []
     for c in report.frcs:
-        p = int(np.argmax(c.response_amplitude))
+        peak_x, peak_f = c.branch_peaks()        # the main branch's peak (piece 0)
         ff, _ = c.folds()
-        row = [f"{c.force_amplitude:g}", str(c.frequency_hz.size), f"{c.response_amplitude[p]:.4g}",
-               f"{c.frequency_hz[p]:.4g}", ", ".join(f"{v:.3f}" for v in ff) or "-", str(int((~c.stable).sum()))]
+        row = [f"{c.force_amplitude:g}", str(c.frequency_hz.size), f"{peak_x[0]:.4g}",
+               f"{peak_f[0]:.4g}", ", ".join(f"{v:.3f}" for v in ff) or "-", str(int((~c.stable).sum())),
+               str(c.isolas)]
+        for b, (f0, f1, x0, x1, closed) in enumerate(c.spans()):
+            if b and closed:
+                isolas.append(f"{c.force_amplitude:g} N: isola {f0:.3f}-{f1:.3f} Hz, {x0 * 1e3:.4g}-{x1 * 1e3:.4g} mm "
+                              f"(closed), peak {peak_x[b]:.4g} m at {peak_f[b]:.4g} Hz")
+        pieces = c.branches - 1 - c.isolas
+        if pieces:
+            isolas.append(f"{c.force_amplitude:g} N: {pieces} more open piece(s) of the level set, where it leaves and "
+                          "re-enters the measured S-curves (kept apart in the file's branch dataset)")
         if report.reference:
             ref = report.reference[c.force_amplitude]
             rp = float(ref.response_amplitude.max())
             from .reference.harmonic_balance import turning_points
 
             turns = turning_points(ref.frequency_hz)
-            row += [f"{rp:.4g}", f"{c.response_amplitude[p] / rp - 1:+.2%}",
+            row += [f"{rp:.4g}", f"{peak_x[0] / rp - 1:+.2%}",
                     ", ".join(f"{ref.frequency_hz[t]:.3f}" for t in turns) or "-"]
         table.add_row(*row)
     console.print(table)
+    for line in isolas:
+        console.print(line)
     console.print(f"fit {duration_text(report.fit_time_s)}, slicing {duration_text(report.slice_time_s)}; kernels: "
                   f"F_p {man.gp_in_phase_.kernel_}, F_q {man.gp_quadrature_.kernel_}")
     if man.sweep_corrected_:

@@ -41,6 +41,17 @@ def test_frc_peak_within_two_percent(campaign):
     assert c.response_amplitude.max() == pytest.approx(ref.response_amplitude.max(), rel=0.02)
 
 
+@pytest.mark.parametrize("level", [0.3, 0.5, 1.0, 1.5])
+def test_a_single_mode_beams_frcs_report_no_isola(campaign, level):
+    """The beam's mode alone (simulated S-curves, the real GP): one open main branch at every
+    force, never an isola; closed contours of the GP's mean within 2 sigma of the level (wiggles)
+    are counted apart."""
+    cfg, curves, model, man, ref = campaign
+    c = man.frc(level)
+    assert c.isolas == 0 and not c.branch_closed.any(), (level, c.spans())
+    assert c.frequency_hz.size == c.branch.size and c.branch[0] == 0
+
+
 def test_every_frc_point_is_a_model_orbit_at_the_force(campaign):
     # the model's S-curve force at each (f, X_f) of the FRC within 3 % of 1 N
     cfg, curves, model, man, ref = campaign

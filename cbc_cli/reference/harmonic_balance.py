@@ -287,6 +287,7 @@ class ReferenceCurve:
     response_harmonics: np.ndarray    # (n, 2H+1)
     force_harmonics: np.ndarray       # (n, 2H+1)
     stable: Optional[np.ndarray] = None
+    failed: int = 0                   # points harmonic balance could not solve (NaN rows)
 
     @property
     def response_amplitude(self) -> np.ndarray:
@@ -310,26 +311,83 @@ def turning_points(frequency_hz) -> np.ndarray:
     return np.nonzero(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1
 
 
+SUBSTEP_FLOOR = 1.0 / 256   # an amplitude step is halved down to this fraction before a point fails
+
+
+def _guess(path, amplitude):
+    """The harmonics at ``amplitude`` from the solutions so far: the secant through the last two,
+    else the last one scaled (the harmonics scale with the amplitude at first), else none."""
+    if not path:
+        return None
+    a1, x1 = path[-1]
+    if len(path) >= 2:
+        a0, x0 = path[-2]
+        if a1 != a0:
+            return x1 + (amplitude - a1) / (a1 - a0) * (x1 - x0)
+    return x1 * (amplitude / a1) if a1 else x1
+
+
+def _solve_along(hb: "HarmonicBalance", omega: float, amplitude: float, path: list):
+    """X at ``amplitude``, warm-started along the amplitude from ``path`` [(amplitude, X), ...]:
+    directly, else by sub-steps from the last solution, halved down to SUBSTEP_FLOOR of the step
+    where Newton fails (a 3:1 modal interaction's third harmonic grows steeply with the amplitude).
+    Appends to ``path``; raises HarmonicBalanceError when even the smallest sub-step fails."""
+    try:
+        X = hb.solve_point(amplitude, omega, _guess(path, amplitude))
+        path.append((amplitude, X))
+        return X
+    except (HarmonicBalanceError, np.linalg.LinAlgError):
+        if not path:
+            raise
+    start = path[-1][0]
+    span = amplitude - start
+    a, h = start, 0.5 * span
+    while abs(amplitude - a) > 1e-12 * abs(span):
+        nxt = a + h if abs(h) < abs(amplitude - a) else amplitude
+        try:
+            X = hb.solve_point(nxt, omega, _guess(path, nxt))
+        except (HarmonicBalanceError, np.linalg.LinAlgError):
+            h *= 0.5
+            if abs(h) < SUBSTEP_FLOOR * abs(span):
+                raise HarmonicBalanceError(f"harmonic balance did not converge at X1s = {nxt:g} m, "
+                                           f"w = {omega:g} rad/s (sub-steps of {abs(h):.3g} m failed)") from None
+            continue
+        path.append((nxt, X))
+        a = nxt
+        h = 2.0 * h
+    return path[-1][1]
+
+
 def scurve(model: Model, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS,
-           n_time: Optional[int] = None) -> ReferenceCurve:
-    """S-curve at ``frequency_hz`` [Hz]: the monoharmonic forcing that holds each X_f [m]."""
+           n_time: Optional[int] = None, strict: bool = True) -> ReferenceCurve:
+    """S-curve at ``frequency_hz`` [Hz]: the monoharmonic forcing that holds each X_f [m].
+
+    Each point is warm-started from the ones below it (sub-stepped where Newton fails).
+    ``strict``: a point that still fails raises HarmonicBalanceError; otherwise it is NaN (its
+    count in the curve's ``failed``) and the next point starts afresh."""
     hb = HarmonicBalance(model, harmonics, n_time)
     omega = 2.0 * math.pi * float(frequency_hz)
     amplitudes = np.asarray(amplitudes, dtype=float)
-    xs = np.zeros((amplitudes.size, hb.nb))
-    fs = np.zeros((amplitudes.size, hb.nb))
-    guess = None
-    order = np.argsort(amplitudes)
-    prev_amp = None
-    for j in order:
-        if guess is not None and prev_amp:
-            guess = guess * (amplitudes[j] / prev_amp)  # harmonics scale with the amplitude
-        X = hb.solve_point(amplitudes[j], omega, guess)
+    xs = np.full((amplitudes.size, hb.nb), np.nan)
+    fs = np.full((amplitudes.size, hb.nb), np.nan)
+    path: list = []
+    failed = 0
+    for j in np.argsort(amplitudes):
+        try:
+            X = _solve_along(hb, omega, amplitudes[j], path)
+        except HarmonicBalanceError:
+            if strict:
+                raise
+            failed += 1
+            path = []
+            continue
         xs[j] = X
+        fs[j] = 0.0
         r = hb.residual(X, omega)
         fs[j, 1:3] = r[1:3]
-        guess, prev_amp = X, amplitudes[j]
-    return ReferenceCurve(np.full(amplitudes.size, float(frequency_hz)), xs, fs)
+    out = ReferenceCurve(np.full(amplitudes.size, float(frequency_hz)), xs, fs)
+    out.failed = failed
+    return out
 
 
 def scurve_force(model: Model, frequency_hz: float, amplitudes, **kwargs) -> np.ndarray:

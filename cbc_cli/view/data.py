@@ -251,9 +251,12 @@ class FileView:
                  "experiment_time_s": _num(a.get("experiment_time_s")),
                  "frequency_span": [_num(freq.min()), _num(freq.max())] if freq.size else None}
             for ds in ("force_amplitude", "force_amplitude_measured", "stable", "kind", "force_std",
-                       "phase_lag_deg"):
+                       "phase_lag_deg", "branch"):
                 if ds in g and isinstance(g[ds], h5py.Dataset):
                     c[ds] = _list(g[ds][()])
+            if "branch_closed" in a:
+                c["branch_closed"] = [bool(v) for v in np.atleast_1d(a["branch_closed"])]
+                c["isolas"] = int(a.get("isolas", 0))
             for at in ("force_amplitude", "cusp_frequency_hz", "cusp_force", "lost_packets", "recaptured_periods"):
                 if at in a:
                     c["set_force" if at == "force_amplitude" else at] = _num(a[at])

@@ -118,9 +118,17 @@ function drawCurves(c) {
     const color = COLORS[k++ % COLORS.length];
     if (v.type === "frc" || v.type === "backbone") {
       const label = v.type === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`;
-      const sym = v.stable ? v.stable.map((s) => (s ? "circle" : "circle-open")) : "circle";
-      frc.push({ x: v.frequency_hz, y: v.response_amplitude, name: label, mode: v.points > 150 ? "lines" : "lines+markers",
-                 line: { color, width: 1.2 }, marker: { color, size: 4, symbol: sym } });
+      // each piece of the FRC its own trace (an isola closed on itself), never a line between two
+      const pieces = v.branch ? [...new Set(v.branch)] : [0];
+      for (const b of pieces) {
+        const idx = v.frequency_hz.map((_, j) => j).filter((j) => !v.branch || v.branch[j] === b);
+        const closed = v.branch_closed && v.branch_closed[b];
+        const sym = v.stable ? idx.map((j) => (v.stable[j] ? "circle" : "circle-open")) : "circle";
+        frc.push({ x: idx.map((j) => v.frequency_hz[j]), y: idx.map((j) => v.response_amplitude[j]),
+                   name: b === 0 ? label : `${label}: ${closed ? "isola" : "piece"} ${b}`, legendgroup: name,
+                   showlegend: b === 0 || !!closed, mode: v.points > 150 ? "lines" : "lines+markers",
+                   line: { color, width: 1.2, dash: closed ? "dot" : "solid" }, marker: { color, size: 4, symbol: sym } });
+      }
     } else if (v.type === "folds" && v.force_amplitude) {
       // each branch by itself, in frequency: the upper folds (+1) filled, the lower (-1) open (a
       // manifold's fold curve comes from a contour, its points in no order along the curve)

@@ -1,0 +1,130 @@
+"""Every branch of an FRC kept apart (issue 40, item 1, the manifold's side).
+
+The manifold is fitted to a synthetic response surface whose level sets are known: a Duffing
+mode (20 Hz, 1 %, k3 = 1e9 N/m^3) whose quadrature force has a ridge across its backbone at
+X_b = 1.2 mm (the shape a modal interaction gives: the force along the backbone rises there and
+falls again), so that between the valley's force beyond the ridge and the ridge's crest the FRC
+has a closed piece, an isola, above the main branch. The reference is the analytic surface's
+own contour on a 2000 x 2000 grid (contourpy), independent of the GP; the S-curves are
+sampled 0.15 Hz apart, as the issue's grid. Without the ridge (a single mode) nothing is
+reported."""
+
+import csv
+
+import contourpy
+import h5py
+import numpy as np
+import pytest
+
+from cbc_cli.manifold import ResponseManifold
+from cbc_cli.store import Results, write_results
+
+from .helpers import shipped
+
+M, FN, ZETA, K3 = 1.0, 20.0, 0.01, 1.0e9
+K = M * (2 * np.pi * FN) ** 2
+C = 2 * ZETA * np.sqrt(K * M)
+XB, RIDGE, WF, WX = 1.2e-3, 300.0, 0.8, 0.3e-3
+FB = np.sqrt((K + 0.75 * K3 * XB ** 2) / M) / (2 * np.pi)      # the backbone's frequency at X_b
+SPACING = 0.15                                                   # [Hz] between S-curves
+FREQS = np.arange(19.0, 25.0, SPACING)
+AMPS = np.linspace(2e-5, 2.4e-3, 40)
+
+
+def components(f, x, ridge=RIDGE):
+    """(F_p, F_q) [N] of the one-harmonic Duffing, a ridge of quadrature force across the backbone."""
+    w = 2 * np.pi * f
+    p = (K - M * w * w) * x + 0.75 * K3 * x ** 3
+    q = C * w * x + ridge * x * np.exp(-((f - FB) / WF) ** 2 - ((x - XB) / WX) ** 2)
+    return p, q
+
+
+def reference_pieces(level, ridge=RIDGE):
+    ff, xx = np.linspace(FREQS[0], FREQS[-1], 2000), np.linspace(AMPS[0], AMPS[-1], 2000)
+    F, X = np.meshgrid(ff, xx)
+    lines = contourpy.contour_generator(ff, xx, np.hypot(*components(F, X, ridge)), line_type="Separate").lines(level)
+    return [ln for ln in lines if len(ln) > 3]
+
+
+@pytest.fixture(scope="module")
+def surfaces():
+    F, X = np.meshgrid(FREQS, AMPS, indexing="ij")
+    out = {}
+    for ridge in (RIDGE, 0.0):
+        p, q = components(F, X, ridge)
+        out[ridge] = ResponseManifold().fit(F.ravel(), X.ravel(), p.ravel(), q.ravel())
+    return out
+
+
+@pytest.mark.parametrize("level", [0.6, 0.7])
+def test_the_isola_is_one_closed_branch_apart_from_the_main_one(surfaces, level):
+    frc = surfaces[RIDGE].frc(level)
+    ref = reference_pieces(level)
+    ref_closed = [ln for ln in ref if np.allclose(ln[0], ln[-1])]
+    ref_main = [ln for ln in ref if not np.allclose(ln[0], ln[-1])]
+    assert len(ref_closed) == 1 and len(ref_main) == 1          # the analytic surface's topology
+    assert frc.branches == 2 and list(frc.branch_closed) == [False, True] and frc.isolas == 1
+    # contiguous pieces, the main one first; the isola's last point is its first
+    assert np.array_equal(frc.branch, np.sort(frc.branch))
+    iso = frc.piece(1)
+    f, x = frc.frequency_hz[iso], frc.response_amplitude[iso]
+    assert (f[0], x[0]) == (f[-1], x[-1])
+    # its frequency and amplitude span within one S-curve spacing and 3 % of the reference's
+    ring = ref_closed[0]
+    assert abs(f.min() - ring[:, 0].min()) <= SPACING and abs(f.max() - ring[:, 0].max()) <= SPACING
+    assert abs(x.max() / ring[:, 1].max() - 1) <= 0.03 and abs(x.min() / ring[:, 1].min() - 1) <= 0.03
+    # every point of both pieces on the analytic level set within 3 % in force
+    err = np.abs(np.hypot(*components(frc.frequency_hz, frc.response_amplitude)) / level - 1)
+    assert err.max() <= 0.03, err.max()
+    # no join: along each piece consecutive points are close; the pieces never meet
+    cell = np.array([SPACING, AMPS[1] - AMPS[0]])
+    for b in range(frc.branches):
+        sl = frc.piece(b)
+        steps = np.hypot(*(np.diff(np.column_stack([frc.frequency_hz[sl], frc.response_amplitude[sl]]), axis=0) / cell).T)
+        assert steps.max() < 3.0, (b, steps.max())
+    main = frc.piece(0)
+    gap = np.min(np.hypot((frc.frequency_hz[main][:, None] - f[None, :]) / cell[0],
+                          (frc.response_amplitude[main][:, None] - x[None, :]) / cell[1]))
+    assert gap > 1.0
+    # the main branch's peak is the main branch's, not the isola's
+    peak_x, peak_f = frc.branch_peaks()
+    assert abs(peak_x[0] / ref_main[0][:, 1].max() - 1) <= 0.03 and peak_x[1] > peak_x[0]
+
+
+@pytest.mark.parametrize("level", [0.2, 0.6, 0.7, 1.0])
+def test_a_single_mode_has_no_isola(surfaces, level):
+    """At 1 N the peak passes the largest amplitude sampled: the level set leaves the data at
+    the top and the FRC is two open pieces, as the reference's; never an isola."""
+    frc = surfaces[0.0].frc(level)
+    ref = reference_pieces(level, 0.0)
+    assert all(not np.allclose(ln[0], ln[-1]) for ln in ref)
+    assert frc.isolas == 0 and not frc.branch_closed.any() and frc.branches == len(ref)
+
+
+def test_the_file_the_csv_and_cbc_check_keep_the_pieces_apart(tmp_path, surfaces):
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+    from cbc_cli.csvio import write_frc_csv
+    from cbc_cli.manifold import ManifoldReport, write_manifold
+
+    man = surfaces[RIDGE]
+    frc = man.frc(0.65)
+    out = tmp_path / "m.h5"
+    write_results(out, Results(shipped("beam-cubic-stepped").to_yaml(), {}))
+    write_manifold(out, ManifoldReport(man, [frc], man.fold_locus(), {}, 0.0, 0.0))
+    with h5py.File(out, "r") as f:
+        g = f["frc/0"]
+        assert np.array_equal(g["branch"][()], frc.branch) and int(g.attrs["isolas"]) == 1
+        assert list(g.attrs["branch_closed"]) == [False, True]
+        np.testing.assert_allclose(g.attrs["branch_peak_amplitude"], frc.branch_peaks()[0])
+    res = CliRunner().invoke(app, ["check", str(out)])
+    assert res.exit_code == 0, res.output
+    with h5py.File(out, "a") as f:                     # pieces out of order: one line
+        b = f["frc/0/branch"][()]
+        f["frc/0/branch"][...] = b[::-1]
+    res = CliRunner().invoke(app, ["check", str(out)])
+    assert res.exit_code == 1 and "contiguous and numbered" in res.output
+    (path,) = write_frc_csv(tmp_path / "csv", [frc])
+    rows = list(csv.DictReader(path.open()))
+    assert {r["branch"] for r in rows} == {"0", "1"} and len(rows) == frc.frequency_hz.size
