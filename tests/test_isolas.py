@@ -128,3 +128,65 @@ def test_the_file_the_csv_and_cbc_check_keep_the_pieces_apart(tmp_path, surfaces
     (path,) = write_frc_csv(tmp_path / "csv", [frc])
     rows = list(csv.DictReader(path.open()))
     assert {r["branch"] for r in rows} == {"0", "1"} and len(rows) == frc.frequency_hz.size
+
+
+# ----------------------------------------------------------------------------- the model's side
+
+TWO_MODE = {"modes": [{"natural_frequency": 20.0, "damping_ratio": 0.005, "modal_mass": 1.0},
+                      {"natural_frequency": 61.0, "damping_ratio": 0.005, "modal_mass": 1.0}],
+            "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 1.4e9}}]}
+
+
+def _model(system):
+    from cbc_cli.config import parse_config
+    from cbc_cli.reference.harmonic_balance import Model
+
+    return Model.from_config(parse_config({
+        "name": "two-mode", "system": system, "controller": {"kp": 0.0, "kd": 50.0},
+        "strategy": {"type": "stepped", "amplitude_start": 1e-5, "amplitude_stop": 3e-3, "amplitude_step": 1e-5},
+        "experiment": {"frequencies": [20.0], "sample_rate": 5000.0, "harmonics": 5}}))
+
+
+def test_the_model_converges_through_a_3_to_1_interaction_at_15_harmonics():
+    """Modes at 20 and 61 Hz, a cubic at the drive point: the backbone's third harmonic meets the
+    second mode. Before, harmonic balance stopped on 21 of 71 such S-curves (19-22.5 Hz, to 3 mm);
+    warm starts along the amplitude (secant, sub-steps) and along the frequency solve every point.
+    Each is checked against the same equations evaluated on twice the time samples (an AFT grid
+    of its own) and against 21 harmonics (the truncation)."""
+    from cbc_cli.reference.branches import surface
+    from cbc_cli.reference.harmonic_balance import HarmonicBalance, scurve
+
+    model = _model(TWO_MODE)
+    freqs, amps = np.linspace(21.0, 22.5, 16), np.linspace(1e-5, 3e-3, 150)
+    F, X, failed = surface(model, freqs, amps, 15)
+    assert failed == 0 and np.all(np.isfinite(F))
+    fine = HarmonicBalance(model, 15, n_time=1024)
+    for i, j in ((5, 140), (11, 149), (15, 90)):
+        r = fine.residual(X[i, j], 2 * np.pi * freqs[i])
+        assert np.max(np.abs(r[fine.nf])) <= 1e-8 * F[i, j]
+        assert abs(np.hypot(r[1], r[2]) / F[i, j] - 1) <= 1e-10
+    r21 = scurve(model, freqs[11], amps, harmonics=21, strict=False)
+    assert r21.failed == 0
+    assert np.max(np.abs(F[11] / r21.force_amplitude - 1)) <= 1e-6
+
+
+def test_every_branch_of_the_models_frc_and_no_false_isola():
+    """The model's FRC at a force as its pieces: the beam's single mode is one open branch (the
+    continuation from the span's low end; every crossing of the S-curve grid lies on it); on the
+    two-mode structure the grid's crossings that a continuation runs back onto the main branch
+    are that branch again (counted), never an isola. Every point holds the force."""
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import HarmonicBalance
+
+    beam = _model({"mass": 1.0, "natural_frequency": 78.3, "damping_ratio": 0.0035,
+                   "nonlinearity": [{"type": "polynomial_stiffness", "coefficients": {3: 3.0e11}}]})
+    got = frc_branches(beam, 1.0, (76.0, 90.0), 6e-4, harmonics=7, frequencies=21, amplitudes=41)
+    assert len(got.curves) == 1 and got.closed == [False] and got.isolas == 0 and got.seeds > 0
+    two = _model(TWO_MODE)
+    got = frc_branches(two, 0.3, (19.0, 23.0), 3e-3, harmonics=9, frequencies=31, amplitudes=61, stability=False)
+    assert got.isolas == 0 and got.failed == 0 and len(got.curves) == 1
+    hb = HarmonicBalance(two, 9)
+    f, x, fh, _, branch = got.joined()
+    for k in range(0, f.size, 17):
+        r = hb.residual(x[k], 2 * np.pi * f[k])
+        assert abs(np.hypot(r[1], r[2]) / 0.3 - 1) <= 1e-8 and np.max(np.abs(r[hb.nf])) <= 1e-8

@@ -456,6 +456,58 @@ def _tangent(J, previous):
     return t if t @ previous >= 0 else -t
 
 
+def _trace(sysf, y, t, r, w_min, w_max, max_points, max_step, closing: bool = False):
+    """Pseudo-arclength continuation of ``sysf`` from ``y`` along ``t`` (r its residual): the
+    points and their force coefficients until the frequency leaves [w_min, w_max] [rad/s] (the
+    first point beyond is kept), and whether the curve came back to its start (``closing``: an
+    isola; its first point is then appended as its last)."""
+    ys, forces = [y.copy()], [r.copy()]
+    start, far = y.copy(), 0.0
+    step = 0.25 * max_step
+    while len(ys) < max_points:
+        y_pred = y + step * t
+        y_new = y_pred.copy()
+        ok = False
+        for it in range(12):
+            G, J, r = sysf.evaluate(y_new)
+            A = np.vstack([J, t])
+            rhs = np.concatenate([G, [t @ (y_new - y_pred)]])
+            dy = np.linalg.solve(A, -rhs)
+            y_new += dy
+            if np.max(np.abs(dy)) < 1e-11:
+                ok = True
+                break
+        if not ok or not np.all(np.isfinite(y_new)):
+            step *= 0.5
+            if step < 1e-9:
+                raise HarmonicBalanceError(f"FRC continuation at {sysf.F0:g} N stalled near "
+                                           f"{sysf.unpack(y)[1] / (2 * math.pi):.5g} Hz")
+            continue
+        G, J, r = sysf.evaluate(y_new)
+        t_new = _tangent(J, t)
+        # guard against branch jumping at folds: the corrector must stay near the predictor
+        # and the curve must not turn sharply within one step
+        if (np.linalg.norm(y_new - y_pred) > 0.3 * step or t_new @ t < math.cos(0.45)) and step > 1e-6:
+            step *= 0.5
+            continue
+        t = t_new
+        y = y_new
+        ys.append(y.copy())
+        forces.append(r.copy())
+        if closing:
+            gap = float(np.linalg.norm(y - start))
+            far = max(far, gap)
+            if far > 4.0 * max_step and gap < 1.5 * step:
+                ys.append(start.copy())
+                forces.append(forces[0].copy())
+                return ys, forces, True
+        step = min(max_step, step * (1.3 if it < 4 else 0.7))
+        omega = sysf.unpack(y)[1]
+        if omega > w_max or omega < w_min:
+            break
+    return ys, forces, False
+
+
 def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int = DEFAULT_HARMONICS,
         n_time: Optional[int] = None, max_points: int = 20000, stability: bool = True,
         max_step: float = 0.1) -> ReferenceCurve:
@@ -487,42 +539,7 @@ def frc(model: Model, force_amplitude: float, frequency_span_hz, harmonics: int 
     y = sysf.pack(X, w_lo)
     G, J, r = sysf.evaluate(y)
     t = _tangent(J, np.eye(y.size)[-1])
-    ys, forces = [y.copy()], [r.copy()]
-    step = 0.25 * max_step
-    while len(ys) < max_points:
-        y_pred = y + step * t
-        y_new = y_pred.copy()
-        ok = False
-        for it in range(12):
-            G, J, r = sysf.evaluate(y_new)
-            A = np.vstack([J, t])
-            rhs = np.concatenate([G, [t @ (y_new - y_pred)]])
-            dy = np.linalg.solve(A, -rhs)
-            y_new += dy
-            if np.max(np.abs(dy)) < 1e-11:
-                ok = True
-                break
-        if not ok or not np.all(np.isfinite(y_new)):
-            step *= 0.5
-            if step < 1e-9:
-                raise HarmonicBalanceError(f"FRC continuation at {force_amplitude:g} N stalled near "
-                                           f"{sysf.unpack(y)[1] / (2 * math.pi):.5g} Hz")
-            continue
-        G, J, r = sysf.evaluate(y_new)
-        t_new = _tangent(J, t)
-        # guard against branch jumping at folds: the corrector must stay near the predictor
-        # and the curve must not turn sharply within one step
-        if (np.linalg.norm(y_new - y_pred) > 0.3 * step or t_new @ t < math.cos(0.45)) and step > 1e-6:
-            step *= 0.5
-            continue
-        t = t_new
-        y = y_new
-        ys.append(y.copy())
-        forces.append(r.copy())
-        step = min(max_step, step * (1.3 if it < 4 else 0.7))
-        omega = sysf.unpack(y)[1]
-        if omega > w_hi or omega < 0.5 * w_lo:
-            break
+    ys, forces, _ = _trace(sysf, y, t, r, 0.5 * w_lo, w_hi, max_points, max_step)
     Xs = np.array([sysf.unpack(v)[0] for v in ys])
     ws = np.array([sysf.unpack(v)[1] for v in ys])
     inside = ws <= w_hi * (1 + 1e-12)
