@@ -137,7 +137,6 @@ def print_summary(cfg, scurves, out, wall_time_s, resumed=()):
 
 def print_manifold_summary(report, out):
     """One row per FRC: peak, folds, unstable points; model errors with --reference."""
-    import numpy as np
 
     console = _console()
     man = report.manifold
