@@ -53,6 +53,7 @@ nav:
       - "The model from the data: cbc identify": identify.md
       - Stability from data: stability.md
       - Folds and the cusp: folds.md
+      - Modal interactions and isolas: isolas.md
       - Watching a campaign: view.md
       - Batches, clusters, interruptions: batches.md
       - Reproducing the paper: paper.md

@@ -499,8 +499,11 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
         mark_unstable_from_data(ax, c, c.frequency_hz, c.response_amplitude * 1e3)
         for frc in manifold_frcs:
             if abs(frc.force_amplitude - c.set_force) <= 1e-9 * c.set_force:
-                plot_frc(ax, frc.frequency_hz, frc.response_amplitude, frc.stable, CURVE_COLORS["manifold"],
-                         lw=1.2, label=f"CBC manifold FRC, {frc.force_amplitude:g} N")
+                for b in np.unique(frc.branch):      # each piece its own curve, never joined
+                    sel = frc.branch == b
+                    plot_frc(ax, frc.frequency_hz[sel], frc.response_amplitude[sel], frc.stable[sel],
+                             CURVE_COLORS["manifold"], lw=1.2,
+                             label=f"CBC manifold FRC, {frc.force_amplitude:g} N" if b == 0 else None)
     if backbone is not None and backbone.points:
         color = CURVE_COLORS["backbone"]
         if reference:

@@ -162,7 +162,7 @@ def read_fold_curves(path) -> dict:
 
 def read_frcs(path) -> list:
     """The FRCs a manifold slice wrote to `/frc/<j>/` (not those measured directly), each with
-    force_amplitude [N], frequency_hz, response_amplitude and stable."""
+    force_amplitude [N], frequency_hz, response_amplitude, stable and branch (the piece of each point)."""
     from types import SimpleNamespace
 
     out = []
@@ -170,10 +170,12 @@ def read_frcs(path) -> list:
         for name in sorted(f["frc"], key=_natural) if "frc" in f else ():
             g = f["frc"][name]
             if "strategy" not in g.attrs and "frequency_hz" in g:
+                freq = g["frequency_hz"][()]
                 out.append(SimpleNamespace(force_amplitude=float(g.attrs.get("force_amplitude", np.nan)),
-                                           frequency_hz=g["frequency_hz"][()],
+                                           frequency_hz=freq,
                                            response_amplitude=g["response_amplitude"][()],
-                                           stable=g["stable"][()].astype(bool)))
+                                           stable=g["stable"][()].astype(bool),
+                                           branch=g["branch"][()] if "branch" in g else np.zeros(freq.size, int)))
     return out
 
 
