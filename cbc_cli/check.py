@@ -395,7 +395,17 @@ class _Checker:
                                                 f"= {(x.size, f.size)}")
         if "fold_curve" in g:
             self.fold_points(g["fold_curve"], f"{where}/fold_curve", FOLD_POINT + ("kind",), kind=True)
-        self.unknown(g, where, ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "fold_curve"))
+        if "critical_points" in g:
+            self.critical_points(g["critical_points"], f"{where}/critical_points")
+        self.unknown(g, where, ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "fold_curve",
+                                "critical_points"))
+
+    def critical_points(self, g, where, extra=()):
+        """Critical points of a response surface: frequency_hz, response_amplitude, force_amplitude,
+        kind (+1 minimum, 0 saddle, -1 maximum), one length."""
+        self.fold_points(g, where, FOLD_POINT + ("kind",), extra=extra)
+        if "kind" in g and not np.all(np.isin(g["kind"][()], (-1, 0, 1))):
+            self.problem(f"{where}/kind", "values other than +1, 0 and -1")
 
     def fold_points(self, g, where, names, kind=False, extra=()):
         """Fold points: the 1-D datasets ``names`` of one length (and kind in +1 / -1)."""

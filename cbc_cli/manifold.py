@@ -544,6 +544,14 @@ class ResponseManifold:
             out.append([ln for ln in lines if len(ln) >= 2])
         return out
 
+    def critical_points(self):
+        """The fitted surface's critical points (analysis.critical): minima (an isola is born),
+        saddles (branches join), maxima (an isola vanishes), inside the measured envelope."""
+        from .analysis.critical import critical_points
+
+        fg, xg, force, _, mask = self._fine()
+        return critical_points(fg, xg, np.where(mask, np.nan, force), self._gradient, inside=self.inside)
+
     def fold_locus(self):
         """The saddle-node locus dF/dX_f = 0: (frequency [Hz], X_f [m], F [N]) along it."""
         import contourpy
@@ -688,6 +696,11 @@ class ManifoldReport:
     reference: dict          # force level -> harmonic-balance ReferenceCurve (with --reference)
     fit_time_s: float
     slice_time_s: float
+    critical_points: object = None   # analysis.critical.CriticalPoints of the fitted surface
+
+    def __post_init__(self):
+        if self.critical_points is None:
+            self.critical_points = self.manifold.critical_points()
 
 
 def run_manifold(results, force_levels, reference: bool = False, strategy=None,
@@ -750,6 +763,7 @@ def write_manifold(path, report: ManifoldReport) -> None:
     locus = dict(zip(("frequency_hz", "response_amplitude", "force_amplitude"), report.fold_locus))
     locus["kind"] = man.fold_kinds(locus["frequency_hz"], locus["response_amplitude"])
     groups["manifold/fold_curve"] = {"datasets": locus}    # the surface's folds
+    groups["manifold/critical_points"] = {"datasets": report.critical_points.as_datasets()}
     for j, c in enumerate(report.frcs):
         ff, fx = c.folds()
         peak_x, peak_f = c.branch_peaks()

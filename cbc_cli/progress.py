@@ -173,12 +173,29 @@ def print_manifold_summary(report, out):
     console.print(table)
     for line in isolas:
         console.print(line)
+    for line in critical_point_lines(report.critical_points):
+        console.print(line)
     console.print(f"fit {duration_text(report.fit_time_s)}, slicing {duration_text(report.slice_time_s)}; kernels: "
                   f"F_p {man.gp_in_phase_.kernel_}, F_q {man.gp_quadrature_.kernel_}")
     if man.sweep_corrected_:
         console.print("swept points corrected for the sweep's own force (first order; --no-sweep-correction "
                       "to fit them as recorded)")
 
+
+
+def critical_point_lines(points) -> list:
+    """The surface's critical points, one line each, and the force range over which each isola
+    exists (born at a minimum, joining at the lowest saddle above it)."""
+    if points is None or not len(points):
+        return []
+    words = {1: "isola born at", 0: "branches join at", -1: "isola vanishes at"}
+    out = [f"{words[int(k)]} {f:.2f} Hz, {F:.4g} N (X_f {x * 1e3:.4g} mm)" for f, x, F, k in
+           zip(points.frequency_hz, points.response_amplitude, points.force_amplitude, points.kind)]
+    for k, j in points.isola_ranges():
+        top = f"{points.force_amplitude[j]:.4g} N" if j is not None else "beyond the data"
+        out.append(f"an isola exists from {points.force_amplitude[k]:.4g} N to {top} (born at "
+                   f"{points.frequency_hz[k]:.2f} Hz)")
+    return out
 
 
 def _pct(v) -> str:

@@ -114,6 +114,7 @@ def test_the_file_the_csv_and_cbc_check_keep_the_pieces_apart(tmp_path, surfaces
     write_results(out, Results(shipped("beam-cubic-stepped").to_yaml(), {}))
     write_manifold(out, ManifoldReport(man, [frc], man.fold_locus(), {}, 0.0, 0.0))
     with h5py.File(out, "r") as f:
+        assert sorted(f["manifold/critical_points/kind"][()].tolist()) == [0, 1]
         g = f["frc/0"]
         assert np.array_equal(g["branch"][()], frc.branch) and int(g.attrs["isolas"]) == 1
         assert list(g.attrs["branch_closed"]) == [False, True]
@@ -128,6 +129,46 @@ def test_the_file_the_csv_and_cbc_check_keep_the_pieces_apart(tmp_path, surfaces
     (path,) = write_frc_csv(tmp_path / "csv", [frc])
     rows = list(csv.DictReader(path.open()))
     assert {r["branch"] for r in rows} == {"0", "1"} and len(rows) == frc.frequency_hz.size
+
+
+def _analytic_critical(start):
+    """The analytic surface's critical point nearest ``start``: scipy's root finder on its gradient
+    (central differences of the closed form), independent of the grid, the GP and the Newton here."""
+    from scipy.optimize import root
+
+    def F(v):
+        return np.hypot(*components(v[0], v[1]))
+
+    def grad(v, h=(1e-5, 1e-9)):
+        return np.array([(F([v[0] + h[0], v[1]]) - F([v[0] - h[0], v[1]])) / (2 * h[0]),
+                         1e-3 * (F([v[0], v[1] + h[1]]) - F([v[0], v[1] - h[1]])) / (2 * h[1])])
+
+    sol = root(grad, start, method="hybr", options={"xtol": 1e-12})
+    assert sol.success
+    return sol.x[0], sol.x[1], float(F(sol.x))
+
+
+def test_the_surfaces_critical_points_and_the_force_range_of_its_isola(surfaces):
+    """The ridge makes a saddle on the backbone (the branches join there) and a minimum beyond it
+    (the isola is born there): both found, within 0.15 Hz and 3 % (the issue's bars; measured
+    5e-4 Hz and 0.06 %) of the analytic surface's, classified right; the isola exists between their
+    forces, which the FRCs above confirm (an isola at 0.6 and 0.7 N); the single mode has none."""
+    from cbc_cli.progress import critical_point_lines
+
+    cp = surfaces[RIDGE].critical_points()
+    assert sorted(cp.kind.tolist()) == [0, 1]
+    for k in range(len(cp)):
+        f, x, F = _analytic_critical([cp.frequency_hz[k], cp.response_amplitude[k]])
+        assert abs(cp.frequency_hz[k] - f) <= 0.15 and abs(cp.response_amplitude[k] / x - 1) <= 0.03
+        assert abs(cp.force_amplitude[k] / F - 1) <= 0.03
+    born, joins = cp.force_amplitude[cp.kind == 1][0], cp.force_amplitude[cp.kind == 0][0]
+    assert born < 0.6 < 0.7 < joins
+    assert surfaces[RIDGE].frc(0.5 * (born + joins)).isolas == 1
+    assert surfaces[RIDGE].frc(born - 0.03).isolas == 0 and surfaces[RIDGE].frc(joins + 0.03).isolas == 0
+    lines = critical_point_lines(cp)
+    assert any(line.startswith("isola born at 21.25 Hz") for line in lines), lines
+    assert any(line.startswith(f"an isola exists from {born:.4g} N to {joins:.4g} N") for line in lines), lines
+    assert len(surfaces[0.0].critical_points()) == 0
 
 
 # ----------------------------------------------------------------------------- the model's side

@@ -50,6 +50,7 @@ def test_a_single_mode_beams_frcs_report_no_isola(campaign, level):
     c = man.frc(level)
     assert c.isolas == 0 and not c.branch_closed.any(), (level, c.spans())
     assert c.frequency_hz.size == c.branch.size and c.branch[0] == 0
+    assert len(man.critical_points()) == 0          # a single mode's surface has none
 
 
 def test_every_frc_point_is_a_model_orbit_at_the_force(campaign):
