@@ -31,6 +31,7 @@ from .errors import InputError
 GRID_FREQUENCIES = 161      # fine grid for the level sets (mean only; points are then refined)
 GRID_AMPLITUDES = 161
 HYPERPARAMETER_POINTS = 150  # the kernel is optimised on at most this many points, then fixed
+EDGE_CELLS = 2              # critical points this close (in slicing-grid cells) to the data's edge are not kept
 WIGGLE_SIGMAS = 2.0         # a closed contour is an isola when the surface inside it departs from F0 by
 #                             more than this many of the GP's standard deviations there; else a GP wiggle
 MAX_POINTS_PER_SCURVE = 60  # swept S-curves (one point per period) are thinned evenly to this
@@ -550,7 +551,19 @@ class ResponseManifold:
         from .analysis.critical import critical_points
 
         fg, xg, force, _, mask = self._fine()
-        return critical_points(fg, xg, np.where(mask, np.nan, force), self._gradient, inside=self.inside)
+        cell = np.array([fg[1] - fg[0], xg[1] - xg[0]])
+
+        freqs = self.envelope_[0]
+
+        def well_inside(f, x):
+            """Between the second and the second-to-last S-curve in frequency, and inside the
+            envelope by EDGE_CELLS grid cells every way: at the data's edge the GP's mean bends
+            back to its prior, and its slopes vanish there without a feature."""
+            between = (f >= freqs[min(1, len(freqs) - 1)]) & (f <= freqs[max(len(freqs) - 2, 0)])
+            return between & np.all([self.inside(f + a * EDGE_CELLS * cell[0], x + b * EDGE_CELLS * cell[1])
+                                     for a in (-1, 0, 1) for b in (-1, 0, 1)], axis=0)
+
+        return critical_points(fg, xg, np.where(mask, np.nan, force), self._gradient, inside=well_inside)
 
     def fold_locus(self):
         """The saddle-node locus dF/dX_f = 0: (frequency [Hz], X_f [m], F [N]) along it."""

@@ -231,3 +231,59 @@ def test_every_branch_of_the_models_frc_and_no_false_isola():
     for k in range(0, f.size, 17):
         r = hb.residual(x[k], 2 * np.pi * f[k])
         assert abs(np.hypot(r[1], r[2]) / 0.3 - 1) <= 1e-8 and np.max(np.abs(r[hb.nf])) <= 1e-8
+
+
+def test_the_shipped_two_mode_structures_isola_by_the_model_and_in_time():
+    """configs/two-mode-isola.yaml: the model's FRC at 0.11 N has a closed branch above the main
+    resonance, none at 0.10 N (below the surface's minimum) nor at 0.125 N (past the saddle, where it
+    has joined the main branch). Checked in time, independently of harmonic balance: integrating
+    the structure (RK4, its two modes) from the isola's stable orbit, it stays on the isola for 200
+    periods; from rest, at the same frequency and force, it settles on the main branch's small
+    response. Two orbits at one forcing: the isola is detached, and no sweep from rest finds it."""
+    from cbc_cli.kernels.openloop import integrate_forced_modal
+    from cbc_cli.nonlinearity import pack
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+
+    model = Model.from_config(shipped("two-mode-isola"))
+    kw = dict(harmonics=9, frequencies=41, amplitudes=61)
+    assert frc_branches(model, 0.10, (19.5, 21.5), 1.6e-3, stability=False, **kw).isolas == 0
+    assert frc_branches(model, 0.125, (19.5, 21.5), 1.6e-3, stability=False, **kw).isolas == 0
+    got = frc_branches(model, 0.11, (19.5, 21.5), 1.6e-3, **kw)
+    assert got.isolas == 1 and got.closed == [False, True]
+    iso, main = got.curves[1], got.curves[0]
+    assert 20.55 <= iso.frequency_hz.min() < iso.frequency_hz.max() <= 21.0
+    assert iso.response_amplitude.min() > main.response_amplitude.max()       # above the main resonance
+    assert iso.stable.any() and not iso.stable.all()                          # a stable side and an unstable one
+    k = int(np.argmax(np.where(iso.stable, iso.response_amplitude, -np.inf)))  # its stable orbit's top
+    f, X, Fh = iso.frequency_hz[k], iso.response_harmonics[k], iso.force_harmonics[k]
+    omega = 2 * np.pi * f
+    poly, terms = pack(model.terms)
+    modal = np.array(model.modes, dtype=float)
+    q, v = np.zeros(2), np.zeros(2)
+    for j, (m, c, kk) in enumerate(model.modes):        # the modal state of the orbit at t = 0
+        for h in range(1, (X.size - 1) // 2 + 1):
+            A = model.dynamic_stiffness(h * omega) * complex(X[2 * h], -X[2 * h - 1]) / complex(kk - m * (h * omega) ** 2,
+                                                                                             c * h * omega)
+            q[j] += A.real
+            v[j] += (1j * h * omega * A).real
+    force = np.ascontiguousarray(Fh, dtype=float)
+    period, steps = 2 * np.pi / omega, 400
+
+    def peak_after(q, v, periods):
+        t = 0.0
+        for _ in range(periods):
+            integrate_forced_modal(q, v, t, period, steps, force, omega, modal, poly, terms)
+            t += period
+        peak = 0.0
+        for _ in range(20):
+            integrate_forced_modal(q, v, t, period / 20, steps // 20, force, omega, modal, poly, terms)
+            t += period / 20
+            peak = max(peak, abs(q.sum()))
+        return peak
+
+    on_isola = peak_after(q.copy(), v.copy(), 200)
+    from_rest = peak_after(np.zeros(2), np.zeros(2), 1500)
+    x1 = np.hypot(X[1], X[2])
+    assert abs(on_isola / x1 - 1) < 0.15, (on_isola, x1)             # the drive point's peak, harmonics included
+    assert from_rest < 0.5 * iso.response_amplitude.min(), (from_rest, iso.response_amplitude.min())
