@@ -122,7 +122,8 @@ class LivePage:
 
 def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers: int = 0,
                  scheduler: Optional[str] = None, view: Optional[int] = None, quiet: bool = True,
-                 report: Optional[Callable[[str, bool], None]] = None, warn: bool = True) -> Outcome:
+                 report: Optional[Callable[[str, bool], None]] = None, warn: bool = True,
+                 on_end: Optional[Callable[["Outcome"], None]] = None) -> Outcome:
     """Run the campaign of ``cfg`` into the results file ``out``, as ``cbc run`` does.
 
     ``out`` None: in memory, no file (no journal, resume or live page): the Outcome holds the
@@ -134,7 +135,9 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
     (without either, an existing file is an error). ``workers``: local processes (0: one per
     available core), or ``scheduler``: a Dask scheduler's address. ``view``: serve the live page
     on this port of 127.0.0.1 while the run lasts (0: a free port). ``quiet``: no progress bar.
-    ``report(line, err)``: called with each line the run says as it says it.
+    ``report(line, err)``: called with each line the run says as it says it. ``on_end(outcome)``:
+    called once the campaign has ended and before the live page stops (``cbc run`` prints its
+    summary there, so that an open page shows the end).
 
     Bad input (an unwritable or foreign file, an unreachable target) raises
     :class:`cbc_cli.errors.InputError` or :class:`cbc_cli.rig.base.RigError` before anything is
@@ -182,10 +185,12 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
             outcome = _curve(cfg, out, resuming, quiet, page, say)
         else:
             outcome = _scurves(cfg, out, resuming, quiet, page, say, workers, scheduler)
+        outcome.log = log
+        if on_end is not None:
+            on_end(outcome)
     finally:
         if page is not None:
             page.stop()
-    outcome.log = log
     return outcome
 
 

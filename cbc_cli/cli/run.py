@@ -69,21 +69,25 @@ def run(
         cfg = cfg.with_target(target)
     from ..campaign import folds_summary_line, run_campaign
 
+    def summary(outcome):
+        """The summary and the closing lines, printed while --view's page still serves."""
+        if outcome.summary:
+            from ..progress import print_curve_summary, print_summary
+
+            if outcome.kind == "scurves":
+                print_summary(cfg, outcome.all_scurves, outcome.path, outcome.wall_time_s,
+                              resumed=sorted(outcome.resumed))
+            elif outcome.kind == "folds":
+                typer.echo(folds_summary_line(cfg, outcome))
+            else:
+                for curve in outcome.curves:
+                    print_curve_summary(cfg, curve, outcome.path)
+        for line in outcome.messages:
+            typer.echo(line, err=True)
+
     outcome = run_campaign(cfg, output or cfg.output_path(), resume=resume, force=force, workers=workers,
                            scheduler=scheduler, view=view_port if view else None, quiet=quiet,
-                           report=lambda line, err: typer.echo(line, err=err))
-    if outcome.summary:
-        from ..progress import print_curve_summary, print_summary
-
-        if outcome.kind == "scurves":
-            print_summary(cfg, outcome.all_scurves, outcome.path, outcome.wall_time_s, resumed=sorted(outcome.resumed))
-        elif outcome.kind == "folds":
-            typer.echo(folds_summary_line(cfg, outcome))
-        else:
-            for curve in outcome.curves:
-                print_curve_summary(cfg, curve, outcome.path)
-    for line in outcome.messages:
-        typer.echo(line, err=True)
+                           report=lambda line, err: typer.echo(line, err=err), on_end=summary)
     if outcome.exit_code:
         raise typer.Exit(outcome.exit_code)
 
