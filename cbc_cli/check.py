@@ -28,7 +28,7 @@ FRC_MEASURED_1D = ("phase_lag_deg", "time")   # /frc/<j> written by a pll or arc
 STABILITY = ("floquet_multipliers", "stable_from_data")   # with stability: (Third round)
 BACKBONE_1D = ("frequency_hz", "response_amplitude", "force_amplitude", "phase_lag_deg", "time")
 RUN_ATTRS = ("strategy", "status", "experiment_time_s", "wall_time_s")
-TOP_LEVEL = ("scurves", "sweeps", "frc", "backbone", "manifold", "folds", "compare")
+TOP_LEVEL = ("scurves", "sweeps", "frc", "backbone", "manifold", "folds", "compare", "reference")
 COMPARE_ATTRS = ("experiment_time_s",)
 FOLD_POINT = ("frequency_hz", "response_amplitude", "force_amplitude")
 FOLD_CURVE = FOLD_POINT + ("force_std", "kind", "time")
@@ -497,6 +497,13 @@ def check_file(path) -> tuple[list[str], str]:
             counts.append("manifold")
         if "folds" in f:
             chk.folds(f["folds"])
+        if "reference" in f:
+            g = f["reference"]
+            if "critical_points" in g:
+                chk.critical_points(g["critical_points"], "/reference/critical_points")
+            chk.unknown(g, "/reference", ("critical_points",))
+            counts.append(f"{g['critical_points']['kind'].shape[0] if 'critical_points' in g else 0} critical point(s) "
+                          "of the model")
         if "compare" in f:
             chk.compare(f["compare"], scurves)
             counts.append(f"comparison of {len(f['compare'])} strategies")

@@ -666,11 +666,16 @@ def write_frc(path, curves, first: int = 0) -> None:
             "response_amplitude": np.asarray(curve.response_amplitude, dtype=float),
             "stable": np.asarray(curve.stable, dtype=bool),
         }
-        for extra in ("amplitude_std", "response_harmonics", "force_harmonics"):
+        for extra in ("amplitude_std", "response_harmonics", "force_harmonics", "branch"):
             value = getattr(curve, extra, None)
             if value is not None:
                 data[extra] = np.asarray(value)
-        groups[f"frc/{j}"] = {"attrs": {"force_amplitude": float(level)}, "datasets": data}
+        attrs = {"force_amplitude": float(level)}
+        for extra in ("branch_closed", "isolas", "branch_peak_amplitude", "branch_peak_frequency_hz"):
+            value = getattr(curve, extra, None)
+            if value is not None:
+                attrs[extra] = value
+        groups[f"frc/{j}"] = {"attrs": attrs, "datasets": data}
     replace_groups(path, groups, whole=first == 0)
 
 

@@ -19,7 +19,7 @@ import pytest
 from cbc_cli.manifold import ResponseManifold
 from cbc_cli.store import Results, write_results
 
-from .helpers import shipped
+from .helpers import CONFIGS, shipped
 
 M, FN, ZETA, K3 = 1.0, 20.0, 0.01, 1.0e9
 K = M * (2 * np.pi * FN) ** 2
@@ -287,3 +287,27 @@ def test_the_shipped_two_mode_structures_isola_by_the_model_and_in_time():
     x1 = np.hypot(X[1], X[2])
     assert abs(on_isola / x1 - 1) < 0.15, (on_isola, x1)             # the drive point's peak, harmonics included
     assert from_rest < 0.5 * iso.response_amplitude.min(), (from_rest, iso.response_amplitude.min())
+
+
+def test_cbc_reference_writes_every_branch_of_a_two_mode_structure(tmp_path):
+    """`cbc reference --force` on several modes: /frc/<j> with the isola as its own closed branch
+    (0.11 N), none past the saddle (0.125 N); the layout checked; the summary names the isola."""
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    out = tmp_path / "ref.h5"
+    res = CliRunner().invoke(app, ["reference", str(CONFIGS / "two-mode-isola.yaml"), "--force", "0.11", "--force",
+                                   "0.125", "-o", str(out), "--points", "10", "--harmonics", "9"])
+    assert res.exit_code == 0, res.output
+    assert "1 isola(s)" in res.output and "isola 20.5" in res.output and "(closed)" in res.output
+    with h5py.File(out, "r") as f:
+        a, b = f["frc/0"], f["frc/1"]
+        assert int(a.attrs["isolas"]) == 1 and list(a.attrs["branch_closed"]) == [False, True]
+        assert int(b.attrs["isolas"]) == 0
+        iso = a["branch"][()] == 1
+        fr = a["frequency_hz"][()][iso]
+        assert 20.55 <= fr.min() and fr.max() <= 21.0
+        assert a["stable"][()][iso].any() and not a["stable"][()][iso].all()
+    res = CliRunner().invoke(app, ["check", str(out)])
+    assert res.exit_code == 0, res.output

@@ -98,13 +98,19 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
         span = (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
         curves_frc = []
         for level in force_levels:
-            c = frc(model, level, span, harmonics=harmonics)
+            if model.modes:      # several modes may interact: every branch, isolas included
+                c, more = _every_branch(model, level, span, config.amplitude_range[1], harmonics)
+            else:                # one mode, stiffness terms and viscous damping: one branch
+                c, more = frc(model, level, span, harmonics=harmonics), []
             curves_frc.append((level, c))
-            peak = int(np.argmax(c.response_amplitude))
+            main = np.asarray(getattr(c, "branch", np.zeros(c.frequency_hz.size))) == 0
+            peak = int(np.argmax(np.where(main, c.response_amplitude, -np.inf)))
             lines.append(
                 f"FRC at {level:g} N: {c.frequency_hz.size} points, peak X_f = {c.response_amplitude[peak]:.4g} m "
                 f"at {c.frequency_hz[peak]:.4g} Hz, {int((~c.stable).sum())} unstable point(s)"
+                + (f", {c.isolas} isola(s)" if getattr(c, "isolas", 0) else "")
             )
+            lines += more
         write_frc(out, curves_frc)
     if with_backbone:
         bb = reference_backbone(config, config.amplitude_range, points, harmonics)
@@ -126,3 +132,27 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                      f"{int((d['kind'] == -1).sum())} lower) over {fold_span(config)[0]:.4g}-{fold_span(config)[1]:.4g} Hz, "
                      f"cusp at {a['cusp_frequency_hz']:.5g} Hz and {a['cusp_force']:.4g} N")
     return "\n".join(lines)
+
+
+def _every_branch(model, level, span, amplitude_max, harmonics):
+    """The model's FRC at ``level`` [N] as its pieces (reference.branches), joined for /frc/<j>
+    with ``branch``, and the lines naming each isola."""
+    from types import SimpleNamespace
+
+    from .branches import frc_branches
+
+    got = frc_branches(model, level, span, amplitude_max, harmonics=harmonics)
+    f, x, fh, stable, branch = got.joined()
+    amp = np.hypot(x[:, 1], x[:, 2])
+    peaks_x = np.array([c.response_amplitude.max() for c in got.curves])
+    peaks_f = np.array([c.frequency_hz[int(np.argmax(c.response_amplitude))] for c in got.curves])
+    curve = SimpleNamespace(frequency_hz=f, response_amplitude=amp, stable=stable, response_harmonics=x,
+                            force_harmonics=fh, branch=branch, branch_closed=np.array(got.closed, dtype=bool),
+                            isolas=got.isolas, branch_peak_amplitude=peaks_x, branch_peak_frequency_hz=peaks_f)
+    lines = [f"  isola {c.frequency_hz.min():.3f}-{c.frequency_hz.max():.3f} Hz, {c.response_amplitude.min() * 1e3:.4g}-"
+             f"{c.response_amplitude.max() * 1e3:.4g} mm (closed), {int((~c.stable).sum())} of {c.stable.size} points "
+             "unstable" for c, closed in zip(got.curves[1:], got.closed[1:]) if closed]
+    if got.failed:
+        lines.append(f"  {got.failed} point(s) of the {got.grid[2].size}-point S-curve grid did not converge")
+    lines.append(f"  every branch from the model's S-curve grid in {got.wall_time_s:.1f} s")
+    return curve, lines
