@@ -291,20 +291,20 @@ def test_the_shipped_two_mode_structures_isola_by_the_model_and_in_time():
 
 def test_cbc_reference_writes_every_branch_of_a_two_mode_structure(tmp_path):
     """`cbc reference --force` on several modes: /frc/<j> with the isola as its own closed branch
-    (0.11 N), none past the saddle (0.125 N); the layout checked; the summary names the isola."""
+    at 0.11 N (none past the saddle: the test above, at 0.125 N); the layout checked; the summary
+    names the isola."""
     from typer.testing import CliRunner
 
     from cbc_cli.cli import app
 
     out = tmp_path / "ref.h5"
-    res = CliRunner().invoke(app, ["reference", str(CONFIGS / "two-mode-isola.yaml"), "--force", "0.11", "--force",
-                                   "0.125", "-o", str(out), "--points", "10", "--harmonics", "9"])
+    res = CliRunner().invoke(app, ["reference", str(CONFIGS / "two-mode-isola.yaml"), "--force", "0.11",
+                                   "-o", str(out), "--points", "10", "--harmonics", "9"])
     assert res.exit_code == 0, res.output
     assert "1 isola(s)" in res.output and "isola 20.5" in res.output and "(closed)" in res.output
     with h5py.File(out, "r") as f:
-        a, b = f["frc/0"], f["frc/1"]
+        a = f["frc/0"]
         assert int(a.attrs["isolas"]) == 1 and list(a.attrs["branch_closed"]) == [False, True]
-        assert int(b.attrs["isolas"]) == 0
         iso = a["branch"][()] == 1
         fr = a["frequency_hz"][()][iso]
         assert 20.55 <= fr.min() and fr.max() <= 21.0
