@@ -237,10 +237,8 @@ def kernel_figures(add):
     add("")
     add("| strategy | rig time [s] | wall [ms] | real-time factor |")
     add("|---|---|---|---|")
-    rtf = {}
     for name in ("stepped", "uncorrected", "offline", "swept"):
         factor, exp, wall = real_time_factor(beam(name))
-        rtf[name] = factor
         add(f"| {name} | {exp:.2f} | {wall * 1e3:.1f} | {factor:.0f} |")
     add("")
 

@@ -156,11 +156,11 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
     if out is None:
         if resume or view is not None:
             raise InputError("resume and the live page need a results file (out)")
-        return _in_memory(cfg, workers, scheduler, quiet, say, warn, log)
-    out = Path(out)
-    check_writable(out)
-    if out.exists() and not (resume or force):
-        raise InputError(f"{out}: exists; use --force to overwrite it or --resume to continue it")
+    else:
+        out = Path(out)
+        check_writable(out)
+        if out.exists() and not (resume or force):
+            raise InputError(f"{out}: exists; use --force to overwrite it or --resume to continue it")
     if cfg.target is not None:
         from .rig.remote import preflight, target_sample_rate
 
@@ -172,11 +172,12 @@ def run_campaign(cfg, out, *, resume: bool = False, force: bool = False, workers
             cfg = cfg.with_sample_rate(rate)
         preflight(cfg)        # before anything is written: the target answers, has what the strategy needs, the loop closes
         workers = 1           # one client at a time
-    resuming = resume and out.exists()
+    resuming = resume and out is not None and out.exists()
     if resuming and without_target(read_attrs(out).get("config", "")) != without_target(cfg.to_yaml()):
         raise ResultsError(f"{out}: was written by a different config; use --force to overwrite it")
     _warn(cfg, say, warn)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
     page = LivePage(out, view, say) if view is not None else None
     try:
         if cfg.strategy.type == "folds":
@@ -202,45 +203,18 @@ def _warn(cfg, say, warn: bool) -> None:
             say(f"warning: {warning}")
 
 
-def _in_memory(cfg, workers, scheduler, quiet, say, warn, log) -> Outcome:
-    """A campaign without a file: the S-curves, the curve or the fold curve as objects."""
-    _warn(cfg, say, warn)
-    if cfg.strategy.type == "folds":
-        from .strategies.folds import folds_group, track_folds
-
-        s = cfg.strategy
-        start = time.perf_counter()
-        outcome = Outcome("folds", None)
-        track = track_folds(cfg, s.frequency_start, s.frequency_stop,
-                            on_seed=lambda scurve: outcome.scurves.__setitem__(0, scurve))
-        attrs, data = folds_group(track, time.perf_counter() - start)
-        outcome.folds, outcome.wall_time_s, outcome.message = (attrs, data), float(attrs["wall_time_s"]), track.message
-        outcome.status = "interrupted" if track.interrupted else ("complete" if attrs["status"] == "complete" else "failed")
-    elif cfg.strategy.continuation:
-        from .progress import run_curve_with_progress
-
-        curve = run_curve_with_progress(cfg, None, quiet)
-        outcome = Outcome("curve", None, curves=[curve], wall_time_s=curve.wall_time_s)
-        outcome.status = {"complete": "complete", "interrupted": "interrupted"}.get(curve.status, "failed")
-    else:
-        from . import batch
-        from .progress import run_with_progress
-
-        todo = list(range(len(cfg.experiment.frequency_list)))
-        ran = run_with_progress(cfg, todo, None, workers or batch.default_workers(), scheduler, quiet)
-        outcome = Outcome("scurves", None, scurves=ran.scurves, wall_time_s=ran.wall_time_s)
-        if ran.interrupted:
-            outcome.status = "interrupted"
-        elif any(sc.status != "complete" for sc in ran.scurves.values()):
-            outcome.status = "failed"
-    outcome.log = log
-    return outcome
+def _kept(out) -> str:
+    """Where what was measured is kept: " in FILE", or nothing for a campaign in memory."""
+    return f" in {out}" if out is not None else ""
 
 
 def _writer(cfg, out, page, resume=False):
-    """The results writer (a valid file from the start), once the live page serves the file."""
+    """The results writer (a valid file from the start), once the live page serves the file;
+    None for a campaign in memory."""
     from .store import ResultsWriter
 
+    if out is None:
+        return None
     writer = ResultsWriter(out, cfg.to_yaml(), attrs={"rig": rig_name(cfg)}, resume=resume)
     if page is not None:
         page.start()
@@ -256,7 +230,7 @@ def _scurves(cfg, out, resuming, quiet, page, say, workers, scheduler) -> Outcom
     freqs = cfg.experiment.frequency_list
     # a valid file from the start (kept when resuming): a kill at any moment leaves one
     writer = _writer(cfg, out, page, resume=resuming)
-    for note in writer.notes:
+    for note in writer.notes if writer is not None else ():
         say(f"note: {out}: {note}")
     existing = {}
     if resuming:
@@ -268,7 +242,8 @@ def _scurves(cfg, out, resuming, quiet, page, say, workers, scheduler) -> Outcom
     ran = run_with_progress(cfg, todo, writer, n_workers, scheduler, quiet)
     outcome = Outcome("scurves", out, scurves=ran.scurves, resumed=existing, wall_time_s=ran.wall_time_s)
     try:
-        writer.finish()
+        if writer is not None:
+            writer.finish()
     except KeyboardInterrupt:  # a second Ctrl-C during the merge: the linked file stays valid
         outcome.status, outcome.summary = "interrupted", False
         outcome.messages.append(f"interrupted while merging: {out} links its S-curves in "
@@ -284,7 +259,7 @@ def _scurves(cfg, out, resuming, quiet, page, say, workers, scheduler) -> Outcom
         done = sum(1 for s in all_curves.values() if s.status == "complete")
         outcome.status = "failed"
         outcome.messages.append(f"error: S-curve {lost[0]}: {all_curves[lost[0]].message}; {done} finished S-curve(s) "
-                                f"are kept in {out}: restart the target and run again with --resume")
+                                f"are kept{_kept(out)}: restart the target and run again with --resume")
         return outcome
     failed = [i for i, s in all_curves.items() if s.status != "complete"]
     if failed:
@@ -308,28 +283,32 @@ def _folds(cfg, out, resuming, quiet, page, say) -> Outcome:
     outcome = Outcome("folds", out)
 
     def seed(scurve):
-        writer.commit(0, scurve)
+        if writer is not None:
+            writer.commit(0, scurve)
         outcome.scurves[0] = scurve
         if not quiet:
             say(f"seeding S-curve at {s.frequency_start:g} Hz: {scurve.points} points, {scurve.status}", False)
 
     def point(track):
-        writer.commit_group("folds/0", *folds_group(track, time.perf_counter() - start))
+        if writer is not None:
+            writer.commit_group("folds/0", *folds_group(track, time.perf_counter() - start))
         if not quiet:
             p = track.points[-1]
             say(f"fold {len(track.points):3d}: {p.frequency_hz:8.4f} Hz  kind {p.kind:+d}  X_f {p.response_amplitude:.4g} m  "
                 f"F_f {p.force_amplitude:.4g} +- {p.force_std:.2g} N  (rig time {track.rig_time_s:.1f} s)", False)
 
-    with live.publishing(writer.journal, 0, s.frequency_start, "stepped"):   # the seed's points, for the view
+    journal = writer.journal if writer is not None else None
+    with live.publishing(journal, 0, s.frequency_start, "stepped"):   # the seed's points, for the view
         track = track_folds(cfg, s.frequency_start, s.frequency_stop, on_seed=seed, on_point=point)
     attrs, data = folds_group(track, time.perf_counter() - start)
-    writer.commit_group("folds/0", attrs, data)
-    writer.finish()
+    if writer is not None:
+        writer.commit_group("folds/0", attrs, data)
+        writer.finish()
     outcome.folds, outcome.wall_time_s = (attrs, data), float(attrs["wall_time_s"])
     outcome.message = track.message
     if track.interrupted:
         outcome.status = "interrupted"
-        outcome.messages.append(f"interrupted: the {len(track.points)} fold point(s) measured are kept in {out}")
+        outcome.messages.append(f"interrupted: the {len(track.points)} fold point(s) measured are kept{_kept(out)}")
     elif attrs["status"] != "complete":
         outcome.status = "failed"
         outcome.messages.append(f"folds did not complete: {track.message}")
@@ -353,21 +332,22 @@ def _curve(cfg, out, resuming, quiet, page, say) -> Outcome:
     curve = run_curve_with_progress(cfg, writer, quiet)
     outcome = Outcome("curve", out, curves=[curve], wall_time_s=curve.wall_time_s)
     try:
-        writer.finish()
+        if writer is not None:
+            writer.finish()
     except KeyboardInterrupt:
         outcome.status, outcome.summary = "interrupted", False
         outcome.messages.append(f"interrupted while merging: {out} links its curve in {writer.journal.directory.name}/")
         return outcome
     if curve.status == "interrupted" and curve.message.startswith("link lost"):
         outcome.status = "failed"
-        outcome.messages.append(f"error: {curve.message}; the {curve.points} point(s) measured are kept in {out}")
+        outcome.messages.append(f"error: {curve.message}; the {curve.points} point(s) measured are kept{_kept(out)}")
     elif curve.status == "interrupted":
         outcome.status = "interrupted"
-        outcome.messages.append(f"interrupted: the {curve.points} point(s) measured are kept in {out}")
+        outcome.messages.append(f"interrupted: the {curve.points} point(s) measured are kept{_kept(out)}")
     elif curve.status != "complete":
         outcome.status = "failed"
         outcome.messages.append(f"{cfg.strategy.type} did not complete ({curve.status}): {curve.message}; the "
-                                f"{curve.points} point(s) measured are kept in {out}")
+                                f"{curve.points} point(s) measured are kept{_kept(out)}")
     return outcome
 
 
