@@ -314,7 +314,7 @@ class _Checker:
                 self.run_attrs(c, where)
                 for d in FRC_MEASURED_1D:
                     v = self.vector(c, where, d, m)
-                    if d == "time":
+                    if d == "time" and "branch" not in c:   # by branches: in order along each, not in time
                         self.non_decreasing(v, f"{where}/time")
                 known += FRC_MEASURED_1D + ("force_amplitude_measured",) + STABILITY
                 self.vector(c, where, "force_amplitude_measured", m, required=False)

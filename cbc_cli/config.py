@@ -167,6 +167,7 @@ class Strategy(_Model):
     arclength_step_min: float = Field(0.01, gt=0.0, description="step floor: below it the run ends as diverged [scaled]")
     arclength_step_max: float = Field(1.0, gt=0.0, description="largest step along the curve [scaled]")
     max_points: int = Field(400, ge=2, description="point budget of a pll, backbone or arclength run")
+    seed_frequency: Optional[float] = Field(None, gt=0.0, description="arclength: measure the S-curve here first [Hz] (amplitude_start/stop/step) and trace a branch from every crossing of its force with force_amplitude, isolas included")
     corrector_iterations: int = Field(6, ge=1, description="corrector evaluations before a step is retried at half the step")
     corrector_tolerance: float = Field(0.004, gt=0.0, description="|F_f / force_amplitude - 1| accepted by the corrector [-]")
     harmonic_cancellation: Literal["lms", "offline", "host"] = Field(
@@ -185,6 +186,15 @@ class Strategy(_Model):
         for key in need:
             if getattr(self, key) is None:
                 raise ValueError(f"strategy.{key}: required key missing (strategy {t})")
+        if self.seed_frequency is not None:
+            if t != "arclength":
+                raise ValueError(f"strategy.seed_frequency: only arclength starts from an S-curve (strategy {t})")
+            for key in ("amplitude_start", "amplitude_stop"):
+                if getattr(self, key) is None:
+                    raise ValueError(f"strategy.{key}: required key missing (the seeding S-curve of seed_frequency)")
+            if self.amplitude_stop <= self.amplitude_start:
+                raise ValueError(f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
+                                 f"amplitude_start ({self.amplitude_start:g} m)")
         if t == "folds" and self.frequency_start == self.frequency_stop:
             raise ValueError(f"strategy.frequency_stop: must differ from frequency_start ({self.frequency_start:g} Hz)")
         if t in SCURVE_STRATEGIES + FOLD_STRATEGIES and self.amplitude_stop <= self.amplitude_start:
@@ -455,6 +465,13 @@ class Config(_Model):
         if t == "arclength" and (len(freqs) != 2 or freqs[0] == freqs[1]):
             raise ValueError("experiment.frequencies: arclength continues across [f_start, f_end], two different "
                              f"frequencies, got {freqs}")
+        seed = self.strategy.seed_frequency
+        if seed is not None and self.stability is not None:
+            raise ValueError("stability: not measured on an arclength run from an S-curve (strategy.seed_frequency): "
+                             "remove one of them")
+        if seed is not None and not min(freqs) < seed < max(freqs):
+            raise ValueError(f"strategy.seed_frequency: {seed:g} Hz is outside the span [{min(freqs):g}, "
+                             f"{max(freqs):g}] Hz of experiment.frequencies")
         chosen = strategy_defaults(self)
         if chosen:   # the unset keys of a strategy whose needs differ from Table 3's (frozen: set once, here)
             object.__setattr__(self, "strategy", self.strategy.model_copy(

@@ -488,14 +488,20 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
             for sweep in sweeps_up_down(config, c.set_force, span=(lo - pad, hi + pad)):
                 ax.plot(sweep.frequency_hz, sweep.response_amplitude * 1e3, lw=0.7, color=SWEEP_COLORS[sweep.direction],
                         label=f"open-loop sweep {sweep.direction} ({sweep.rate_hz_per_s:g} Hz/s)")
-        plot_frc(ax, c.frequency_hz, c.response_amplitude, c.stable, color, lw=1.4,
-                 label=f"{c.strategy}: {c.points} points, {int(np.sum(~c.stable))} unstable")
+        pieces = c.branch if c.branch is not None else np.zeros(c.points, int)
+        for b in np.unique(pieces):   # an arclength run from an S-curve: each piece apart, an isola closed
+            sel = pieces == b
+            closed = c.branch_closed is not None and bool(c.branch_closed[b])
+            plot_frc(ax, c.frequency_hz[sel], c.response_amplitude[sel], c.stable[sel], color, lw=1.4,
+                     label=(f"{c.strategy}: {c.points} points, {int(np.sum(~c.stable))} unstable" if b == 0 else
+                            f"{c.strategy}: isola {b}" if closed else None))
+            axp.plot(c.frequency_hz[sel], c.phase_lag_deg[sel], "o-", ms=3, lw=1.0, color=color,
+                     label=c.strategy if b == 0 else None)
         ax.plot(c.frequency_hz[c.stable], c.response_amplitude[c.stable] * 1e3, "o", ms=3, color=color)
         ax.plot(c.frequency_hz[~c.stable], c.response_amplitude[~c.stable] * 1e3, "o", ms=3.5, mfc="white", color=color)
         if c.folds and len(c.folds["frequency_hz"]):
             ax.plot(c.folds["frequency_hz"], np.asarray(c.folds["response_amplitude"]) * 1e3, "x", ms=8, mew=2,
                     color="k", label="folds (measured)")
-        axp.plot(c.frequency_hz, c.phase_lag_deg, "o-", ms=3, lw=1.0, color=color, label=c.strategy)
         mark_unstable_from_data(ax, c, c.frequency_hz, c.response_amplitude * 1e3)
         for frc in manifold_frcs:
             if abs(frc.force_amplitude - c.set_force) <= 1e-9 * c.set_force:

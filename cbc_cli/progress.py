@@ -292,6 +292,12 @@ def run_curve_with_progress(cfg, writer, quiet):
         if writer is not None:
             writer.commit_curve(curve)
 
+    def seeded(scurve):   # arclength from an S-curve: the seeding S-curve is /scurves/0
+        if writer is not None:
+            writer.commit(0, scurve)
+
+    strategy.on_seed = seeded
+
     progress.start()
     try:
         curve = strategy.run(cfg, seed=cfg.experiment.seed, on_point=point, checkpoint=checkpoint)
@@ -339,6 +345,23 @@ def print_curve_summary(cfg, curve, out):
     per_point = curve.experiment_time_s / curve.points if curve.points else float("nan")
     console.print(f"experiment time {mmss(curve.experiment_time_s)} ({curve.experiment_time_s:.1f} s of rig time, "
                   f"{per_point:.2f} s per point); wall {duration_text(curve.wall_time_s)}, {factor:.0f}x real time")
+    for line in curve_branch_lines(curve):
+        console.print(line)
+
+
+def curve_branch_lines(curve) -> list:
+    """An FRC traced by branches (arclength from an S-curve): the main branch's peak and each
+    other piece's span, closed or not; none for a curve traced in one piece."""
+    if curve.branch is None or curve.branch_closed is None:
+        return []
+    out = [f"main branch: peak X_f = {curve.branch_peak_amplitude[0]:.4g} m at {curve.branch_peak_frequency_hz[0]:.4g} Hz"]
+    for b in range(1, len(curve.branch_closed)):
+        sel = curve.branch == b
+        f, x = curve.frequency_hz[sel], curve.response_amplitude[sel]
+        kind = "isola" if curve.branch_closed[b] else "branch (not closed)"
+        out.append(f"{kind} {b}: {f.min():.3f}-{f.max():.3f} Hz, {x.min() * 1e3:.4g}-{x.max() * 1e3:.4g} mm, "
+                   f"{int(sel.sum())} points, {int(np.sum(~curve.stable[sel]))} unstable")
+    return out
 
 
 def print_identified(ident, source):

@@ -186,6 +186,11 @@ class Curve:
     stable_from_data: Optional[np.ndarray] = None     # (m,) int8
     bifurcations: Optional[str] = None                # JSON list of the crossings found
     samples: Optional[Samples] = None                 # each point's last steady period, sample by sample
+    branch: Optional[np.ndarray] = None               # (m,) int16: arclength from an S-curve: each point's piece
+    branch_closed: Optional[np.ndarray] = None        # (b,) bool: the piece closes on itself
+    isolas: Optional[int] = None                      # closed pieces apart from the main branch
+    branch_peak_amplitude: Optional[np.ndarray] = None     # (b,) [m]
+    branch_peak_frequency_hz: Optional[np.ndarray] = None  # (b,) [Hz]
 
     @property
     def points(self) -> int:

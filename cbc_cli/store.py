@@ -100,6 +100,15 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
         group.attrs["force_amplitude"] = float(curve.set_force)
         _dataset(group, "force_amplitude_measured", np.asarray(curve.force_amplitude, dtype=float))
         _dataset(group, "stable", np.asarray(curve.stable, dtype=bool))
+        if curve.branch is not None:
+            _dataset(group, "branch", np.asarray(curve.branch, dtype=np.int16))
+            group.attrs["branch_closed"] = np.asarray(curve.branch_closed, dtype=bool)
+            group.attrs["isolas"] = int(curve.isolas)
+            group.attrs["branch_peak_amplitude"] = np.asarray(curve.branch_peak_amplitude, dtype=float)
+            group.attrs["branch_peak_frequency_hz"] = np.asarray(curve.branch_peak_frequency_hz, dtype=float)
+
+
+BRANCH_ATTRS = ("branch_closed", "isolas", "branch_peak_amplitude", "branch_peak_frequency_hz")
 
 
 def read_curve(group: h5py.Group, kind: str) -> Curve:
@@ -122,6 +131,8 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
                  **{n: group[n][()] for n in STABILITY_DATASETS if n in group},
                  **({"bifurcations": _text(a["bifurcations"])} if "bifurcations" in a else {}),
                  **({"samples": _read_samples(group["samples"])} if "samples" in group else {}),
+                 **({"branch": group["branch"][()], **{n: a[n] for n in BRANCH_ATTRS if n in a}}
+                    if kind == "frc" and "branch" in group else {}),
                  **{n: int(a[n]) for n in LINK_ATTRS if n in a})
 
 

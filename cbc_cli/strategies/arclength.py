@@ -58,6 +58,7 @@ from ..analysis.harmonics import fundamental_amplitude, invasiveness
 from ..rig import MODE_FIXED, MODE_LMS, open_rig
 from .base import failed
 from .curves import PHASE_UNIT, CurveStrategy, Diverged, FoldTracker, register_curve
+from .seeded import trace_every_branch
 
 START_FRACTION = 0.05     # the first evaluation's X*: this fraction of the linear resonant amplitude
 START_ITERATIONS = 12     # corrector evaluations at the first two frequencies
@@ -97,19 +98,11 @@ class Arclength(CurveStrategy):
         s = config.strategy
         f_start, f_end = config.experiment.frequency_list
         sense = 1.0 if f_end > f_start else -1.0
-        m, c, k = config.system.mode_at(f_start)
-        self.force = force = s.force_amplitude
-        self.w_scale = c / m                                      # half-power bandwidth [rad/s]
-        self.x_scale = force / max(c * math.sqrt(k / m), 1e-300)  # linear resonant amplitude [m]
-        self.target = (m, c)
-        self.controller = (config.controller.kp, config.controller.kd)
-        self.config = config
-        self.rig = open_rig(config, f_start)
-        self.rig.seed(seed)
-        self.mode = MODE_LMS if s.harmonic_cancellation == "lms" else MODE_FIXED
-        self.retries = []
+        self._open(config, f_start if s.seed_frequency is None else s.seed_frequency, seed)
+        if s.seed_frequency is not None:
+            return trace_every_branch(self, points, on_point, save, seed)
         folds = FoldTracker(sense, FOLD_MOVE)
-        self.extras = {"set_force": force, "folds": folds.folds}
+        self.extras = {"set_force": self.force, "folds": folds.folds}
         total = self.expected_points(config)
 
         # the first two points: at f_start from a small X*, and one step on, the frequency held
@@ -127,12 +120,59 @@ class Arclength(CurveStrategy):
         accepted = [p0, p1]
         folds.update(accepted[:1], points)
         folds.update(accepted, points)
+
+        def ended(new, accepted):
+            if (new.frequency_hz - f_end) * sense >= 0.0:
+                return "complete"
+            if (new.frequency_hz - f_start) * sense < -0.02 * abs(f_end - f_start):
+                raise Diverged(f"the curve left the span [{min(f_start, f_end):g}, {max(f_start, f_end):g}] Hz at "
+                               f"{new.frequency_hz:.4g} Hz: it turns back past f_start" + self._retried())
+            if not PHASE_MIN < math.degrees(new.phase) < PHASE_MAX:
+                raise Diverged(f"the phase lag reached {math.degrees(new.phase):.1f} deg at {new.frequency_hz:.4g} Hz "
+                               "before f_end: the FRC ends there for a single mode" + self._retried())
+            return None
+
+        self._follow(accepted, step, points, folds, on_point, total, save, ended)
+        return "complete", self._retried().lstrip("; ")
+
+    fold_move = FOLD_MOVE
+
+    @staticmethod
+    def local_model(evaluation, slope):
+        """The corrector's local model of D through ``evaluation`` with slopes ``slope``."""
+        return _Model(evaluation, slope)
+
+    def _open(self, config, frequency_hz, seed):
+        """The scales of the curve's coordinates (the mode nearest ``frequency_hz``) and the rig there."""
+        s = config.strategy
+        m, c, k = config.system.mode_at(frequency_hz)
+        self.force = force = s.force_amplitude
+        self.w_scale = c / m                                      # half-power bandwidth [rad/s]
+        self.x_scale = force / max(c * math.sqrt(k / m), 1e-300)  # linear resonant amplitude [m]
+        self.target = (m, c)
+        self.controller = (config.controller.kp, config.controller.kd)
+        self.config = config
+        self.phase_sense = None
+        self.secant = False      # predict along the last chord instead of the model's FRC
+        self.time_offset = 0.0   # rig time before this rig opened (a seeding S-curve's) [s]
+        self.rig = open_rig(config, frequency_hz)
+        self.rig.seed(seed)
+        self.mode = MODE_LMS if s.harmonic_cancellation == "lms" else MODE_FIXED
+        self.retries = []
+
+    def _follow(self, accepted, step, points, folds, on_point, total, save, ended, before=None):
+        """Step along the curve from ``accepted[-1]`` (the chord from ``accepted[-2]``, or from
+        ``before`` for the first step: a point that only gives the direction) until ``ended(new,
+        accepted)`` says why it ends (returned). The step is controlled as the module says; a
+        failed correction is retried at half the step, down to arclength_step_min (Diverged)."""
+        s = self.config.strategy
         while True:
-            last, before = accepted[-1], accepted[-2]
+            last = accepted[-1]
+            prior = accepted[-2] if len(accepted) >= 2 else before
             if len(points) >= s.max_points:
                 raise Diverged(f"point budget of {s.max_points} points spent at {last.frequency_hz:.4g} Hz"
                                + self._retried())
-            result = self._correct(last, before, step)
+            result = self._correct(last, prior, step)
             if result is None:
                 step *= 0.5
                 self.retries.append(f"{last.frequency_hz:.4g} Hz")
@@ -146,21 +186,16 @@ class Arclength(CurveStrategy):
             self._take(points, new, points.stable[-1], on_point, total)
             folds.update(accepted, points)
             save()
-            a, b = last.at - before.at, new.at - last.at
+            a, b = last.at - prior.at, new.at - last.at
             turn = math.acos(min(1.0, max(-1.0, a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-300))))
             resolved = min(np.linalg.norm(a), np.linalg.norm(b)) > NOISE_MOVE  # chords above the scatter
             if used >= HARD or (turn > ANGLE_MAX and resolved):
                 step = max(step * SHRINK, s.arclength_step_min)
             elif used <= EASY and (turn < 0.5 * ANGLE_MAX or not resolved):
                 step = min(s.arclength_step_max, step * GROW)
-            if (new.frequency_hz - f_end) * sense >= 0.0:
-                return "complete", self._retried().lstrip("; ")
-            if (new.frequency_hz - f_start) * sense < -0.02 * abs(f_end - f_start):
-                raise Diverged(f"the curve left the span [{min(f_start, f_end):g}, {max(f_start, f_end):g}] Hz at "
-                               f"{new.frequency_hz:.4g} Hz: it turns back past f_start" + self._retried())
-            if not PHASE_MIN < math.degrees(new.phase) < PHASE_MAX:
-                raise Diverged(f"the phase lag reached {math.degrees(new.phase):.1f} deg at {new.frequency_hz:.4g} Hz "
-                               "before f_end: the FRC ends there for a single mode" + self._retried())
+            why = ended(new, accepted)
+            if why is not None:
+                return why
 
     # -- evaluations ---------------------------------------------------------------------------
     def _evaluate(self, u, harmonics=None):
@@ -280,7 +315,12 @@ class Arclength(CurveStrategy):
         """One step along the curve from ``last``: predict on the model's FRC, then correct with one
         coordinate held (the module's docstring). Returns (point, evaluations), or None on failure."""
         s = self.config.strategy
-        traced, tangent = self._trace(last, before, step)
+        if self.secant:   # the chord's direction (a seeded run's branches: see .seeded)
+            tangent = last.at - before.at
+            tangent /= max(np.linalg.norm(tangent), 1e-300)
+            traced = last.at + step * tangent
+        else:
+            traced, tangent = self._trace(last, before, step)
         held = 0 if abs(tangent[0]) >= HOLD_FREQUENCY else 1 + int(np.argmax(np.abs(tangent[1:])))
         # onto the model's FRC at F0 with the held coordinate kept: the prediction
         u = self._solve(traced, held)
@@ -297,7 +337,7 @@ class Arclength(CurveStrategy):
             self.model.update(p)
             if abs(p.r) <= s.corrector_tolerance:
                 far = np.linalg.norm(p.at - predicted) > max(MAX_CORRECTION * step, NOISE_MOVE)
-                back = (p.phase - last.phase) * self.phase_sense < -PHASE_NOISE_RAD
+                back = self.phase_sense is not None and (p.phase - last.phase) * self.phase_sense < -PHASE_NOISE_RAD
                 return None if (far or back) else (p, used)
             u = self._solve(predicted, held)
             if u is None:
@@ -325,7 +365,7 @@ class Arclength(CurveStrategy):
             dz /= max(np.linalg.norm(dz), 1e-300)
             # along the way it went (the last chord), the phase's sense where that is ambiguous
             along = dz @ chord if direction is None else dz @ direction
-            if (along if abs(along) > 0.2 else dz[2] * self.phase_sense) < 0.0:
+            if (along if abs(along) > 0.2 or self.phase_sense is None else dz[2] * self.phase_sense) < 0.0:
                 dz = -dz
             if direction is not None and dz[0] * direction[0] < 0.0:  # the model's fold: stop at it
                 break
@@ -365,7 +405,7 @@ class Arclength(CurveStrategy):
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _take(self, points, p, stable, on_point, total):
-        points.add(p.x, p.f, p.frequency_hz, p.time, stable, samples=p.samples)
+        points.add(p.x, p.f, p.frequency_hz, p.time + self.time_offset, stable, samples=p.samples)
         if self.probe is not None:
             self.probe.measure(self.rig, p.x, True, self.mode)
         if on_point is not None:

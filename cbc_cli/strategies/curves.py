@@ -34,6 +34,11 @@ class CurvePoints:
         self.time: list[float] = []
         self.stable: list[bool] = []
         self.samples: list = []    # per point: its last steady period (x, f) sample by sample, or None
+        # arclength from an S-curve: each point's piece and its place along it (points are taken
+        # piece by piece, a piece's second direction after its first), and the closed pieces
+        self.piece: list[int] = []
+        self.rank: list[float] = []
+        self.closed: set = set()
 
     def add(self, x, f, frequency_hz: float, t: float, stable: bool = True, samples=None) -> None:
         self.x.append(np.asarray(x, dtype=float))
@@ -46,19 +51,58 @@ class CurvePoints:
     def __len__(self) -> int:
         return len(self.frequency)
 
+    def place(self, piece: int, rank: float) -> None:
+        """The last point added lies on piece ``piece`` at ``rank`` along it (ranks sort a piece)."""
+        self.piece.append(int(piece))
+        self.rank.append(float(rank))
+
+    def pieces(self):
+        """(order, branch, closed): the points' indices piece by piece, each piece in rank order
+        and a closed one ending with its first point again; the piece of each; closed per piece.
+        Piece 0 is the main branch (of the open pieces, the one reaching the smallest amplitude),
+        the others follow by their lowest frequency."""
+        piece, rank = np.array(self.piece[:len(self)], dtype=int), np.array(self.rank[:len(self)])
+        amp = np.array([math.hypot(x[1], x[2]) for x in self.x[:len(piece)]])
+        freq = np.array(self.frequency[:len(piece)])
+        ids = list(dict.fromkeys(piece.tolist()))
+        open_ = [k for k in ids if k not in self.closed] or ids
+        main = min(open_, key=lambda k: amp[piece == k].min())
+        ids = [main] + sorted((k for k in ids if k != main), key=lambda k: freq[piece == k].min())
+        order, branch, closed = [], [], []
+        for b, k in enumerate(ids):
+            idx = np.nonzero(piece == k)[0]
+            idx = list(idx[np.argsort(rank[idx], kind="stable")])
+            if k in self.closed:
+                idx.append(idx[0])
+            order += idx
+            branch += [b] * len(idx)
+            closed.append(k in self.closed)
+        return np.array(order, dtype=int), np.array(branch, dtype=np.int16), np.array(closed, dtype=bool)
+
     def curve(self, kind, strategy, status, experiment_time, wall, set_force=math.nan, message="",
               folds=None) -> Curve:
         x = np.array(self.x).reshape(-1, self.nb)
         f = np.array(self.f).reshape(-1, self.nb)
+        freq, t = np.array(self.frequency, dtype=float), np.array(self.time, dtype=float)
+        stable, rows = np.array(self.stable, dtype=bool), self.samples
+        pieces = {}
+        if self.piece and len(self):
+            order, branch, closed = self.pieces()
+            x, f, freq, t, stable = x[order], f[order], freq[order], t[order], stable[order]
+            rows = [rows[k] for k in order]
+            amp = fundamental_amplitude(x)
+            peak = [int(np.flatnonzero(branch == b)[np.argmax(amp[branch == b])]) for b in range(closed.size)]
+            pieces = dict(branch=branch, branch_closed=closed, isolas=int(closed[1:].sum()),
+                          branch_peak_amplitude=amp[peak], branch_peak_frequency_hz=freq[peak])
         return Curve(kind=kind, strategy=strategy, status=status, experiment_time_s=float(experiment_time),
-                     wall_time_s=float(wall), frequency_hz=np.array(self.frequency, dtype=float),
+                     wall_time_s=float(wall), frequency_hz=freq,
                      response_amplitude=fundamental_amplitude(x), force_amplitude=fundamental_amplitude(f),
                      phase_lag_deg=phase_lag_deg(x, f) if len(self) else np.zeros(0),
-                     time=np.array(self.time, dtype=float), response_harmonics=x, force_harmonics=f,
-                     stable=np.array(self.stable, dtype=bool) if kind == "frc" else None,
+                     time=t, response_harmonics=x, force_harmonics=f,
+                     stable=stable if kind == "frc" else None,
                      set_force=float(set_force), message=message, folds=folds,
-                     samples=Samples.from_rows(self.samples, self.sample_rate_hz)
-                     if any(r is not None for r in self.samples) else None)
+                     samples=Samples.from_rows(rows, self.sample_rate_hz)
+                     if any(r is not None for r in rows) else None, **pieces)
 
 
 class FoldTracker:
@@ -137,7 +181,7 @@ class CurveStrategy:
                                unavailable=self.stability_unavailable)
 
         def snapshot(status="interrupted", message="running", final=True):
-            rig_time = self.rig.time if self.rig is not None else 0.0
+            rig_time = (self.rig.time if self.rig is not None else 0.0) + getattr(self, "time_offset", 0.0)
             probe = self.probe
             if probe is not None and len(probe.labels) < len(points):
                 probe.skip(len(points) - len(probe.labels), probe.unavailable or "not measured")

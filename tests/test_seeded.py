@@ -1,0 +1,114 @@
+"""Arclength from an S-curve (strategy.seed_frequency): the seeding S-curve, every crossing of
+F0 on it, a branch from each not already traced, all in one /frc/0 by branch.
+
+Tolerances: as tests/test_arclength.py (the same corrector): the model's forcing at each measured
+(f, X_f) within 0.5 % median / 2 % max of F0 (the corrector accepts 0.4 %); the folds within 0.2 Hz
+(0.4 % of force moves the beam's fold by 0.07 Hz)."""
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cbc_cli.cli import app
+from cbc_cli.reference.harmonic_balance import turning_points
+from cbc_cli.store import read_curves
+from cbc_cli.strategies.curves import CurvePoints
+
+from .helpers import CONFIGS, assert_layout, run_config, shipped
+from .test_arclength import forcing_errors, model_frc
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def seeded_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("seeded") / "seeded.h5"
+    res = runner.invoke(app, ["run", str(CONFIGS / "beam-cubic-arclength-seeded.yaml"), "-o", str(out)])
+    return res, out
+
+
+def test_single_mode_three_crossings_one_branch_no_isola(seeded_run):
+    res, out = seeded_run
+    cfg = shipped("beam-cubic-arclength-seeded")
+    assert res.exit_code == 0, res.output
+    curve = read_curves(out)["frc/0"]
+    assert curve.status == "complete", curve.message
+    # the beam's FRC at 1 N crosses 82 Hz three times (lower, unstable, upper): one piece holds all
+    assert "3 crossing(s)" in curve.message and "1 branch(es), 0 closed" in curve.message, curve.message
+    assert curve.branch is not None and set(curve.branch.tolist()) == {0}
+    assert list(curve.branch_closed) == [False] and curve.isolas == 0
+    err = forcing_errors(cfg, curve)
+    assert np.median(err) <= 0.005 and err.max() <= 0.02, (np.median(err), err.max())
+    lo, hi = cfg.experiment.frequency_list
+    assert curve.frequency_hz.min() <= lo and curve.frequency_hz.max() >= hi
+    # in order along the branch: the frequency runs from one end to the other through both folds
+    ref = model_frc(cfg)
+    model_folds = np.sort(ref.frequency_hz[turning_points(ref.frequency_hz)])
+    f = curve.frequency_hz[np.r_[True, np.diff(curve.frequency_hz) != 0.0]]   # the crossing measured twice
+    assert turning_points(f).size == 2
+    measured = np.sort(curve.folds["frequency_hz"])
+    assert measured.size == 2 and np.max(np.abs(measured - model_folds)) <= 0.2, (measured, model_folds)
+    assert abs(curve.branch_peak_amplitude[0] / ref.response_amplitude.max() - 1.0) <= 0.02
+    # the seeding S-curve is kept, and the curve's rig time counts it
+    with h5py.File(out, "r") as f:
+        seed = f["scurves/0"]
+        assert seed.attrs["frequency_hz"] == 82.0 and seed["response_amplitude"].shape[0] >= 40
+        assert f["frc/0"].attrs["experiment_time_s"] > seed.attrs["experiment_time_s"] > 0.0
+        assert f["frc/0/branch"].dtype == np.int16
+    assert "main branch: peak X_f" in res.output
+    assert_layout(out)
+
+
+def test_seed_frequency_outside_the_span_is_one_line(tmp_path):
+    data = shipped("beam-cubic-arclength-seeded").resolved()
+    data["strategy"]["seed_frequency"] = 95.0
+    data.pop("output", None)
+    res, out = run_config(tmp_path, data)
+    assert res.exit_code != 0 and not out.exists()
+    lines = [ln for ln in res.output.strip().splitlines() if ln]
+    assert len(lines) == 1 and "strategy.seed_frequency" in lines[0] and "outside the span" in lines[0], res.output
+
+
+def test_a_force_with_no_crossing_keeps_the_seeding_scurve(tmp_path):
+    """F0 above every force the seeding S-curve reaches: diverged, one clear message, the S-curve kept."""
+    data = shipped("beam-cubic-arclength-seeded").resolved()
+    data["strategy"].update(force_amplitude=50.0, amplitude_stop=2.0e-4)
+    data.pop("output", None)
+    res, out = run_config(tmp_path, data)
+    assert res.exit_code == 1, res.output
+    curve = read_curves(out)["frc/0"]
+    assert curve.status == "diverged" and "never crosses force_amplitude 50 N" in curve.message, curve.message
+    with h5py.File(out, "r") as f:
+        assert f["scurves/0/force_amplitude"].shape[0] >= 15
+        assert f["scurves/0/force_amplitude"][()].max() < 50.0
+    assert_layout(out)
+
+
+def test_pieces_are_ordered_apart_and_a_closed_one_ends_where_it_starts():
+    """CurvePoints.pieces: points taken piece by piece, a piece's second direction after its first
+    (negative ranks), come out contiguous, each in rank order; the main branch is the open piece;
+    a closed piece ends with its first point again; nothing joins two pieces."""
+    pts = CurvePoints(harmonics=1)
+    # piece 7: an isola taken first (closed), its points round the ring
+    ring = [(20.0 + np.cos(a), 1e-3 * (1.0 + 0.1 * np.sin(a))) for a in np.linspace(0.0, 5.5, 8)]
+    for k, (f, x) in enumerate(ring):
+        pts.add([0.0, x, 0.0], [0.0, 1.0, 0.0], f, float(k))
+        pts.place(7, float(k))
+    pts.closed.add(7)
+    # piece 8: the main branch, low amplitude, its +f half first, then its -f half
+    for k, f in enumerate((20.0, 20.5, 21.0)):
+        pts.add([0.0, 1e-4, 0.0], [0.0, 1.0, 0.0], f, 10.0 + k)
+        pts.place(8, float(k))
+    for k, f in enumerate((20.0, 19.5, 19.0)):
+        pts.add([0.0, 1e-4, 0.0], [0.0, 1.0, 0.0], f, 20.0 + k)
+        pts.place(8, -k - 0.5)
+    c = pts.curve("frc", "arclength", "complete", 1.0, 1.0, set_force=1.0)
+    assert list(c.branch_closed) == [False, True] and c.isolas == 1
+    main = c.frequency_hz[c.branch == 0]
+    assert list(main) == [19.0, 19.5, 20.0, 20.0, 20.5, 21.0]
+    iso = c.branch == 1
+    assert iso.sum() == len(ring) + 1
+    assert c.frequency_hz[iso][0] == c.frequency_hz[iso][-1] == ring[0][0]
+    assert np.all(np.diff(c.branch.astype(int)) >= 0)   # contiguous pieces
+    assert c.branch_peak_amplitude[1] == pytest.approx(max(x for _, x in ring))
