@@ -1,9 +1,9 @@
 # Two modes near 3:1 (20 and 61 Hz) with a hardening cubic at the drive point: as the first
 # mode's backbone bends up, its third harmonic meets the second mode and the force along the
 # backbone falls again past the interaction. Between 0.1056 N (a minimum of the response surface
-# near 20.72 Hz: an isola is born) and 0.118 N (a saddle near 20.50 Hz: it joins the main branch)
+# at 20.73 Hz: an isola is born) and 0.1205 N (a saddle at 20.45 Hz: it joins the main branch)
 # the FRC has an isola above the main resonance (docs: Modal interactions and isolas); at 0.11 N it
-# spans 20.60-20.96 Hz and 0.89-1.17 mm. The model's side is measured; the S-curve grid below
+# spans 20.585-20.955 Hz and 0.88-1.17 mm. The model's side is measured; the S-curve grid below
 # (0.15 Hz apart across the interaction) is the campaign for the manifold.
 name: two-mode-isola
 system:

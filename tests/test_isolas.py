@@ -233,6 +233,37 @@ def test_every_branch_of_the_models_frc_and_no_false_isola():
         assert abs(np.hypot(r[1], r[2]) / 0.3 - 1) <= 1e-8 and np.max(np.abs(r[hb.nf])) <= 1e-8
 
 
+def _model_critical_points(model, nf, na, harmonics=9):
+    from cbc_cli.reference.branches import surface
+    from cbc_cli.reference.critical import model_critical_points
+
+    fg, ag = np.linspace(19.5, 21.5, nf), np.linspace(1.6e-3 / na, 1.6e-3, na)
+    F, X, _ = surface(model, fg, ag, harmonics)
+    return model_critical_points(model, fg, ag, F, X, harmonics)
+
+
+def test_the_models_critical_points_on_harmonic_balance():
+    """The two-mode structure's surface has one minimum (an isola born above the main resonance)
+    and one saddle (it joins the main branch), refined on harmonic balance along the S-curves'
+    valley: the same on two grids to 1e-6 Hz and 1e-7 of force (a convergence study: the grid only
+    seeds), and at 9 harmonics within 1e-6 of 15 (the config's). Their forces bound the isola
+    (next test)."""
+    from cbc_cli.reference.harmonic_balance import Model
+
+    model = Model.from_config(shipped("two-mode-isola"))
+    a = _model_critical_points(model, 21, 41)
+    b = _model_critical_points(model, 31, 61)
+    assert sorted(a.kind.tolist()) == [0, 1] and sorted(b.kind.tolist()) == [0, 1]
+    assert np.max(np.abs(a.frequency_hz - b.frequency_hz)) < 1e-6
+    assert np.max(np.abs(a.force_amplitude / b.force_amplitude - 1)) < 1e-7
+    lo, sad = int(np.nonzero(a.kind == 1)[0][0]), int(np.nonzero(a.kind == 0)[0][0])
+    assert 20.6 < a.frequency_hz[lo] < 20.9 and 20.3 < a.frequency_hz[sad] < 20.6
+    assert a.force_amplitude[lo] < 0.11 < a.force_amplitude[sad]            # the isola at 0.11 N between
+    assert a.response_amplitude[lo] > a.response_amplitude[sad]
+    c = _model_critical_points(model, 21, 41, harmonics=15)
+    assert np.max(np.abs(c.force_amplitude / a.force_amplitude - 1)) < 1e-6
+
+
 def test_the_shipped_two_mode_structures_isola_by_the_model_and_in_time():
     """configs/two-mode-isola.yaml: the model's FRC at 0.11 N has a closed branch above the main
     resonance, none at 0.10 N (below the surface's minimum) nor at 0.125 N (past the saddle, where it
@@ -245,14 +276,27 @@ def test_the_shipped_two_mode_structures_isola_by_the_model_and_in_time():
     from cbc_cli.reference.branches import frc_branches
     from cbc_cli.reference.harmonic_balance import Model
 
+    from cbc_cli.reference.critical import _extremum_along_x, _Surface
+
     model = Model.from_config(shipped("two-mode-isola"))
     kw = dict(harmonics=9, frequencies=41, amplitudes=61)
-    assert frc_branches(model, 0.10, (19.5, 21.5), 1.6e-3, stability=False, **kw).isolas == 0
-    assert frc_branches(model, 0.125, (19.5, 21.5), 1.6e-3, stability=False, **kw).isolas == 0
+    cp = _model_critical_points(model, 21, 41)
+    f_min, f_sad = cp.force_amplitude[cp.kind == 1][0], cp.force_amplitude[cp.kind == 0][0]
+    # the critical points bound the isola's forces: none just below the minimum, none just past the saddle
+    assert frc_branches(model, 0.99 * f_min, (19.5, 21.5), 1.6e-3, stability=False, **kw).isolas == 0
+    assert frc_branches(model, 1.01 * f_sad, (19.5, 21.5), 1.6e-3, stability=False, **kw).isolas == 0
     got = frc_branches(model, 0.11, (19.5, 21.5), 1.6e-3, **kw)
     assert got.isolas == 1 and got.closed == [False, True]
     iso, main = got.curves[1], got.curves[0]
     assert 20.55 <= iso.frequency_hz.min() < iso.frequency_hz.max() <= 21.0
+    # its tips are folds at 0.11 N: there the valley floor of the S-curve (its minimum along X_f,
+    # by Brent's method, not by the continuation) is 0.11 N - the whole isola, not cut at its seed
+    surface = _Surface(model, 9, lambda f, x: None)
+    for tip in (iso.frequency_hz.min(), iso.frequency_hz.max()):
+        k = int(np.argmin(np.abs(iso.frequency_hz - tip)))
+        x = iso.response_amplitude[k]
+        floor = _extremum_along_x(surface, tip, 0.97 * x, 1.03 * x, 1, None)[1]
+        assert abs(floor / 0.11 - 1.0) < 2e-3, (tip, floor)
     assert iso.response_amplitude.min() > main.response_amplitude.max()       # above the main resonance
     assert iso.stable.any() and not iso.stable.all()                          # a stable side and an unstable one
     k = int(np.argmax(np.where(iso.stable, iso.response_amplitude, -np.inf)))  # its stable orbit's top
@@ -309,5 +353,9 @@ def test_cbc_reference_writes_every_branch_of_a_two_mode_structure(tmp_path):
         fr = a["frequency_hz"][()][iso]
         assert 20.55 <= fr.min() and fr.max() <= 21.0
         assert a["stable"][()][iso].any() and not a["stable"][()][iso].all()
+        cp = f["reference/critical_points"]
+        assert sorted(cp["kind"][()].tolist()) == [0, 1]
+    assert "isola born at 20.7" in res.output and "branches join at 20.4" in res.output
+    assert "an isola exists from 0.1056 N to 0.1205 N" in res.output
     res = CliRunner().invoke(app, ["check", str(out)])
     assert res.exit_code == 0, res.output

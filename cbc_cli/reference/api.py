@@ -112,6 +112,8 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
             )
             lines += more
         write_frc(out, curves_frc)
+    if model_has_modes(config) and (force_levels or with_folds):
+        lines += write_critical_points(config, out, harmonics)
     if with_backbone:
         bb = reference_backbone(config, config.amplitude_range, points, harmonics)
         n = bb.frequency_hz.size
@@ -132,6 +134,37 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                      f"{int((d['kind'] == -1).sum())} lower) over {fold_span(config)[0]:.4g}-{fold_span(config)[1]:.4g} Hz, "
                      f"cusp at {a['cusp_frequency_hz']:.5g} Hz and {a['cusp_force']:.4g} N")
     return "\n".join(lines)
+
+
+def model_has_modes(config) -> bool:
+    return bool(Model.from_config(config).modes)
+
+
+def write_critical_points(config, out, harmonics: int = DEFAULT_HARMONICS) -> list:
+    """/reference/critical_points/ of a model with several modes (reference.critical), over the
+    config's span and amplitude range; returns the summary's lines."""
+    from ..progress import critical_point_lines
+    from ..store import replace_groups
+    from .branches import surface
+    from .critical import model_critical_points
+
+    start = time.perf_counter()
+    model = Model.from_config(config)
+    freqs = config.experiment.frequency_list
+    span = (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
+    top = config.amplitude_range[1]
+    fg = np.linspace(span[0], span[1], CRITICAL_GRID[0])
+    ag = np.linspace(top / CRITICAL_GRID[1], top, CRITICAL_GRID[1])
+    F, X, _ = surface(model, fg, ag, harmonics)
+    points = model_critical_points(model, fg, ag, F, X, harmonics)
+    data = points.as_datasets()
+    replace_groups(out, {"reference/critical_points": {"datasets": data}}, whole=False)
+    lines = [f"  {line}" for line in critical_point_lines(points)] or ["  no critical point of the response surface"]
+    return ["critical points of the model's response surface (harmonic balance, "
+            f"{time.perf_counter() - start:.1f} s):"] + lines
+
+
+CRITICAL_GRID = (31, 61)   # the S-curve grid the model's critical points start from (frequencies, amplitudes)
 
 
 def _every_branch(model, level, span, amplitude_max, harmonics):

@@ -462,7 +462,7 @@ def _trace(sysf, y, t, r, w_min, w_max, max_points, max_step, closing: bool = Fa
     first point beyond is kept), and whether the curve came back to its start (``closing``: an
     isola; its first point is then appended as its last)."""
     ys, forces = [y.copy()], [r.copy()]
-    start, far = y.copy(), 0.0
+    start, far, t0 = y.copy(), 0.0, t.copy()
     step = 0.25 * max_step
     while len(ys) < max_points:
         y_pred = y + step * t
@@ -497,7 +497,9 @@ def _trace(sysf, y, t, r, w_min, w_max, max_points, max_step, closing: bool = Fa
         if closing:
             gap = float(np.linalg.norm(y - start))
             far = max(far, gap)
-            if far > 4.0 * max_step and gap < 1.5 * step:
+            # back at the start going the way it started: near an isola's tip its other side
+            # passes within a step of the start too, going the other way
+            if far > 4.0 * max_step and gap < 1.5 * step and t @ t0 > 0.0:
                 ys.append(start.copy())
                 forces.append(forces[0].copy())
                 return ys, forces, True
