@@ -462,12 +462,30 @@ def plot_tune(report, out, grid: int = 9) -> Path:
 CURVE_COLORS = {"arclength": "tab:red", "pll": "tab:blue", "backbone": "tab:green", "manifold": "tab:olive"}
 
 
+def _model_pieces(config, curve, span):
+    """The model's FRC at a measured curve's force as (frequency, X_f, stable, phase lag) per piece:
+    every branch, isolas included, where the curve was traced by branches on a structure with
+    several modes (reference.branches, 9 harmonics: a figure's accuracy); else the one continuation."""
+    from .analysis.harmonics import phase_lag_deg
+    from .reference.api import _every_branch, reference_frc
+    from .reference.harmonic_balance import Model
+
+    model = Model.from_config(config)
+    if curve.branch is None or not model.modes:
+        ref = reference_frc(config, curve.set_force, span, stability="sparse")
+        return [(ref.frequency_hz, ref.response_amplitude, ref.stable, ref.phase_lag_deg)]
+    got, _ = _every_branch(model, curve.set_force, span, 1.3 * float(curve.response_amplitude.max()), 9)
+    phase = phase_lag_deg(got.response_harmonics, got.force_harmonics)
+    return [(got.frequency_hz[sel], got.response_amplitude[sel], got.stable[sel], phase[sel])
+            for sel in (got.branch == b for b in np.unique(got.branch))]
+
+
 def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs=()) -> Path:
     """The curves of a pll, backbone or arclength results file: amplitude and phase against
     frequency (and, for a backbone, force against amplitude), the measured points drawn over the
     model's curve (harmonic balance, thin grey: stable solid, unstable dashed) and, for an FRC,
     the open-loop sweeps' jumps and a manifold's FRC at the same force where the file has one."""
-    from .reference.api import reference_backbone, reference_frc
+    from .reference.api import reference_backbone
 
     backbone = curves.get("backbone")
     fig, axes = plt.subplots(1, 2, figsize=(13, 5))
@@ -479,10 +497,10 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
         if reference:
             lo, hi = float(c.frequency_hz.min()), float(c.frequency_hz.max())
             pad = 0.02 * (hi - lo if hi > lo else hi)
-            ref = reference_frc(config, c.set_force, (lo - pad, hi + pad), stability="sparse")
-            plot_frc(ax, ref.frequency_hz, ref.response_amplitude, ref.stable, MODEL_COLOR, lw=0.9,
-                     label=f"model FRC (harmonic balance), {c.set_force:g} N")
-            axp.plot(ref.frequency_hz, ref.phase_lag_deg, color=MODEL_COLOR, lw=0.9, label="model")
+            for b, (rf, rx, rs, rp) in enumerate(_model_pieces(config, c, (lo - pad, hi + pad))):
+                plot_frc(ax, rf, rx, rs, MODEL_COLOR, lw=0.9,
+                         label=f"model FRC (harmonic balance), {c.set_force:g} N" if b == 0 else None)
+                axp.plot(rf, rp, color=MODEL_COLOR, lw=0.9, label="model" if b == 0 else None)
             from .reference.sweeps import sweeps_up_down
 
             for sweep in sweeps_up_down(config, c.set_force, span=(lo - pad, hi + pad)):

@@ -112,3 +112,51 @@ def test_pieces_are_ordered_apart_and_a_closed_one_ends_where_it_starts():
     assert c.frequency_hz[iso][0] == c.frequency_hz[iso][-1] == ring[0][0]
     assert np.all(np.diff(c.branch.astype(int)) >= 0)   # contiguous pieces
     assert c.branch_peak_amplitude[1] == pytest.approx(max(x for _, x in ring))
+
+
+def _amplitude_errors(curve, piece, ref):
+    """|X_f / X_model - 1| at each point of ``piece`` against the nearest point of the model's
+    branch ``ref`` (in frequency over 0.01 Hz and amplitude over 0.3 % of X_f: the side of the
+    isola the point is on, not the other one 2 % of X_f away)."""
+    sel = curve.branch == piece
+    out = []
+    for f, x in zip(curve.frequency_hz[sel], curve.response_amplitude[sel]):
+        k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
+        out.append(abs(x / ref.response_amplitude[k] - 1.0))
+    return np.array(out)
+
+
+def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path):
+    """configs/two-mode-isola-arclength.yaml: seeded at 20.9 Hz, inside the isola's span at
+    0.114 N. The main branch to both ends of the span and the isola closed, each against the
+    model's own branches (harmonic balance at 9 harmonics, within 1e-6 of 15 on this structure:
+    tests/test_isolas.py): amplitudes within 3 % (the issue's bar) and 1 % median; the isola's span
+    within 0.05 Hz of the model's; a stable side and an unstable one; no piece joined to another."""
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+
+    out = tmp_path / "isola.h5"
+    res = runner.invoke(app, ["run", str(CONFIGS / "two-mode-isola-arclength.yaml"), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    cfg = shipped("two-mode-isola-arclength")
+    curve = read_curves(out)["frc/0"]
+    assert curve.status == "complete", curve.message
+    assert list(curve.branch_closed) == [False, True] and curve.isolas == 1, curve.message
+    model = Model.from_config(cfg)
+    got = frc_branches(model, cfg.strategy.force_amplitude, (19.55, 21.7), 1.4e-3, harmonics=9, frequencies=41,
+                       amplitudes=61, stability=False)
+    assert got.closed == [False, True]
+    for piece in (0, 1):
+        err = _amplitude_errors(curve, piece, got.curves[piece])
+        assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
+    iso = curve.branch == 1
+    model_iso = got.curves[1].frequency_hz
+    assert abs(curve.frequency_hz[iso].min() - model_iso.min()) <= 0.05
+    assert abs(curve.frequency_hz[iso].max() - model_iso.max()) <= 0.05
+    assert curve.stable[iso].any() and not curve.stable[iso].all()
+    assert curve.frequency_hz[iso][0] == curve.frequency_hz[iso][-1]           # closed on itself
+    main = curve.branch == 0
+    lo, hi = cfg.experiment.frequency_list
+    assert curve.frequency_hz[main].min() <= lo and curve.frequency_hz[main].max() >= hi
+    assert "isola 1: 20.5" in res.output
+    assert_layout(out)

@@ -40,6 +40,8 @@ def main():
             cbc("plot", out, "-o", OUT / f"{name}.png")
             if name == "backbone":
                 cbc("identify", out, "--mass", "1.0", "--plot", OUT / "backbone-identified.png")
+        cbc("run", "configs/two-mode-isola-arclength.yaml", "-o", tmp / "isola.h5", "--quiet")
+        cbc("plot", tmp / "isola.h5", "-o", OUT / "isola-arclength.png")
         cbc("tune", "configs/beam-cubic-stepped.yaml", "--plot", OUT / "tune-plane.png")
         cbc("reference", "configs/beam-six-modes-stepped.yaml", "-o", tmp / "six.h5", "--frf", OUT / "six-mode-frf.png")
         cbc("reference", "configs/beam-cubic-manifold.yaml", "--folds", "--points", "20", "-o", tmp / "folds.h5")

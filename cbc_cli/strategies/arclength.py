@@ -74,6 +74,9 @@ TRACE_STEP = 0.05         # [scaled]: the model's FRC is traced in sub-steps of 
 MODEL_MEMORY = 8          # evaluations the model's slopes are fitted to
 MODEL_PRIOR = (0.1, 0.002)  # [scaled w, scaled X_f]: the previous slopes weigh as one evaluation this far off
 FOLD_MOVE = 0.1          # [scaled w]: a turn of the frequency counts as a fold once it has gone back this far
+SECANT_HOLD_FREQUENCY = 0.5   # a seeded run holds the frequency where the chord's component along it is >= this
+ROOT_SPREAD = 0.005       # [scaled X_f]: a seeded run's model is solved from starts this far about the prediction
+SECANT_BASE = 0.3         # [scaled]: a seeded run's chord reaches back at least this far along the curve
 FD_STEPS = (0.02, 0.005)  # finite-difference steps of the model's refresh [scaled w, scaled X*]
 FORCE_STEADINESS = 0.2    # an evaluation waits until F_f's drift between buffers < this x tolerance x F0
 FORCE_WAIT_INTERVALS = 30 # ... for at most this many more intervals
@@ -169,6 +172,9 @@ class Arclength(CurveStrategy):
         while True:
             last = accepted[-1]
             prior = accepted[-2] if len(accepted) >= 2 else before
+            if self.secant:   # a chord long enough that the points' scatter does not turn it
+                prior = next((q for q in reversed(accepted[:-1]) if np.linalg.norm(last.at - q.at) >= SECANT_BASE),
+                             before if before is not None else accepted[0])
             if len(points) >= s.max_points:
                 raise Diverged(f"point budget of {s.max_points} points spent at {last.frequency_hz:.4g} Hz"
                                + self._retried())
@@ -287,12 +293,25 @@ class Arclength(CurveStrategy):
 
         from scipy.optimize import root  # here: a campaign of other strategies does not pay its import
 
-        sol = root(equations, np.array([target[0], target[1]]), method="hybr")
-        w, amplitude = sol.x
-        if not sol.success or not amplitude > 0.0 or not w > 0.0 or max(abs(v) for v in sol.fun) > 1e-6:
+        # a seeded run's model may have two points near the prediction, an isola's two sides a few
+        # per cent of X_f apart at one frequency: of the points from starts about the prediction,
+        # the one whose phase lag is nearest the prediction's (the sides differ by tens of degrees)
+        starts = [0.0] + ([-ROOT_SPREAD, ROOT_SPREAD, -3 * ROOT_SPREAD, 3 * ROOT_SPREAD] if self.secant else [])
+        best = None
+        for dx in starts:
+            sol = root(equations, np.array([target[0], target[1] + dx]), method="hybr")
+            w, amplitude = sol.x
+            if not sol.success or not amplitude > 0.0 or not w > 0.0 or max(abs(v) for v in sol.fun) > 1e-6:
+                continue
+            D = model.D(w, amplitude)
+            miss = abs(math.atan2(D.imag, D.real) / PHASE_UNIT - target[2])
+            if best is None or miss < best[0] - 1e-9:
+                best = (miss, w, amplitude, D)
+        if best is None:
             return None
+        _, w, amplitude, D = best
         self._amplitude = amplitude
-        return np.array([w, self._reference_for(w, amplitude, model.D(w, amplitude))])
+        return np.array([w, self._reference_for(w, amplitude, D)])
 
     def _start(self, p, w):
         """A point at frequency w (scaled) by the model's corrections from evaluation ``p``."""
@@ -321,10 +340,25 @@ class Arclength(CurveStrategy):
             traced = last.at + step * tangent
         else:
             traced, tangent = self._trace(last, before, step)
-        held = 0 if abs(tangent[0]) >= HOLD_FREQUENCY else 1 + int(np.argmax(np.abs(tangent[1:])))
+        if self.secant:   # X_f is all but slaved to the frequency along a valley: the frequency, or the phase
+            held = 0 if abs(tangent[0]) >= SECANT_HOLD_FREQUENCY else 2
+        else:
+            held = 0 if abs(tangent[0]) >= HOLD_FREQUENCY else 1 + int(np.argmax(np.abs(tangent[1:])))
+        got = self._attempt(last, before, step, traced, held)
+        if got is None and self.secant and held == 0 and abs(tangent[2]) > 0.0:
+            # a tip ahead (the frequency turns back within the step): hold the phase instead,
+            # a step on the way it was going (round an isola's tip the phase runs, not the frequency)
+            turn = last.at + step * np.array([0.0, 0.0, math.copysign(1.0, tangent[2])])
+            got = self._attempt(last, before, step, turn, 2)
+        return got
+
+    def _attempt(self, last, before, step, traced, held):
+        """The correction from the prediction ``traced`` with coordinate ``held`` kept."""
+        s = self.config.strategy
         # onto the model's FRC at F0 with the held coordinate kept: the prediction
         u = self._solve(traced, held)
         if u is None:
+            self.why = "the model has no point at the prediction"
             return None
         D = self.model.D(u[0], self._amplitude)
         predicted = np.array([u[0], self._amplitude, math.atan2(D.imag, D.real) / PHASE_UNIT])
@@ -336,12 +370,20 @@ class Arclength(CurveStrategy):
             harmonics = None
             self.model.update(p)
             if abs(p.r) <= s.corrector_tolerance:
-                far = np.linalg.norm(p.at - predicted) > max(MAX_CORRECTION * step, NOISE_MOVE)
+                # (a seeded run: from the chord's prediction, which the model's may miss by a side)
+                far = np.linalg.norm(p.at - (traced if self.secant else predicted)) > max(MAX_CORRECTION * step,
+                                                                                          NOISE_MOVE)
                 back = self.phase_sense is not None and (p.phase - last.phase) * self.phase_sense < -PHASE_NOISE_RAD
-                return None if (far or back) else (p, used)
+                # a seeded run's point more than two steps from the last one jumped (to an isola's other side)
+                jump = self.secant and np.linalg.norm(p.at - last.at) > 2.0 * step + NOISE_MOVE
+                self.why = ("the point landed far from its prediction" if far else
+                            "the phase lag went back" if back else "the point jumped away from the curve" if jump else "")
+                return None if (far or back or jump) else (p, used)
             u = self._solve(predicted, held)
             if u is None:
+                self.why = "the model lost the curve during the correction"
                 return None
+        self.why = f"no convergence in {s.corrector_iterations} evaluations"
         return None
 
     def _trace(self, last, before, step):

@@ -13,17 +13,22 @@ from the main branch — is met where it crosses f:
 2. **A branch from each crossing not already traced.** From the crossing, corrected onto F0 at
    fixed frequency, the curve is followed (the arclength corrector and step control of
    :mod:`.arclength`) first towards higher frequency. It ends at either end of the span, or
-   closed, when it passes f again going the way it started at the X_f it started from (within
-   half the gap to the next crossing). A branch that is not closed is then followed from its
-   crossing the other way (a wobble about f on the way out is not a return: a branch closes only
-   once it has gone CLOSE_REACH half-power bandwidths away). Every pass of a traced branch through f marks the crossing it passes
-   (an isola's other side is not traced twice).
+   closed: when it passes f again at the X_f it started from (within half the gap to the next
+   crossing), after passing another crossing and going CLOSE_REACH half-power bandwidths away
+   (a wobble about f, or a turn back along itself, is not a return). A branch that is not closed
+   is then followed from its crossing the other way. Every pass of a traced branch through f
+   marks the crossing it passes (an isola's other side is not traced twice).
 3. All pieces land in one /frc/0 with ``branch`` (piece 0 the main branch, the open piece that
    reaches the smallest amplitude; a closed piece ends with its first point repeated).
 
-The phase lag is not monotonic round an isola, so unlike the run from f_start it is not used to
-reject a step (a correction far from its prediction still is), and a phase lag outside (0, 180)
-deg ends a branch rather than the run. A branch that fails (the step below its floor) is reported
+An isola's two sides are a few per cent of X_f apart but tens of degrees apart in phase, so the
+branches are followed unlike the run from f_start (``Arclength.secant``): the prediction is along
+the last chord reaching back at least SECANT_BASE (the model's tangent turns with a small error in
+the slope of D dX_f); the frequency is held along a side and the phase where the frequency turns
+back within the step (a tip); of the model's points about the prediction the one whose phase is
+nearest the chord's is taken; a point farther than two steps from the last one is a jump and is
+rejected. The phase lag is not monotonic round an isola, so it is not used to reject a step, and
+a phase lag outside (0, 180) deg ends a branch rather than the run. A branch that fails (the step below its floor) is reported
 and the others are still traced: the run is then diverged, with every point kept.
 """
 
@@ -104,6 +109,14 @@ def trace_every_branch(arc, points, on_point, save, seed):
         except Diverged as exc:
             failures.append(f"from X_f = {c.amplitude:.4g} m: {exc}")
             continue
+        # the correction may settle on the crossing beside it (an isola's other side): the branch
+        # is the one of the crossing it reached, unless that one is traced already
+        reached = min(crossings, key=lambda q: abs(q.amplitude - p0.at[1] * arc.x_scale))
+        if reached is not c:
+            if reached.traced:
+                continue
+            reached.traced = True
+            c = reached
         # the slopes of D measured about the crossing: near an interaction D moves with the frequency
         # unlike the mode's -2 m w + i c, and the branch's direction depends on both slopes
         arc._refresh(p0)
@@ -155,7 +168,7 @@ def _branch(arc, start, direction, w_seed, f_lo, f_hi, crossing, crossings, poin
     folds.folds = arc.extras["folds"]
     accepted = [start]
     folds.update(accepted, points)
-    count, reach = [0], [0.0]
+    count, reach, others = [0], [0.0], set()
 
     def ended(new, accepted):
         count[0] += 1
@@ -168,12 +181,14 @@ def _branch(arc, start, direction, w_seed, f_lo, f_hi, crossing, crossings, poin
             u = abs(last.frequency_hz - f_seed_hz) / a if a > 0.0 else 0.0
             amp = (1 - u) * last.at[1] + u * new.at[1]
             amp *= arc.x_scale
-            going = (new.frequency_hz - last.frequency_hz) * direction > 0.0
-            if going and reach[0] > CLOSE_REACH and abs(amp - crossing.amplitude) < crossing.tolerance:
+            # back at its crossing after passing another one (a closed branch crosses f an even
+            # number of times; a wobble about f, or a turn back along itself, passes no other)
+            if others and reach[0] > CLOSE_REACH and abs(amp - crossing.amplitude) < crossing.tolerance:
                 return "closed"
             for c in crossings:
-                if abs(amp - c.amplitude) < c.tolerance:
+                if c is not crossing and abs(amp - c.amplitude) < c.tolerance:
                     c.traced = True
+                    others.add(id(c))
         if not f_lo <= new.frequency_hz <= f_hi:
             return "end"
         if not 0.0 < math.degrees(new.phase) < 180.0:
