@@ -126,9 +126,11 @@ def _amplitude_errors(curve, piece, ref):
     return np.array(out)
 
 
-def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path):
-    """configs/two-mode-isola-arclength.yaml: seeded at 20.9 Hz, inside the isola's span at
-    0.114 N. The main branch to both ends of the span and the isola closed, each against the
+@pytest.mark.parametrize("name", ["two-mode-isola-arclength", "two-mode-wide-isola-arclength"])
+def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path, name):
+    """Two structures of two modes near 3:1, each seeded inside its isola's span
+    (two-mode-isola-arclength: 20.9 Hz at 0.114 N; two-mode-wide-isola-arclength: 31.5 Hz at
+    0.47 N). The main branch to both ends of the span and the isola closed, each against the
     model's own branches (harmonic balance at 9 harmonics, within 1e-6 of 15 on this structure:
     tests/test_isolas.py): amplitudes within 3 % (the issue's bar) and 1 % median; the isola's span
     within 0.05 Hz of the model's; a stable side and an unstable one; no piece joined to another."""
@@ -136,15 +138,16 @@ def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path):
     from cbc_cli.reference.harmonic_balance import Model
 
     out = tmp_path / "isola.h5"
-    res = runner.invoke(app, ["run", str(CONFIGS / "two-mode-isola-arclength.yaml"), "-o", str(out)])
+    res = runner.invoke(app, ["run", str(CONFIGS / f"{name}.yaml"), "-o", str(out)])
     assert res.exit_code == 0, res.output
-    cfg = shipped("two-mode-isola-arclength")
+    cfg = shipped(name)
     curve = read_curves(out)["frc/0"]
     assert curve.status == "complete", curve.message
     assert list(curve.branch_closed) == [False, True] and curve.isolas == 1, curve.message
     model = Model.from_config(cfg)
-    got = frc_branches(model, cfg.strategy.force_amplitude, (19.55, 21.7), 1.4e-3, harmonics=9, frequencies=41,
-                       amplitudes=61, stability=False)
+    lo, hi = cfg.experiment.frequency_list
+    got = frc_branches(model, cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1), 1.3 * curve.response_amplitude.max(),
+                       harmonics=9, frequencies=41, amplitudes=61, stability=False)
     assert got.closed == [False, True]
     for piece in (0, 1):
         err = _amplitude_errors(curve, piece, got.curves[piece])
@@ -156,7 +159,6 @@ def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path):
     assert curve.stable[iso].any() and not curve.stable[iso].all()
     assert curve.frequency_hz[iso][0] == curve.frequency_hz[iso][-1]           # closed on itself
     main = curve.branch == 0
-    lo, hi = cfg.experiment.frequency_list
     assert curve.frequency_hz[main].min() <= lo and curve.frequency_hz[main].max() >= hi
-    assert "isola 1: 20.5" in res.output
+    assert f"isola 1: {curve.frequency_hz[iso].min():.3f}" in res.output
     assert_layout(out)

@@ -101,7 +101,9 @@ class Arclength(CurveStrategy):
         s = config.strategy
         f_start, f_end = config.experiment.frequency_list
         sense = 1.0 if f_end > f_start else -1.0
-        self._open(config, f_start if s.seed_frequency is None else s.seed_frequency, seed)
+        # a seeded run opens its rig after the seeding S-curve's (a target serves one client at a time)
+        self._open(config, f_start if s.seed_frequency is None else s.seed_frequency, seed,
+                   rig=s.seed_frequency is None)
         if s.seed_frequency is not None:
             return trace_every_branch(self, points, on_point, save, seed)
         folds = FoldTracker(sense, FOLD_MOVE)
@@ -145,8 +147,9 @@ class Arclength(CurveStrategy):
         """The corrector's local model of D through ``evaluation`` with slopes ``slope``."""
         return _Model(evaluation, slope)
 
-    def _open(self, config, frequency_hz, seed):
-        """The scales of the curve's coordinates (the mode nearest ``frequency_hz``) and the rig there."""
+    def _open(self, config, frequency_hz, seed, rig=True):
+        """The scales of the curve's coordinates (the mode nearest ``frequency_hz``) and the rig
+        there (``rig=False``: later, by :meth:`open_rig`)."""
         s = config.strategy
         m, c, k = config.system.mode_at(frequency_hz)
         self.force = force = s.force_amplitude
@@ -158,10 +161,15 @@ class Arclength(CurveStrategy):
         self.phase_sense = None
         self.secant = False      # predict along the last chord instead of the model's FRC
         self.time_offset = 0.0   # rig time before this rig opened (a seeding S-curve's) [s]
-        self.rig = open_rig(config, frequency_hz)
-        self.rig.seed(seed)
+        self.rig = None
+        if rig:
+            self.open_rig(frequency_hz, seed)
         self.mode = MODE_LMS if s.harmonic_cancellation == "lms" else MODE_FIXED
         self.retries = []
+
+    def open_rig(self, frequency_hz, seed):
+        self.rig = open_rig(self.config, frequency_hz)
+        self.rig.seed(seed)
 
     def _follow(self, accepted, step, points, folds, on_point, total, save, ended, before=None):
         """Step along the curve from ``accepted[-1]`` (the chord from ``accepted[-2]``, or from

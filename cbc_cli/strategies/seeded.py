@@ -67,7 +67,7 @@ class _Virtual:
 
 def trace_every_branch(arc, points, on_point, save, seed):
     """The seeded run of :class:`.arclength.Arclength` (the module's docstring); ``arc`` has its
-    rig open at the seed frequency. Returns (status, message)."""
+    scales set and opens its rig after the seeding S-curve's is closed. Returns (status, message)."""
     config = arc.config
     s = config.strategy
     f_seed = s.seed_frequency
@@ -81,6 +81,7 @@ def trace_every_branch(arc, points, on_point, save, seed):
     arc.seed_scurve = scurve
     _report_seed(arc, scurve)
     arc.time_offset = scurve.experiment_time_s
+    arc.open_rig(f_seed, seed)
     arc.extras = {"set_force": arc.force, "folds": {"frequency_hz": [], "response_amplitude": [],
                                                      "force_amplitude": []}}
     if scurve.status != "complete":
