@@ -7,7 +7,7 @@ formed from timings taken in this same run, side by side.
     python benchmarks/run.py TOPIC [TOPIC]   those topics measured again, their sections replaced
 
 Topics (one module each, the shared harness in harness.py): kernel, startup, manifold, campaigns,
-curves (speed.py), seam (speed.py), targets, helic (targets.py), folds, view.
+curves (speed.py), seam (speed.py), targets, helic (targets.py), folds, isolas, view.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import folds  # noqa: E402
+import isolas  # noqa: E402
 import manifold  # noqa: E402
 import speed  # noqa: E402
 import targets  # noqa: E402
@@ -49,6 +50,7 @@ TOPICS = {
     "targets": targets.target_figures,
     "helic": targets.helic_figures,
     "folds": folds.folds_figures,
+    "isolas": _with_tmp(isolas.isola_figures),
     "view": lambda add: view.view_figures(add, shot=ROOT / "docs" / "gallery" / "view-live.png"),
 }
 

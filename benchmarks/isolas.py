@@ -1,0 +1,115 @@
+"""Isolas: arclength from an S-curve against the model's branches, and its rig time against the
+grid of stepped S-curves a manifold would need; the model's critical points and branches."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from harness import CBC, ROOT  # noqa: F401
+
+SYSTEMS = {   # the seeded arclength config, and the stepped grid across the same span (0.15 Hz apart)
+    "two-mode-isola-arclength": "configs/two-mode-isola.yaml",
+    "two-mode-wide-isola-arclength": None,
+}
+GRID_SPACING = 0.15   # [Hz]: the issue's grid
+
+
+def _amplitude_errors(curve, piece, ref):
+    sel = curve.branch == piece
+    out = []
+    for f, x in zip(curve.frequency_hz[sel], curve.response_amplitude[sel]):
+        k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
+        out.append(abs(x / ref.response_amplitude[k] - 1.0))
+    return np.array(out)
+
+
+def _grid_config(arc_cfg, grid_path):
+    """The stepped S-curve grid over the arclength run's span, 0.15 Hz apart, its amplitudes."""
+    from cbc_cli.config import load_config, parse_config
+
+    if grid_path is not None:
+        return load_config(ROOT / grid_path)
+    d = arc_cfg.resolved()
+    lo, hi = sorted(arc_cfg.experiment.frequency_list)
+    s = d["strategy"]
+    d["strategy"] = {"type": "stepped", "amplitude_start": s["amplitude_start"], "amplitude_stop": s["amplitude_stop"],
+                     "amplitude_step": 4.0e-5}
+    d["experiment"]["frequencies"] = {"start": lo, "stop": hi, "num": int(round((hi - lo) / GRID_SPACING)) + 1}
+    d.pop("output", None)
+    return parse_config(d)
+
+
+def isola_figures(add, tmp: Path):
+    from cbc_cli.campaign import run_campaign
+    from cbc_cli.config import load_config
+    from cbc_cli.reference.branches import frc_branches, surface
+    from cbc_cli.reference.critical import model_critical_points
+    from cbc_cli.reference.harmonic_balance import Model
+    from cbc_cli.store import read_curves
+
+    add("## Isolas by arclength from an S-curve (against the model's branches and the S-curve grid)")
+    add("")
+    add("`cbc run` of each shipped seeded arclength config as a whole process; its main branch and isola against the "
+        "model's own branches (harmonic balance at 15 harmonics, X_f at the nearest point of the same piece); its rig "
+        "time against the stepped S-curve grid 0.15 Hz apart across the same span (run in memory). The issue's "
+        "bars: both within 3 %, the isola closed, in at most a quarter of the grid's rig time.")
+    add("")
+    add("| config | status | isola closed | isola [Hz] | model's isola [Hz] | main X_f error med / max | "
+        "isola X_f error med / max | rig time [s] | grid rig time [s] | ratio | wall [s] |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|")
+    models = []
+    for name, grid_path in SYSTEMS.items():
+        out = tmp / f"{name}.h5"
+        t0 = time.perf_counter()
+        subprocess.run([str(CBC), "run", str(ROOT / "configs" / f"{name}.yaml"), "-o", str(out), "--quiet"],
+                       check=False, capture_output=True)
+        wall = time.perf_counter() - t0
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+        curve = read_curves(out)["frc/0"]
+        model = Model.from_config(cfg)
+        lo, hi = sorted(cfg.experiment.frequency_list)
+        got = frc_branches(model, cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1), 1.3 * curve.response_amplitude.max(),
+                           harmonics=15, frequencies=41, amplitudes=61, stability=False)
+        grid = run_campaign(_grid_config(cfg, grid_path), None, quiet=True)
+        cells = [name, curve.status]
+        if curve.branch is not None and curve.branch_closed.size == 2 and len(got.curves) == 2:
+            e0, e1 = _amplitude_errors(curve, 0, got.curves[0]), _amplitude_errors(curve, 1, got.curves[1])
+            iso = curve.frequency_hz[curve.branch == 1]
+            cells += [str(bool(curve.branch_closed[1])), f"{iso.min():.3f}-{iso.max():.3f}",
+                      f"{got.curves[1].frequency_hz.min():.3f}-{got.curves[1].frequency_hz.max():.3f}",
+                      f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]
+        else:
+            cells += ["-", "-", "-", "-", "-"]
+        cells += [f"{curve.experiment_time_s:.0f}", f"{grid.rig_time_s:.0f}",
+                  f"{curve.experiment_time_s / grid.rig_time_s:.2f}", f"{wall:.1f}"]
+        add("| " + " | ".join(cells) + " |")
+        models.append((name, cfg, model))
+    add("")
+    add("The model's critical points (reference.critical: S-curve minima refined by Brent on harmonic balance, 15 "
+        "harmonics, from a 31 x 61 grid) and the time `cbc reference --force` takes to list every branch:")
+    add("")
+    add("| config | minimum (isola born) | saddle (branches join) | critical points [s] | every branch at the run's force [s] |")
+    add("|---|---|---|---|---|")
+    for name, cfg, model in models:
+        lo, hi = sorted(cfg.experiment.frequency_list)
+        top = 1.3 * cfg.strategy.amplitude_stop
+        t0 = time.perf_counter()
+        fg, ag = np.linspace(lo, hi, 31), np.linspace(top / 61, top, 61)
+        F, X, _ = surface(model, fg, ag, 15)
+        cp = model_critical_points(model, fg, ag, F, X, 15)
+        t_cp = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        frc_branches(model, cfg.strategy.force_amplitude, (lo, hi), top, harmonics=15)
+        t_br = time.perf_counter() - t0
+
+        def word(kind):
+            k = np.nonzero(cp.kind == kind)[0]
+            return (f"{cp.frequency_hz[k[0]]:.4f} Hz, {cp.force_amplitude[k[0]]:.5g} N, {1e3 * cp.response_amplitude[k[0]]:.4g} mm"
+                    if k.size else "-")
+
+        add(f"| {name} | {word(1)} | {word(0)} | {t_cp:.1f} | {t_br:.1f} |")
+    add("")
