@@ -26,11 +26,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .analysis.harmonics import force_components
-from .errors import InputError
+from .gp import (CONSTANT_BOUNDS, JITTERS, NOISE_BOUNDS, GaussianProcess, Kernel,  # noqa: F401
+                 LocalGaussianProcess, ManifoldError, _optimised_kernel, _squared_distances)
 
 GRID_FREQUENCIES = 161      # fine grid for the level sets (mean only; points are then refined)
 GRID_AMPLITUDES = 161
 HYPERPARAMETER_POINTS = 150  # the kernel is optimised on at most this many points, then fixed
+LOCAL_SCURVES = 3.0         # local GPs: windows this many S-curve spacings apart in frequency ...
+LOCAL_AMPLITUDE = 0.25      # ... and this fraction of the amplitude range apart
+LOCAL_RESTARTS = 1          # ... from the whole surface's kernel and this many random starts
+LOCAL_POINTS = 150          # ... each window's kernel optimised on at most this many of its points
 EDGE_CELLS = 2              # critical points this close (in slicing-grid cells) to the data's edge are not kept
 WIGGLE_SIGMAS = 2.0         # a closed contour is an isola when the surface inside it departs from F0 by
 #                             more than this many of the GP's standard deviations there; else a GP wiggle
@@ -39,10 +44,6 @@ SWEEP_RATE_WINDOW = 21      # points (periods) of the local line fit giving a sw
 STD_GRID = 41               # coarser grid for the GP standard deviation stored in /manifold (n^2 a node)
 NEWTON_STEPS = 6
 DENSE_FACTOR = 16           # the slicing grid's values interpolated from a grid this much finer in frequency
-
-
-class ManifoldError(InputError):
-    """The S-curves cannot support a manifold (too few, degenerate), or a slice is empty."""
 
 
 @dataclass
@@ -58,6 +59,7 @@ class FRC:
     branch: np.ndarray = None       # (m,) int16: the piece each point lies on (0: the main branch)
     branch_closed: np.ndarray = None  # (b,) bool: the piece closes on itself
     wiggles: int = 0                # closed contours dropped as GP wiggles (within WIGGLE_SIGMAS of F0)
+    unsure: list = None             # their (f min, f max [Hz], X_f min, max [m]): an isola or a ripple, unsure
 
     def __post_init__(self):
         if self.branch is None:
@@ -156,99 +158,6 @@ def training_data(scurves, max_points_per_scurve: int = MAX_POINTS_PER_SCURVE, w
 
 
 # bounds of the kernel's hyperparameters, as scikit-learn's ConstantKernel * RBF + WhiteKernel had them
-CONSTANT_BOUNDS = (1e-3, 1e4)
-LENGTH_BOUNDS = (1e-2, 1e2)
-NOISE_BOUNDS = (1e-9, 1e-1)
-JITTERS = (1e-10, 1e-9, 1e-8, 1e-7, 1e-6)   # added to the diagonal until the Cholesky factor exists
-
-
-class Kernel:
-    """C RBF(l1, l2) + W: hyperparameters ``theta = log [C, l1, l2, W]``; str() in scikit-learn's
-    notation (stored in /manifold's attributes)."""
-
-    def __init__(self, theta):
-        self.theta = np.asarray(theta, dtype=float)
-        self.constant, l1, l2, self.noise_level = np.exp(self.theta)
-        self.length_scale = np.array([l1, l2])
-
-    @staticmethod
-    def bounds():
-        return np.log([CONSTANT_BOUNDS, LENGTH_BOUNDS, LENGTH_BOUNDS, NOISE_BOUNDS])
-
-    def __str__(self):
-        return (f"{math.sqrt(self.constant):.3g}**2 * RBF(length_scale=[{self.length_scale[0]:.3g}, "
-                f"{self.length_scale[1]:.3g}]) + WhiteKernel(noise_level={self.noise_level:.3g})")
-
-
-class GaussianProcess:
-    """GP regression of one force component over the scaled inputs z (n, 2) with a fixed
-    :class:`Kernel`, targets normalised (mean 0, std 1) as scikit-learn's normalize_y did: the
-    Cholesky factor and weights once (``fit``); the posterior mean at points, with its gradient
-    from the same exponentials, and on a tensor grid as one matrix product (the RBF factorises
-    over the two inputs); the posterior std (the white noise included) where it is drawn."""
-
-    def __init__(self, kernel: Kernel):
-        self.kernel_ = kernel
-
-    def fit(self, z, y):
-        self.y_mean_, self.y_std_ = float(y.mean()), float(y.std()) or 1.0
-        yn = (y - self.y_mean_) / self.y_std_
-        k = self.kernel_
-        self.train_ = z / k.length_scale               # (n, 2), in length scales
-        gram = k.constant * np.exp(-0.5 * _squared_distances(self.train_, self.train_))
-        from scipy.linalg import cho_factor, cho_solve
-
-        for jitter in JITTERS:   # dense S-curves can make the matrix singular to round-off
-            try:
-                self.factor_ = cho_factor(gram + (k.noise_level + jitter) * np.eye(z.shape[0]), lower=True)
-                break
-            except np.linalg.LinAlgError:
-                continue
-        else:
-            raise ManifoldError("the S-curves are too close to duplicate points for a GP fit")
-        self.alpha_ = cho_solve(self.factor_, yn)
-        self.weights_ = self.alpha_ * k.constant * self.y_std_
-        return self
-
-    def mean(self, z, gradient=False):
-        """Posterior mean at scaled points z (m, 2); with ``gradient``, also d/dz (m, 2)."""
-        u = z / self.kernel_.length_scale
-        out = np.empty(z.shape[0])
-        grad = np.empty_like(z) if gradient else None
-        for a in range(0, z.shape[0], 2048):    # bounded memory: (2048, n) at a time
-            d0 = u[a:a + 2048, :1] - self.train_[:, 0]
-            d1 = u[a:a + 2048, 1:] - self.train_[:, 1]
-            w = np.exp(-0.5 * (d0 * d0 + d1 * d1)) * self.weights_
-            out[a:a + 2048] = w.sum(axis=1)
-            if gradient:
-                grad[a:a + 2048, 0] = -(w * d0).sum(axis=1) / self.kernel_.length_scale[0]
-                grad[a:a + 2048, 1] = -(w * d1).sum(axis=1) / self.kernel_.length_scale[1]
-        out += self.y_mean_
-        return (out, grad) if gradient else out
-
-    def mean_grid(self, z0, z1):
-        """Posterior mean on the tensor grid of scaled axes z0 (nf,) x z1 (nx,): (nx, nf)."""
-        ls = self.kernel_.length_scale
-        e0 = np.exp(-0.5 * (z0[:, None] / ls[0] - self.train_[:, 0]) ** 2)
-        e1 = np.exp(-0.5 * (z1[:, None] / ls[1] - self.train_[:, 1]) ** 2)
-        return (e1 * self.weights_) @ e0.T + self.y_mean_
-
-    def std(self, z):
-        """Posterior std at scaled points z (m, 2), the white noise included [target units]."""
-        from scipy.linalg import solve_triangular
-
-        k = self.kernel_
-        cross = k.constant * np.exp(-0.5 * _squared_distances(z / k.length_scale, self.train_))
-        v = solve_triangular(self.factor_[0], cross.T, lower=True, check_finite=False)
-        var = k.constant + k.noise_level - np.einsum("ij,ij->j", v, v)
-        return np.sqrt(np.maximum(var, 0.0)) * self.y_std_   # round-off can make it slightly negative
-
-
-def _squared_distances(a, b):
-    """(m, n) squared Euclidean distances of the rows of a (m, 2) and b (n, 2)."""
-    return (a[:, :1] - b[:, 0]) ** 2 + (a[:, 1:] - b[:, 1]) ** 2
-
-
 def sweep_corrected(manifold, frequency_hz, response_amplitude, in_phase, quadrature, rate):
     """F_p, F_q [N] of points recorded while X_f grew at ``rate`` [m/s], less the force the
     growth itself needs, to first order (module docstring); derivatives of ``manifold``."""
@@ -272,13 +181,18 @@ class ResponseManifold:
     noise_level : initial white-noise variance in normalised target units.
     n_restarts_optimizer : restarts of the hyperparameter optimiser.
     random_state : seed of the restarts.
+    local : local GPs (:class:`cbc_cli.gp.LocalGaussianProcess`) on windows LOCAL_SCURVES S-curve
+        spacings and LOCAL_AMPLITUDE of the amplitude range apart, instead of one stationary GP:
+        for a surface with sharp features beside flat ones (modal interactions, isolas).
     """
 
-    def __init__(self, length_scale=(0.5, 0.5), noise_level=1e-6, n_restarts_optimizer=1, random_state=0):
+    def __init__(self, length_scale=(0.5, 0.5), noise_level=1e-6, n_restarts_optimizer=1, random_state=0,
+                 local=False):
         self.length_scale = length_scale
         self.noise_level = noise_level
         self.n_restarts_optimizer = n_restarts_optimizer
         self.random_state = random_state
+        self.local = local
 
     # -- fitting ---------------------------------------------------------------------------
     def fit(self, frequency_hz, response_amplitude, in_phase, quadrature, start=None):
@@ -302,11 +216,14 @@ class ResponseManifold:
         self._fine_cache = None  # derived grids belong to one fit
         self._grid_cache = None
         self._dense_cache = (None,)
-        starts = (start.gp_in_phase_.kernel_, start.gp_quadrature_.kernel_) if start is not None else (None, None)
+        self._n_freqs = freqs.size
+        starts = ((start.gp_in_phase_.kernel_, start.gp_quadrature_.kernel_) if start is not None and not self.local
+                  else (None, None))
         self.gp_in_phase_ = self._fit_one(z, np.asarray(in_phase, dtype=float), starts[0])
         self.gp_quadrature_ = self._fit_one(z, np.asarray(quadrature, dtype=float), starts[1])
         self._gps = (self.gp_in_phase_, self.gp_quadrature_)
         self.n_points_ = f.size
+        self.frequencies_ = freqs.size
         self.sweep_corrected_ = False  # fit_scurves sets these after a sweep correction
         self.as_recorded_ = None
         return self
@@ -321,6 +238,20 @@ class ResponseManifold:
         pick = np.arange(z.shape[0])
         if z.shape[0] > HYPERPARAMETER_POINTS:
             pick = np.linspace(0, z.shape[0] - 1, HYPERPARAMETER_POINTS).round().astype(int)
+        if self.local:
+            # each window's kernel starts from the whole surface's (one optimisation with restarts)
+            overall = _optimised_kernel(np.log([1.0, *self.length_scale, self.noise_level]), z[pick], y[pick],
+                                        self.n_restarts_optimizer, self.random_state)
+            cell = 1.0 / max(self._n_freqs - 1, 1)       # the S-curves' spacing, scaled
+            spacing = (min(0.5, LOCAL_SCURVES * cell), LOCAL_AMPLITUDE)
+            # no length scale shorter than the S-curves' spacing in frequency and twice the points'
+            # median step along X_f: a local GP would wiggle between the data
+            order = np.lexsort((z[:, 1], z[:, 0]))
+            steps = np.diff(z[order, 1])[np.diff(z[order, 0]) == 0.0]
+            shortest = (cell, 2.0 * float(np.median(steps[steps > 0])) if np.any(steps > 0) else 0.01)
+            start_theta = np.maximum(overall.theta, np.log([CONSTANT_BOUNDS[0], *shortest, NOISE_BOUNDS[0]]))
+            return LocalGaussianProcess(spacing, LOCAL_RESTARTS, self.random_state, LOCAL_POINTS,
+                                        shortest).fit(z, y, start_theta)
         if start is not None:   # warm start: the optimiser from a fitted kernel, no restarts
             initial, restarts = start.theta, 0
         else:
@@ -483,6 +414,9 @@ class ResponseManifold:
         kept = [ln for ln in lines if not _is_closed(ln) or self._significant(ln, fgrid, xgrid, force, mask,
                                                                             float(force_amplitude))]
         wiggles = len(lines) - len(kept)
+        # where the topology is unsure: the dropped contours' boxes (frequency, X_f spans)
+        unsure = [(float(ln[:, 0].min()), float(ln[:, 0].max()), float(ln[:, 1].min()), float(ln[:, 1].max()))
+                  for ln in lines if not any(ln is k for k in kept)]
         if not kept:
             raise ManifoldError(f"--force {force_amplitude:g} N: no FRC at this level inside the measured "
                                 f"S-curves (their forces span {np.nanmin(force):.3g} to {np.nanmax(force):.3g} N)")
@@ -511,7 +445,7 @@ class ResponseManifold:
         # amplitude uncertainty sigma_F / |dF/dX|, capped at 10 % of X where dF/dX -> 0 (folds)
         amplitude_std = np.minimum(std / np.maximum(np.abs(gx), 1e-300), 0.1 * x)
         return FRC(float(force_amplitude), f, x, stable, amplitude_std, np.abs(val / force_amplitude - 1),
-                   branch=branch, branch_closed=closed, wiggles=wiggles)
+                   branch=branch, branch_closed=closed, wiggles=wiggles, unsure=unsure)
 
     def _significant(self, line, fgrid, xgrid, force, mask, level: float) -> bool:
         """Whether a closed contour at ``level`` encloses a real feature: the surface inside it
@@ -588,53 +522,6 @@ class ResponseManifold:
         h = relative_step * x
         curvature = self.force(f, x + h) + self.force(f, x - h) - 2.0 * self.force(f, x)
         return np.where(curvature < 0.0, 1, -1).astype(np.int8)
-
-
-def _optimised_kernel(initial, z, y, restarts: int, seed: int, jitter: float = JITTERS[0]) -> Kernel:
-    """The :class:`Kernel` whose hyperparameters maximise the log marginal likelihood of the
-    normalised targets y at the scaled inputs z (the objective, bounds and random restarts that
-    scikit-learn's regressor used here before), from ``initial`` (theta) and ``restarts`` random
-    starts, with the likelihood's gradient written out for this kernel: per evaluation one
-    Cholesky factor, K^-1 and four elementwise sums (0.33 s for the two components of make run's
-    16 S-curves, where scikit-learn's generic (n, n, 4) gradient tensors took 1.5 s).
-
-    theta = log [C, l1, l2, W]; K = C E + (W + jitter) I, E = exp(-D1 / 2 l1^2 - D2 / 2 l2^2);
-    dLML/dtheta_k = tr((a a^T - K^-1) dK/dtheta_k) / 2, a = K^-1 y, with dK/dlog C = C E,
-    dK/dlog l_d = C E D_d / l_d^2, dK/dlog W = W I."""
-    from scipy.linalg import cho_factor, cho_solve
-    from scipy.optimize import minimize
-
-    y = (y - y.mean()) / (y.std() or 1.0)     # normalize_y, as the regressor will
-    n = y.size
-    d1 = (z[:, :1] - z[:, 0]) ** 2
-    d2 = (z[:, 1:] - z[:, 1]) ** 2
-    eye = np.eye(n)
-
-    def objective(theta):
-        c, l1, l2, w = np.exp(theta)
-        ce = c * np.exp(-0.5 * (d1 / (l1 * l1) + d2 / (l2 * l2)))
-        try:
-            factor = cho_factor(ce + (w + jitter) * eye, lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            return np.inf, np.zeros(4)
-        a = cho_solve(factor, y, check_finite=False)
-        lml = -0.5 * y @ a - np.log(np.diag(factor[0])).sum() - 0.5 * n * math.log(2 * math.pi)
-        m = np.outer(a, a) - cho_solve(factor, eye, check_finite=False)
-        mce = m * ce
-        grad = 0.5 * np.array([mce.sum(), (mce * d1).sum() / (l1 * l1), (mce * d2).sum() / (l2 * l2),
-                               w * np.trace(m)])
-        return -lml, -grad
-
-    bounds = Kernel.bounds()
-    rng = np.random.RandomState(seed)
-    starts = [np.clip(initial, bounds[:, 0], bounds[:, 1])] + [rng.uniform(bounds[:, 0], bounds[:, 1])
-                                                              for _ in range(restarts)]
-    best = None
-    for theta0 in starts:
-        res = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=bounds)
-        if best is None or res.fun < best.fun:
-            best = res
-    return Kernel(best.x)
 
 
 def _debounce(stable, f, x, cell):
@@ -717,12 +604,13 @@ class ManifoldReport:
 
 
 def run_manifold(results, force_levels, reference: bool = False, strategy=None,
-                 sweep_correction: bool = True) -> ManifoldReport:
+                 sweep_correction: bool = True, local: bool = False) -> ManifoldReport:
     """Fit the manifold to a results file's S-curves and slice FRCs at ``force_levels`` [N].
 
     A file holding several strategies (``cbc compare``) needs ``strategy``: S-curves of
     different strategies are different measurements of the manifold and are not mixed.
-    Swept S-curves are corrected for the sweep's own force unless ``sweep_correction`` is False.
+    Swept S-curves are corrected for the sweep's own force unless ``sweep_correction`` is False;
+    ``local``: local GPs (ResponseManifold's ``local``).
     """
     import time
 
@@ -738,7 +626,7 @@ def run_manifold(results, force_levels, reference: bool = False, strategy=None,
         raise ManifoldError(f"the file holds S-curves of several strategies ({', '.join(kinds)}); "
                             "choose one with --strategy")
     start = time.perf_counter()
-    man = fit_scurves(curves, sweep_correction=sweep_correction)
+    man = fit_scurves(curves, sweep_correction=sweep_correction, local=local)
     fit_time = time.perf_counter() - start
     start = time.perf_counter()
     frcs = [man.frc(level) for level in force_levels]

@@ -157,6 +157,12 @@ def print_manifold_summary(report, out):
             if b and closed:
                 isolas.append(f"{c.force_amplitude:g} N: isola {f0:.3f}-{f1:.3f} Hz, {x0 * 1e3:.4g}-{x1 * 1e3:.4g} mm "
                               f"(closed), peak {peak_x[b]:.4g} m at {peak_f[b]:.4g} Hz")
+        from .manifold import WIGGLE_SIGMAS
+
+        for f0, f1, x0, x1 in c.unsure or ():
+            isolas.append(f"{c.force_amplitude:g} N: unsure at {f0:.3f}-{f1:.3f} Hz, {x0 * 1e3:.4g}-{x1 * 1e3:.4g} mm: a "
+                          f"closed contour within {WIGGLE_SIGMAS:g} sigma of F0 (an isola or a ripple of the GP between "
+                          "S-curves), not kept: S-curves there would tell")
         pieces = c.branches - 1 - c.isolas
         if pieces:
             isolas.append(f"{c.force_amplitude:g} N: {pieces} more open piece(s) of the level set, where it leaves and "

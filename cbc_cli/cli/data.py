@@ -60,6 +60,7 @@ def manifold(
     csv_dir: Optional[Path] = typer.Option(None, "--csv", help="Directory for one CSV per FRC (frequency_hz, response_amplitude, amplitude_std, stable)."),
     reference_overlay: bool = typer.Option(False, "--reference", help="Also compute the harmonic-balance FRCs of the stored model, overlay and score them."),
     strategy: Optional[str] = typer.Option(None, "--strategy", help="Use only the S-curves of this strategy (needed for files from cbc compare)."),
+    local: bool = typer.Option(False, "--local", help="Local GPs: one per window of about 6 S-curves and a quarter of the amplitude range, each with its own rotated kernel, blended smoothly; for a surface with sharp features beside flat ones (modes that interact, isolas); slower to fit (seconds per 10 S-curves)."),
     sweep_correction: bool = typer.Option(True, "--sweep-correction/--no-sweep-correction", help="Swept S-curves: remove, to first order, the force the growing amplitude itself needs (2 m w dX/dt in quadrature for one mode), using the manifold's own frequency derivatives; --no-sweep-correction fits the points as recorded."),
 ):
     """Fit the GP response manifold to the S-curves and slice FRCs at constant force, with stability and folds."""
@@ -76,7 +77,7 @@ def manifold(
     from .. import manifold as mf
 
     report = mf.run_manifold(res, force_levels, reference=reference_overlay, strategy=strategy,
-                             sweep_correction=sweep_correction)
+                             sweep_correction=sweep_correction, local=local)
     if output:
         import shutil
 
