@@ -113,3 +113,58 @@ def isola_figures(add, tmp: Path):
 
         add(f"| {name} | {word(1)} | {word(0)} | {t_cp:.1f} | {t_br:.1f} |")
     add("")
+    manifold_figures(add, tmp)
+
+
+def manifold_figures(add, tmp: Path):
+    """configs/two-mode-isola-manifold.yaml (23 S-curves, 0.05 Hz apart across the interaction)
+    by `cbc run`, then the manifold at 0.114 N with one GP and with local GPs, against the model."""
+    from cbc_cli.config import load_config
+    from cbc_cli.manifold import fit_scurves
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+    from cbc_cli.store import read_results
+
+    name, level = "two-mode-isola-manifold", 0.114
+    out = tmp / f"{name}.h5"
+    subprocess.run([str(CBC), "run", str(ROOT / "configs" / f"{name}.yaml"), "-o", str(out), "--quiet"],
+                   check=False, capture_output=True)
+    res = read_results(out)
+    scurves = [s for s in res.scurves.values() if s.points]
+    rig = sum(s.experiment_time_s for s in scurves)
+    model = Model.from_config(load_config(ROOT / "configs" / f"{name}.yaml"))
+    got = frc_branches(model, level, (19.6, 21.65), 1.6e-3, harmonics=15, frequencies=41, amplitudes=61, stability=False)
+    add(f"The manifold of `configs/{name}.yaml` ({len(scurves)} stepped S-curves, 0.15 Hz apart and 0.05 Hz across "
+        f"the interaction, {rig:.0f} s of rig time) at {level:g} N, against the model's branches (X_f at the nearest "
+        "point of the same piece) and its critical points (reference.critical):")
+    add("")
+    add("| GP | fit [s] | isolas | isola [Hz] | model's isola [Hz] | main X_f error med / max | isola X_f error med / max | "
+        "saddle (Hz, N) | minimum (Hz, N) |")
+    add("|---|---|---|---|---|---|---|---|---|")
+
+    class _Piece:   # the amplitude-error helper's view of a manifold FRC
+        def __init__(self, c):
+            self.branch, self.frequency_hz, self.response_amplitude = c.branch, c.frequency_hz, c.response_amplitude
+
+    for local in (False, True):
+        t0 = time.perf_counter()
+        man = fit_scurves(scurves, local=local)
+        fit = time.perf_counter() - t0
+        c = man.frc(level)
+        cp = man.critical_points()
+        e0 = _amplitude_errors(_Piece(c), 0, got.curves[0])
+        cells = ["local" if local else "one", f"{fit:.1f}", str(c.isolas)]
+        if c.isolas:
+            b = 1 + int(np.nonzero(c.branch_closed[1:])[0][0])
+            f = c.frequency_hz[c.branch == b]
+            e1 = _amplitude_errors(_Piece(c), b, got.curves[-1])
+            cells += [f"{f.min():.3f}-{f.max():.3f}",
+                      f"{got.curves[-1].frequency_hz.min():.3f}-{got.curves[-1].frequency_hz.max():.3f}",
+                      f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]
+        else:
+            cells += ["-", "-", f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", "-"]
+        for kind in (0, 1):
+            k = np.nonzero(cp.kind == kind)[0]
+            cells.append(", ".join(f"{cp.frequency_hz[j]:.3f}, {cp.force_amplitude[j]:.4g}" for j in k) or "-")
+        add("| " + " | ".join(cells) + " |")
+    add("")

@@ -351,6 +351,22 @@ def _curve(cfg, out, resuming, quiet, page, say) -> Outcome:
     return outcome
 
 
+def fold_critical_lines(outcome: Outcome) -> list:
+    """The response surface's critical points the fold curves met (``isola born at 42.80 Hz,
+    1.023 N``), each with its force's standard error, and each isola's force range."""
+    from .analysis.critical import CriticalPoints
+    from .progress import critical_point_lines
+
+    crit = outcome.folds[1].get("critical_points") if outcome.folds else None
+    if crit is None or not len(crit["kind"]):
+        return []
+    points = CriticalPoints(crit["frequency_hz"], crit["response_amplitude"], crit["force_amplitude"], crit["kind"])
+    lines = critical_point_lines(points)
+    for k, std in enumerate(crit["force_std"]):
+        lines[k] += f" +- {std:.2g} N"
+    return lines
+
+
 def folds_summary_line(cfg, outcome: Outcome) -> str:
     """The one line that ends a folds run: the fold points by kind, the cusp, the times."""
     attrs, data = outcome.folds

@@ -430,8 +430,12 @@ class _Checker:
                 if a not in c.attrs:
                     self.problem(where, f"attribute '{a}' missing")
             # ordered along the curve, through the cusp: ``time`` (when each was measured) need not grow
-            m = self.fold_points(c, where, FOLD_CURVE, kind=True, extra=("samples",))
+            m = self.fold_points(c, where, FOLD_CURVE, kind=True, extra=("samples", "critical_points"))
             self.samples(c, where, m)
+            if "critical_points" in c:   # located by the experiment: with force_std
+                self.critical_points(c["critical_points"], f"{where}/critical_points", extra=("force_std",))
+                self.vector(c["critical_points"], f"{where}/critical_points", "force_std",
+                            c["critical_points"]["kind"].shape[0] if "kind" in c["critical_points"] else None)
 
     def compare(self, g, scurves):
         self.attr_text(g, "/compare", "table_markdown")

@@ -383,6 +383,10 @@ class ResultsWriter:
             for key, value in datasets.items():
                 if isinstance(value, Samples):   # <name>/samples/: each point's last steady period
                     write_samples(g, value)
+                elif isinstance(value, dict):     # a subgroup of datasets (folds/<j>/critical_points)
+                    sub = g.create_group(key)
+                    for k, v in value.items():
+                        _dataset(sub, k, np.asarray(v))
                 else:
                     _dataset(g, key, np.asarray(value))
         os.replace(tmp, target)

@@ -162,3 +162,31 @@ def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path, name):
     assert curve.frequency_hz[main].min() <= lo and curve.frequency_hz[main].max() >= hi
     assert f"isola 1: {curve.frequency_hz[iso].min():.3f}" in res.output
     assert_layout(out)
+
+
+@pytest.mark.slow   # 80 s at pace 20: make bench runs it
+def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
+    """configs/two-mode-isola-arclength.yaml through `cbc target serve` (cbc dialect, the LMS on
+    the target, pace 20): complete, the isola closed, both pieces within the in-process bars
+    against the model's branches. Measured: 95 points, 1,539 s of rig time (857 s in process: the
+    host's waits for the stream). Through a helic-daq StandardProgram target (the host's
+    cancellation) the run fails at the isola's tips: not asserted here (docs: isolas, Not yet)."""
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+    from cbc_cli.strategies import get_curve
+
+    from .helpers import served_target
+
+    cfg = shipped("two-mode-isola-arclength")
+    path = tmp_path / "isola.yaml"
+    path.write_text(cfg.to_yaml())
+    with served_target(path, 20.0) as address:
+        curve = get_curve("arclength").run(cfg.with_target(address))
+    assert curve.status == "complete", curve.message
+    assert list(curve.branch_closed) == [False, True]
+    lo, hi = cfg.experiment.frequency_list
+    got = frc_branches(Model.from_config(cfg), cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
+                       1.3 * curve.response_amplitude.max(), harmonics=9, frequencies=41, amplitudes=61, stability=False)
+    for piece in (0, 1):
+        err = _amplitude_errors(curve, piece, got.curves[piece])
+        assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())

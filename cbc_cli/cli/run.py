@@ -67,7 +67,7 @@ def run(
     cfg = _load(config)
     if target is not None:
         cfg = cfg.with_target(target)
-    from ..campaign import folds_summary_line, run_campaign
+    from ..campaign import fold_critical_lines, folds_summary_line, run_campaign
 
     def summary(outcome):
         """The summary and the closing lines, printed while --view's page still serves."""
@@ -79,6 +79,8 @@ def run(
                               resumed=sorted(outcome.resumed))
             elif outcome.kind == "folds":
                 typer.echo(folds_summary_line(cfg, outcome))
+                for line in fold_critical_lines(outcome):
+                    typer.echo(line)
             else:
                 for curve in outcome.curves:
                     print_curve_summary(cfg, curve, outcome.path)

@@ -448,9 +448,44 @@ def _extremum_u(coefficients, kind: int):
     return None
 
 
+def fold_critical_points(d) -> dict:
+    """The response surface's critical points where the force along a fold curve has a local
+    extremum in frequency (DESIGN: along the S-curves' minima, a minimum is an isola born (+1), a
+    maximum a saddle where it joins (0); along their maxima, a maximum is the surface's maximum
+    (-1), a minimum a saddle). Located by the parabola through the extreme fold point and its two
+    neighbours on the curve (in frequency; X_f on the parabola through the same three), its force's
+    standard error from the three points' force_std by linear propagation; a one-sided extremum at
+    a curve's end is none. Returns the /folds/<j>/critical_points datasets (empty arrays if none)."""
+    out = {k: [] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "kind")}
+    for fold_kind in (-1, 1):
+        sel = np.nonzero(d["kind"] == fold_kind)[0]
+        sel = sel[np.argsort(d["frequency_hz"][sel], kind="stable")]
+        f, x, F, sd = (d[k][sel] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "force_std"))
+        for j in range(1, f.size - 1):
+            low, high = F[j] < F[j - 1] and F[j] < F[j + 1], F[j] > F[j - 1] and F[j] > F[j + 1]
+            if not (low or high) or len({f[j - 1], f[j], f[j + 1]}) < 3:
+                continue
+            trio = slice(j - 1, j + 2)
+            c = np.polyfit(f[trio], F[trio], 2)
+            top = float(np.clip(-c[1] / (2 * c[0]), f[j - 1], f[j + 1]))
+            # the vertex's force is a linear combination of the three forces (Lagrange weights at top)
+            weights = np.array([np.prod([(top - f[trio][m]) / (f[trio][k] - f[trio][m]) for m in range(3) if m != k])
+                                for k in range(3)])
+            kind = (1 if low else 0) if fold_kind == -1 else (0 if low else -1)
+            out["frequency_hz"].append(top)
+            out["response_amplitude"].append(float(np.polyval(np.polyfit(f[trio], x[trio], 2), top)))
+            out["force_amplitude"].append(float(np.polyval(c, top)))
+            out["force_std"].append(float(np.sqrt(np.sum((weights * sd[trio]) ** 2))))
+            out["kind"].append(kind)
+    order = np.argsort(out["frequency_hz"], kind="stable")
+    return {k: (np.asarray(v, dtype=np.int8 if k == "kind" else float)[order] if v else
+                np.zeros(0, dtype=np.int8 if k == "kind" else float)) for k, v in out.items()}
+
+
 def folds_group(track: FoldTrack, wall_time_s: float):
     """(attrs, datasets) of /folds/0/ (docs/reference/results.md) for the curve so far."""
     d = track.arrays()
+    crit = fold_critical_points(d)
     if any(q.samples is not None for q in track.points):
         d["samples"] = Samples.from_rows([q.samples for q in track.points], 1.0 / track.dt)
     both = bool(np.any(d["kind"] == 1)) and bool(np.any(d["kind"] == -1))
@@ -458,4 +493,6 @@ def folds_group(track: FoldTrack, wall_time_s: float):
     attrs = {"strategy": "folds", "status": status, "experiment_time_s": float(track.rig_time_s),
              "wall_time_s": float(wall_time_s), "message": track.message,
              "cusp_frequency_hz": float(track.cusp_frequency_hz), "cusp_force": float(track.cusp_force)}
+    if crit["kind"].size:
+        d["critical_points"] = crit
     return attrs, d
