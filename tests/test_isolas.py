@@ -176,6 +176,43 @@ def test_the_surfaces_critical_points_and_the_force_range_of_its_isola(surfaces)
 NARROW = dict(wf=0.35, wx=0.12e-3, slope=0.5e-3)   # a ridge 0.35 Hz and 0.12 mm wide, diagonal: 0.5 mm/Hz
 
 
+def test_local_gps_blend_to_one_and_follow_a_sharp_diagonal_ridge():
+    """cbc_cli.gp.LocalGaussianProcess on a closed form sampled on 12 lines 1/11 apart: a flat
+    plane with a Gaussian ridge 0.04 wide (a third of the lines' spacing) running diagonally. The
+    blend's weights are a partition of unity (a constant is reproduced to 1e-9 between the data);
+    between the lines the local GPs' mean is within 10 % of the ridge's height of the closed form
+    along the ridge's crest, where one stationary GP on the same points is off by more than half
+    the ridge (measured: below 0.1 % against 79-102 %: each window's rotated kernel lies along the
+    ridge); the blended gradient is the mean's central difference to 1e-4."""
+    from cbc_cli.gp import GaussianProcess, LocalGaussianProcess, _optimised_kernel
+
+    def truth(z):
+        return 0.2 * z[:, 0] + 0.1 * z[:, 1] + np.exp(-0.5 * ((z[:, 1] - 0.3 - 0.5 * z[:, 0]) / 0.04) ** 2)
+
+    g0, g1 = np.meshgrid(np.linspace(0, 1, 12), np.linspace(0, 1, 41), indexing="ij")
+    z = np.column_stack([g0.ravel(), g1.ravel()])
+    start = np.log([1.0, 0.5, 0.5, 1e-6])
+    shortest = (1 / 11, 2 / 40)
+    const = LocalGaussianProcess((0.25, 0.25), 0, 0, 100, shortest).fit(z, np.full(z.shape[0], 3.0) +
+                                                                        1e-12 * z[:, 0], start)
+    between = np.column_stack([np.linspace(0.04, 0.96, 23), np.linspace(0.33, 0.77, 23)])
+    assert np.max(np.abs(const.mean(between) - 3.0)) < 1e-9
+    local = LocalGaussianProcess((0.25, 0.25), 0, 0, 60, shortest).fit(z, truth(z), start)
+    one = GaussianProcess(_optimised_kernel(start, z, truth(z), 0, 0)).fit(z, truth(z))
+    crest = np.column_stack([(np.arange(11) + 0.5) / 11, 0.3 + 0.5 * (np.arange(11) + 0.5) / 11])
+    err_local = np.max(np.abs(local.mean(crest) - truth(crest)))
+    err_one = np.max(np.abs(one.mean(crest) - truth(crest)))
+    assert err_local < 0.1 and err_one > 0.5, (err_local, err_one)
+    m, grad = local.mean(between, gradient=True)
+    h = 1e-6
+    for d in range(2):
+        step = np.zeros(2)
+        step[d] = h
+        fd = (local.mean(between + step) - local.mean(between - step)) / (2 * h)
+        assert np.max(np.abs(grad[:, d] - fd)) < 1e-4 * max(1.0, np.max(np.abs(fd)))
+
+
+@pytest.mark.slow   # 20-30 s: make bench runs it; the blend and the rotated kernel are tested above
 def test_local_gps_hold_a_narrow_diagonal_ridge():
     """A ridge 0.35 Hz and 0.12 mm wide whose crest climbs 0.5 mm/Hz (as a modal interaction's
     valley runs across the S-curves), sampled 0.15 Hz apart: local GPs (ResponseManifold(local=True))
