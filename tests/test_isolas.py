@@ -522,3 +522,27 @@ def _shipped_model():
     from cbc_cli.reference.harmonic_balance import Model
 
     return Model.from_config(shipped("two-mode-isola"))
+
+
+def test_cbc_reference_folds_on_several_modes(tmp_path):
+    """`cbc reference --folds` on the two-mode structure: every fold of its S-curves (several
+    pairs where the modes interact) instead of stopping where harmonic balance from a cold start
+    did not converge; the lower folds' force along the valley has its minimum at the surface's
+    minimum (the critical point, written beside them) to 0.1 % (the grid's frequencies 0.065 Hz
+    apart: a parabola's floor moves 0.2 % of the valley's depth); the layout checked."""
+    from typer.testing import CliRunner
+
+    from cbc_cli.cli import app
+
+    out = tmp_path / "folds.h5"
+    res = CliRunner().invoke(app, ["reference", str(CONFIGS / "two-mode-isola.yaml"), "--folds", "--points", "10",
+                                   "--harmonics", "9", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "the cusp is not computed" in res.output and "isola born at 20.73 Hz" in res.output
+    with h5py.File(out, "r") as f:
+        g, cp = f["folds/0"], f["reference/critical_points"]
+        kind, fr, force = g["kind"][()], g["frequency_hz"][()], g["force_amplitude"][()]
+        low = (kind == -1) & (fr > 20.55) & (fr < 20.95)
+        born = cp["kind"][()] == 1
+        assert abs(force[low].min() / cp["force_amplitude"][()][born][0] - 1) < 1e-3
+    assert CliRunner().invoke(app, ["check", str(out)]).exit_code == 0

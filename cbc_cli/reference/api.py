@@ -7,6 +7,7 @@ and score. S-curves are written in the same /scurves/<i>/ layout as ``cbc run`` 
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -66,7 +67,10 @@ def reference_folds(config, harmonics: int = DEFAULT_HARMONICS, frequencies: int
 
     start = time.perf_counter()
     lo, hi = fold_span(config)
-    c = fold_curve(Model.from_config(config), np.linspace(lo, hi, frequencies), config.amplitude_range, harmonics)
+    model = Model.from_config(config)
+    if model.modes:    # several modes: S-curves with several fold pairs, from the model's S-curve grid
+        return _every_fold(model, lo, hi, config.amplitude_range[1], harmonics, start)
+    c = fold_curve(model, np.linspace(lo, hi, frequencies), config.amplitude_range, harmonics)
     upper = np.nonzero(c.kind == 1)[0]
     lower = np.nonzero(c.kind == -1)[0]
     order = np.r_[upper[np.argsort(-c.frequency_hz[upper], kind="stable")],
@@ -130,10 +134,34 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
         group = reference_folds(config, harmonics)
         replace_groups(out, {"folds/0": group})
         d, a = group["datasets"], group["attrs"]
+        cusp = (f"cusp at {a['cusp_frequency_hz']:.5g} Hz and {a['cusp_force']:.4g} N"
+                if math.isfinite(a["cusp_frequency_hz"]) else a["message"] or "no cusp within the span")
         lines.append(f"fold curve: {d['kind'].size} fold points ({int((d['kind'] == 1).sum())} upper, "
                      f"{int((d['kind'] == -1).sum())} lower) over {fold_span(config)[0]:.4g}-{fold_span(config)[1]:.4g} Hz, "
-                     f"cusp at {a['cusp_frequency_hz']:.5g} Hz and {a['cusp_force']:.4g} N")
+                     f"{cusp}")
     return "\n".join(lines)
+
+
+def _every_fold(model, lo, hi, top, harmonics, start):
+    """The /folds/<j>/ group of a model with several modes: every fold of its S-curves on the
+    CRITICAL_GRID grid (reference.critical.model_fold_points), the upper folds (+1) by falling
+    frequency, then the lower (-1) by rising; no cusp computed (a single mode's)."""
+    from .branches import surface
+    from .critical import model_fold_points
+
+    fg = np.linspace(lo, hi, CRITICAL_GRID[0])
+    ag = np.linspace(top / CRITICAL_GRID[1], top, CRITICAL_GRID[1])
+    F, X, _ = surface(model, fg, ag, harmonics)
+    d = model_fold_points(model, fg, ag, F, X, harmonics)
+    upper, lower = np.nonzero(d["kind"] == 1)[0], np.nonzero(d["kind"] == -1)[0]
+    order = np.r_[upper[np.argsort(-d["frequency_hz"][upper], kind="stable")],
+                  lower[np.argsort(d["frequency_hz"][lower], kind="stable")]].astype(int)
+    n = order.size
+    return {"attrs": {"strategy": "harmonic_balance", "status": "complete", "experiment_time_s": 0.0,
+                      "wall_time_s": time.perf_counter() - start,
+                      "message": "several modes: every fold of the S-curve grid; the cusp is not computed",
+                      "cusp_frequency_hz": math.nan, "cusp_force": math.nan},
+            "datasets": {**{k: v[order] for k, v in d.items()}, "force_std": np.zeros(n), "time": np.zeros(n)}}
 
 
 def model_has_modes(config) -> bool:

@@ -80,6 +80,28 @@ def _chains(freqs, amps, F, sign):
     return chains
 
 
+def model_fold_points(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS) -> dict:
+    """Every fold of the model's S-curves on the grid (several modes: an S-curve may have more than
+    one pair): each interior local maximum (kind +1) and minimum (-1) of F_f along X_f refined by
+    Brent's method on harmonic balance. Returns frequency_hz, response_amplitude, force_amplitude,
+    kind (arrays, by frequency then amplitude)."""
+    freqs, amps = np.asarray(freqs, float), np.asarray(amps, float)
+    surface = _Surface(model, harmonics, lambda f, x: None)
+    rows = []
+    for sign, kind in ((1, -1), (-1, 1)):
+        for chain in _chains(freqs, amps, F, sign):
+            for i, j in chain:
+                try:
+                    x, v = _extremum_along_x(surface, freqs[i], amps[j - 1], amps[j + 1], sign, X[i, j])
+                except (HarmonicBalanceError, np.linalg.LinAlgError):
+                    continue
+                rows.append((freqs[i], x, v, kind))
+    rows.sort()
+    arr = np.array(rows, dtype=float).reshape(-1, 4)
+    return {"frequency_hz": arr[:, 0], "response_amplitude": arr[:, 1], "force_amplitude": arr[:, 2],
+            "kind": arr[:, 3].astype(np.int8)}
+
+
 def model_critical_points(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS) -> CriticalPoints:
     """The surface's critical points from the model's S-curve grid ``F`` (nf, na) [N] with its
     response harmonics ``X`` (nf, na, 2H+1) at ``freqs`` (nf,) [Hz] x ``amps`` (na,) [m]."""
