@@ -340,8 +340,8 @@ class Arclength(CurveStrategy):
 
     def _correct(self, last, before, step):
         """One step along the curve from ``last``: predict on the model's FRC, then correct with one
-        coordinate held (the module's docstring). Returns (point, evaluations), or None on failure."""
-        s = self.config.strategy
+        coordinate held (the module's docstring). Returns (point, evaluations), or None on failure
+        (``self.why`` says which)."""
         if self.secant:   # the chord's direction (a seeded run's branches: see .seeded)
             tangent = last.at - before.at
             tangent /= max(np.linalg.norm(tangent), 1e-300)
