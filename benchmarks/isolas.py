@@ -10,21 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from harness import CBC, ROOT  # noqa: F401
+from cbc_cli.reference.scoring import branch_amplitude_errors  # noqa: E402
 
 SYSTEMS = {   # the seeded arclength config, and the stepped grid across the same span (0.15 Hz apart)
     "two-mode-isola-arclength": "configs/two-mode-isola.yaml",
     "two-mode-wide-isola-arclength": None,
 }
 GRID_SPACING = 0.15   # [Hz]: the grid
-
-
-def _amplitude_errors(curve, piece, ref):
-    sel = curve.branch == piece
-    out = []
-    for f, x in zip(curve.frequency_hz[sel], curve.response_amplitude[sel]):
-        k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
-        out.append(abs(x / ref.response_amplitude[k] - 1.0))
-    return np.array(out)
 
 
 def _grid_config(arc_cfg, grid_path):
@@ -77,7 +69,7 @@ def isola_figures(add, tmp: Path):
         grid = run_campaign(_grid_config(cfg, grid_path), None, quiet=True)
         cells = [name, curve.status]
         if curve.branch is not None and curve.branch_closed.size == 2 and len(got.curves) == 2:
-            e0, e1 = _amplitude_errors(curve, 0, got.curves[0]), _amplitude_errors(curve, 1, got.curves[1])
+            e0, e1 = branch_amplitude_errors(curve, 0, got.curves[0]), branch_amplitude_errors(curve, 1, got.curves[1])
             iso = curve.frequency_hz[curve.branch == 1]
             cells += [str(bool(curve.branch_closed[1])), f"{iso.min():.3f}-{iso.max():.3f}",
                       f"{got.curves[1].frequency_hz.min():.3f}-{got.curves[1].frequency_hz.max():.3f}",
@@ -152,12 +144,12 @@ def manifold_figures(add, tmp: Path):
         fit = time.perf_counter() - t0
         c = man.frc(level)
         cp = man.critical_points()
-        e0 = _amplitude_errors(_Piece(c), 0, got.curves[0])
+        e0 = branch_amplitude_errors(_Piece(c), 0, got.curves[0])
         cells = ["local" if local else "one", f"{fit:.1f}", str(c.isolas)]
         if c.isolas:
             b = 1 + int(np.nonzero(c.branch_closed[1:])[0][0])
             f = c.frequency_hz[c.branch == b]
-            e1 = _amplitude_errors(_Piece(c), b, got.curves[-1])
+            e1 = branch_amplitude_errors(_Piece(c), b, got.curves[-1])
             cells += [f"{f.min():.3f}-{f.max():.3f}",
                       f"{got.curves[-1].frequency_hz.min():.3f}-{got.curves[-1].frequency_hz.max():.3f}",
                       f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]

@@ -254,28 +254,30 @@ class LocalGaussianProcess:
         self.y_mean_ = float(y.mean())
         return self
 
-    def _weights(self, z, a, b):
-        t0, t1 = (z[:, 0] - a) / self.h_[0], (z[:, 1] - b) / self.h_[1]
-        return _bump(t0), _bump(t1), t0, t1
+    def _windows_at(self, z):
+        """(window's GP, its points' mask, w0, w1, t0, t1) for each window whose weight
+        w0 w1 is non-zero at some of the points z (the bumps and their arguments at all z)."""
+        for a, b, gp in self.windows_:
+            t0, t1 = (z[:, 0] - a) / self.h_[0], (z[:, 1] - b) / self.h_[1]
+            w0, w1 = _bump(t0), _bump(t1)
+            on = w0 * w1 > 0.0
+            if gp is not None and on.any():
+                yield gp, on, w0, w1, t0, t1
 
     def mean(self, z, gradient=False):
         out = np.zeros(z.shape[0])
         grad = np.zeros_like(z) if gradient else None
         total = np.zeros(z.shape[0])
-        for a, b, gp in self.windows_:
-            w0, w1, t0, t1 = self._weights(z, a, b)
-            w = w0 * w1
-            on = w > 0.0
-            if gp is None or not on.any():
-                continue
-            total[on] += w[on]
+        for gp, on, w0, w1, t0, t1 in self._windows_at(z):
+            w = (w0 * w1)[on]
+            total[on] += w
             if gradient:
                 m, dm = gp.mean(z[on], gradient=True)
-                grad[on, 0] += w[on] * dm[:, 0] + _dbump(t0[on]) / self.h_[0] * w1[on] * m
-                grad[on, 1] += w[on] * dm[:, 1] + _dbump(t1[on]) / self.h_[1] * w0[on] * m
+                grad[on, 0] += w * dm[:, 0] + _dbump(t0[on]) / self.h_[0] * w1[on] * m
+                grad[on, 1] += w * dm[:, 1] + _dbump(t1[on]) / self.h_[1] * w0[on] * m
             else:
                 m = gp.mean(z[on])
-            out[on] += w[on] * m
+            out[on] += w * m
         # where an empty window's weight is missing, the others' weights are renormalised
         scale = np.where(total > 0.0, total, 1.0)
         out = np.where(total > 0.0, out / scale, self.y_mean_)
@@ -300,14 +302,10 @@ class LocalGaussianProcess:
     def std(self, z):
         out = np.zeros(z.shape[0])
         total = np.zeros(z.shape[0])
-        for a, b, gp in self.windows_:
-            w0, w1, _, _ = self._weights(z, a, b)
-            w = w0 * w1
-            on = w > 0.0
-            if gp is None or not on.any():
-                continue
-            total[on] += w[on]
-            out[on] += w[on] * gp.std(z[on])
+        for gp, on, w0, w1, _, _ in self._windows_at(z):
+            w = (w0 * w1)[on]
+            total[on] += w
+            out[on] += w * gp.std(z[on])
         return out / np.where(total > 0.0, total, 1.0)
 
 

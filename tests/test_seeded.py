@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from cbc_cli.cli import app
 from cbc_cli.reference.harmonic_balance import turning_points
+from cbc_cli.reference.scoring import branch_amplitude_errors
 from cbc_cli.store import read_curves
 from cbc_cli.strategies.curves import CurvePoints
 
@@ -114,18 +115,6 @@ def test_pieces_are_ordered_apart_and_a_closed_one_ends_where_it_starts():
     assert c.branch_peak_amplitude[1] == pytest.approx(max(x for _, x in ring))
 
 
-def _amplitude_errors(curve, piece, ref):
-    """|X_f / X_model - 1| at each point of ``piece`` against the nearest point of the model's
-    branch ``ref`` (in frequency over 0.01 Hz and amplitude over 0.3 % of X_f: the side of the
-    isola the point is on, not the other one 2 % of X_f away)."""
-    sel = curve.branch == piece
-    out = []
-    for f, x in zip(curve.frequency_hz[sel], curve.response_amplitude[sel]):
-        k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
-        out.append(abs(x / ref.response_amplitude[k] - 1.0))
-    return np.array(out)
-
-
 @pytest.mark.parametrize("name", ["two-mode-isola-arclength", "two-mode-wide-isola-arclength"])
 def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path, name):
     """Two structures of two modes near 3:1, each seeded inside its isola's span
@@ -150,7 +139,7 @@ def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path, name):
                        harmonics=9, frequencies=41, amplitudes=61, stability=False)
     assert got.closed == [False, True]
     for piece in (0, 1):
-        err = _amplitude_errors(curve, piece, got.curves[piece])
+        err = branch_amplitude_errors(curve, piece, got.curves[piece])
         assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
     iso = curve.branch == 1
     model_iso = got.curves[1].frequency_hz
@@ -188,5 +177,5 @@ def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
     got = frc_branches(Model.from_config(cfg), cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
                        1.3 * curve.response_amplitude.max(), harmonics=9, frequencies=41, amplitudes=61, stability=False)
     for piece in (0, 1):
-        err = _amplitude_errors(curve, piece, got.curves[piece])
+        err = branch_amplitude_errors(curve, piece, got.curves[piece])
         assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())

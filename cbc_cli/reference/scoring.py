@@ -1,5 +1,6 @@
 """An identified S-curve scored against the model: the force it needed and its third harmonic,
-against harmonic balance at each identified X_f (``cbc compare``, ``cbc tune``'s verification)."""
+against harmonic balance at each identified X_f (``cbc compare``, ``cbc tune``'s verification);
+an FRC's piece against the model's branch."""
 
 from __future__ import annotations
 
@@ -37,3 +38,16 @@ def score_scurve(model: Model, s):
         return err, np.zeros(0)
     sel = r3 > 0.01 * s.response_amplitude
     return err, np.abs(x3[sel] / r3[sel] - 1.0)
+
+
+def branch_amplitude_errors(curve, piece: int, ref) -> np.ndarray:
+    """|X_f / X_model - 1| at each point of ``curve``'s piece ``piece`` (``branch``,
+    ``frequency_hz``, ``response_amplitude``) against the nearest point of the model's branch
+    ``ref`` in frequency over 0.01 Hz and amplitude over 0.3 % of X_f: the side of an isola the
+    point is on, not the other one a few per cent of X_f away."""
+    sel = np.asarray(curve.branch) == piece
+    out = []
+    for f, x in zip(np.asarray(curve.frequency_hz)[sel], np.asarray(curve.response_amplitude)[sel]):
+        k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
+        out.append(abs(x / ref.response_amplitude[k] - 1.0))
+    return np.array(out)
