@@ -191,8 +191,9 @@ class Arclength(CurveStrategy):
                 step *= 0.5
                 self.retries.append(f"{last.frequency_hz:.4g} Hz")
                 if step < s.arclength_step_min:
+                    why = f" ({self.why})" if getattr(self, "why", "") else ""
                     raise Diverged(f"the step fell below arclength_step_min {s.arclength_step_min:g} after a failed "
-                                   f"correction at {last.frequency_hz:.4g} Hz" + self._retried())
+                                   f"correction at {last.frequency_hz:.4g} Hz{why}" + self._retried())
                 self._refresh(last)
                 continue
             new, used = result
