@@ -493,11 +493,11 @@ def test_fold_curves_critical_points_from_a_closed_form_sequence():
 
 def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):
     """configs/two-mode-isola-folds.yaml by `cbc run`: both fold curves followed from 21.1 to
-    20.2 Hz; /folds/0/critical_points holds the isola's birth and where it joins, printed with
-    their force_std; against the model's (reference.critical, 15 harmonics): the birth within
-    0.05 Hz and 2 force_std (measured 0.005 Hz, -0.9 %), the merge within 0.05 Hz and 2 force_std
-    (measured 0.036 Hz, -1.5 %; the issue asks 1 %: the fold forces scatter by 1-2 % here, as
-    deep as the minimum); the layout checked."""
+    20.2 Hz, fold points measured halfway about each extremum of the force along them;
+    /folds/0/critical_points holds the isola's birth and where it joins (and nothing from the
+    points' scatter), printed with their force_std; against the model's (reference.critical, 15
+    harmonics): each within 0.05 Hz and 1 % (the issue's bars; measured 0.003 Hz and -0.9 %,
+    0.016 Hz and +0.2 %) and within 2 force_std; the layout checked."""
     from typer.testing import CliRunner
 
     from cbc_cli.cli import app
@@ -508,11 +508,13 @@ def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):
     with h5py.File(out, "r") as f:
         cp = {k: f["folds/0/critical_points"][k][()] for k in f["folds/0/critical_points"]}
     model = _model_critical_points(_shipped_model(), 21, 41, harmonics=15)
+    assert sorted(cp["kind"].tolist()) == [0, 1]
     for kind in (1, 0):
         k = int(np.nonzero(cp["kind"] == kind)[0][0])
         j = int(np.nonzero(model.kind == kind)[0][0])
         assert abs(cp["frequency_hz"][k] - model.frequency_hz[j]) <= 0.05
         assert abs(cp["force_amplitude"][k] - model.force_amplitude[j]) <= 2 * cp["force_std"][k]
+        assert abs(cp["force_amplitude"][k] / model.force_amplitude[j] - 1) <= 0.01
     assert "isola born at 20.7" in res.output and "branches join at 20.4" in res.output and "+- 0.00" in res.output
     res = CliRunner().invoke(app, ["check", str(out)])
     assert res.exit_code == 0, res.output

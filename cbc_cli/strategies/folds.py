@@ -42,6 +42,7 @@ SHIFTS = 2            # a fold found near its window's edge is measured again ab
 BIAS_SHARE = 0.5      # of a fold's bias bound counted as one standard error (local_extremum)
 REFINE_FRACTION = 0.005   # a fold whose cubic and quartic disagree by more than this fraction of its
 REFINEMENTS = 2           # force is measured again at half the spacing, this often at most
+EXTREMUM_REFINEMENTS = 1  # about a local extremum of the force along a branch, fold points halfway, this often
 
 
 @dataclass
@@ -390,6 +391,22 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
                     break
                 lower.append(point)
                 keep(point)
+        # a local extremum of the force along a branch is a critical point of the surface: fold
+        # points are measured halfway to its neighbours, so that the parabola through it and them
+        # spans half the frequency step (a saddle's peak is sharp in frequency)
+        for branch, kind in ((upper, 1), (lower, -1)):
+            for _ in range(EXTREMUM_REFINEMENTS):
+                extra = []
+                for a, b in _about_extrema(branch):
+                    point, inside = locate(0.5 * (a.frequency_hz + b.frequency_hz),
+                                           0.5 * (a.response_amplitude + b.response_amplitude), kind)
+                    if point is not None and inside:
+                        extra.append(point)
+                        keep(point)
+                if not extra:
+                    break
+                branch += extra
+                branch.sort(key=lambda q: q.frequency_hz * direction)
         _cusp(track, upper, lower, frequency_stop)
         track.points = upper + lower[::-1]
         if not track.message and not np.isfinite(track.cusp_frequency_hz):
@@ -400,6 +417,18 @@ def track_folds(config, frequency_start: float, frequency_stop: float, spacing: 
         local.close()
     track.rig_time_s = rig_time0 + local.rig.time
     return track
+
+
+def _about_extrema(branch) -> list:
+    """The (point, neighbour) pairs about each interior local extremum of the force along a
+    branch (by frequency): where fold points halfway would locate it (fold_critical_points)."""
+    order = sorted(branch, key=lambda q: q.frequency_hz)
+    F = [q.force_amplitude for q in order]
+    pairs = []
+    for j in range(1, len(order) - 1):
+        if (F[j] - F[j - 1]) * (F[j + 1] - F[j]) < 0.0:
+            pairs += [(order[j - 1], order[j]), (order[j], order[j + 1])]
+    return pairs
 
 
 def _cusp(track: FoldTrack, upper: list, lower: list, frequency_stop: float) -> None:
@@ -455,9 +484,12 @@ def fold_critical_points(d) -> dict:
     (-1), a minimum a saddle). Located by the parabola through the extreme fold point and its two
     neighbours on the curve (in frequency; X_f on the parabola through the same three), its force's
     standard error from the three points' force_std by linear propagation; a one-sided extremum at
-    a curve's end is none. Returns the /folds/<j>/critical_points datasets (empty arrays if none)."""
+    a curve's end is none, and a neighbouring minimum and maximum within their combined standard
+    error of each other are the scatter (dropped). Returns the /folds/<j>/critical_points datasets
+    (empty arrays if none)."""
     out = {k: [] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "kind")}
     for fold_kind in (-1, 1):
+        found = []
         sel = np.nonzero(d["kind"] == fold_kind)[0]
         sel = sel[np.argsort(d["frequency_hz"][sel], kind="stable")]
         f, x, F, sd = (d[k][sel] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "force_std"))
@@ -472,11 +504,22 @@ def fold_critical_points(d) -> dict:
             weights = np.array([np.prod([(top - f[trio][m]) / (f[trio][k] - f[trio][m]) for m in range(3) if m != k])
                                 for k in range(3)])
             kind = (1 if low else 0) if fold_kind == -1 else (0 if low else -1)
-            out["frequency_hz"].append(top)
-            out["response_amplitude"].append(float(np.polyval(np.polyfit(f[trio], x[trio], 2), top)))
-            out["force_amplitude"].append(float(np.polyval(c, top)))
-            out["force_std"].append(float(np.sqrt(np.sum((weights * sd[trio]) ** 2))))
-            out["kind"].append(kind)
+            found.append((top, float(np.polyval(np.polyfit(f[trio], x[trio], 2), top)), float(np.polyval(c, top)),
+                          float(np.sqrt(np.sum((weights * sd[trio]) ** 2))), kind))
+        # a neighbouring minimum and maximum of the force whose forces differ by less than their
+        # combined standard error are the points' scatter, not the surface's: both are dropped
+        changed = True
+        while changed:
+            changed = False
+            for j in range(len(found) - 1):
+                a, b = found[j], found[j + 1]
+                if a[4] != b[4] and abs(a[2] - b[2]) < math.hypot(a[3], b[3]):
+                    del found[j:j + 2]
+                    changed = True
+                    break
+        for row in found:
+            for key, value in zip(("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "kind"), row):
+                out[key].append(value)
     order = np.argsort(out["frequency_hz"], kind="stable")
     return {k: (np.asarray(v, dtype=np.int8 if k == "kind" else float)[order] if v else
                 np.zeros(0, dtype=np.int8 if k == "kind" else float)) for k, v in out.items()}
