@@ -106,6 +106,45 @@ def isola_figures(add, tmp: Path):
         add(f"| {name} | {word(1)} | {word(0)} | {t_cp:.1f} | {t_br:.1f} |")
     add("")
     manifold_figures(add, tmp)
+    folds_figures(add, tmp, models[0][2])
+
+
+def folds_figures(add, tmp: Path, model):
+    """configs/two-mode-isola-folds.yaml by `cbc run`: its critical points against the model's."""
+    import h5py
+
+    from cbc_cli.reference.branches import surface
+    from cbc_cli.reference.critical import model_critical_points
+
+    out = tmp / "folds.h5"
+    t0 = time.perf_counter()
+    subprocess.run([str(CBC), "run", str(ROOT / "configs" / "two-mode-isola-folds.yaml"), "-o", str(out), "--quiet"],
+                   check=False, capture_output=True)
+    wall = time.perf_counter() - t0
+    with h5py.File(out, "r") as f:
+        g = f["folds/0"]
+        rig = float(g.attrs["experiment_time_s"])
+        cp = {k: g["critical_points"][k][()] for k in g["critical_points"]} if "critical_points" in g else None
+    fg, ag = np.linspace(19.65, 21.6, 21), np.linspace(1.6e-3 / 41, 1.6e-3, 41)
+    F, X, _ = surface(model, fg, ag, 15)
+    ref = model_critical_points(model, fg, ag, F, X, 15)
+    add(f"`cbc run configs/two-mode-isola-folds.yaml` ({rig:.0f} s of rig time, {wall:.1f} s wall): the critical "
+        "points the fold curves met against the model's. The issue's bars: within 0.05 Hz and 1 %.")
+    add("")
+    add("| critical point | measured (Hz, N, +- force_std) | model (Hz, N) | error |")
+    add("|---|---|---|---|")
+    for kind, word in ((1, "isola born"), (0, "branches join")):
+        j = np.nonzero(ref.kind == kind)[0]
+        k = np.nonzero(cp["kind"] == kind)[0] if cp is not None else []
+        if not len(j) or not len(k):
+            add(f"| {word} | - | - | - |")
+            continue
+        j, k = int(j[0]), int(k[0])
+        add(f"| {word} | {cp['frequency_hz'][k]:.4f}, {cp['force_amplitude'][k]:.4g} +- {cp['force_std'][k]:.2g} | "
+            f"{ref.frequency_hz[j]:.4f}, {ref.force_amplitude[j]:.5g} | "
+            f"{abs(cp['frequency_hz'][k] - ref.frequency_hz[j]):.3f} Hz, "
+            f"{100 * (cp['force_amplitude'][k] / ref.force_amplitude[j] - 1):+.2f} % |")
+    add("")
 
 
 def manifold_figures(add, tmp: Path):

@@ -496,7 +496,7 @@ def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):
     20.2 Hz, fold points measured halfway about each extremum of the force along them;
     /folds/0/critical_points holds the isola's birth and where it joins (and nothing from the
     points' scatter), printed with their force_std; against the model's (reference.critical, 15
-    harmonics): each within 0.05 Hz and 1 % (the issue's bars; measured 0.003 Hz and -0.9 %,
+    harmonics): each within 0.05 Hz and 1 % (the issue's bars; measured 0.003 Hz and -0.97 %,
     0.016 Hz and +0.2 %) and within 2 force_std; the layout checked."""
     from typer.testing import CliRunner
 
