@@ -140,7 +140,7 @@ class FileView:
             config_text = _text(attrs.get("config", ""))
             rig = _text(attrs.get("rig", "simulated"))
             scurves = self._read_scurves(f)
-            curves = self._read_curves(f)
+            curves = self._read_curves(f, running=token is not None)
         live = self._read_live(token) if token else {}
         if token is None:
             run, running = "finished", False
@@ -219,9 +219,11 @@ class FileView:
         self._scurve_rows = out
         return out
 
-    def _read_curves(self, f) -> dict:
+    def _read_curves(self, f, running: bool = False) -> dict:
         """frc/<j>, backbone, folds/<j>, manifold/fold_curve, and the manifold's grid: each with its
-        points and arrays (small: read whole), and each one's point measured last."""
+        points and arrays (small: read whole), and each one's point measured last. ``running`` (the
+        file has a journal): a listed group that does not resolve is a link being replaced, and the
+        reading is retried (KeyError) rather than shown without it."""
         out, lasts = {}, {}
         groups = []
         for top in ("frc", "folds"):
@@ -235,8 +237,12 @@ class FileView:
             try:
                 g = f[name]
             except KeyError:
+                if running:
+                    raise
                 continue
             if not isinstance(g, h5py.Group) or "frequency_hz" not in g:
+                if running and isinstance(g, h5py.Group):
+                    raise KeyError(f"{name}: being written")
                 continue
             a = g.attrs
             freq = g["frequency_hz"][()]
