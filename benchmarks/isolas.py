@@ -173,22 +173,18 @@ def manifold_figures(add, tmp: Path):
         "saddle (Hz, N) | minimum (Hz, N) |")
     add("|---|---|---|---|---|---|---|---|---|")
 
-    class _Piece:   # the amplitude-error helper's view of a manifold FRC
-        def __init__(self, c):
-            self.branch, self.frequency_hz, self.response_amplitude = c.branch, c.frequency_hz, c.response_amplitude
-
     for local in (False, True):
         t0 = time.perf_counter()
         man = fit_scurves(scurves, local=local)
         fit = time.perf_counter() - t0
         c = man.frc(level)
         cp = man.critical_points()
-        e0 = branch_amplitude_errors(_Piece(c), 0, got.curves[0])
+        e0 = branch_amplitude_errors(c, 0, got.curves[0])
         cells = ["local" if local else "one", f"{fit:.1f}", str(c.isolas)]
         if c.isolas:
             b = 1 + int(np.nonzero(c.branch_closed[1:])[0][0])
             f = c.frequency_hz[c.branch == b]
-            e1 = branch_amplitude_errors(_Piece(c), b, got.curves[-1])
+            e1 = branch_amplitude_errors(c, b, got.curves[-1])
             cells += [f"{f.min():.3f}-{f.max():.3f}",
                       f"{got.curves[-1].frequency_hz.min():.3f}-{got.curves[-1].frequency_hz.max():.3f}",
                       f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]

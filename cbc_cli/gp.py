@@ -130,7 +130,7 @@ def _squared_distances(a, b):
 
 
 def _optimised_kernel(initial, z, y, restarts: int, seed: int, jitter: float = JITTERS[0],
-                      shortest=None, rotated: bool = False, ftol: float = None) -> Kernel:
+                      shortest=None, rotated: bool = False) -> Kernel:
     """The :class:`Kernel` whose hyperparameters maximise the log marginal likelihood of the
     normalised targets y at the scaled inputs z (the objective, bounds and random restarts that
     scikit-learn's regressor used here before), from ``initial`` (theta) and ``restarts`` random
@@ -184,8 +184,7 @@ def _optimised_kernel(initial, z, y, restarts: int, seed: int, jitter: float = J
                                                               for _ in range(restarts)]
     best = None
     for theta0 in starts:
-        res = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={} if ftol is None else {"ftol": ftol})
+        res = minimize(objective, theta0, jac=True, method="L-BFGS-B", bounds=bounds)
         if best is None or res.fun < best.fun:
             best = res
     return Kernel(best.x)
@@ -217,7 +216,6 @@ class LocalGaussianProcess:
     interface as :class:`GaussianProcess`; ``kernel_`` is the kernels' summary."""
 
     MARGIN = 1.5
-    FTOL = None       # the windows' likelihood optimised to this relative change (L-BFGS-B's ftol)
     MIN_POINTS = 12   # a window with fewer points takes its neighbours' reach (a wider support)
 
     def __init__(self, spacing, restarts: int = 1, seed: int = 0, max_points: int = 150, shortest=None,
@@ -245,7 +243,7 @@ class LocalGaussianProcess:
             pick = near if near.size <= self.max_points else near[
                 np.linspace(0, near.size - 1, self.max_points).round().astype(int)]
             kernel = _optimised_kernel(initial, z[pick], y[pick], self.restarts, self.seed, shortest=self.shortest,
-                                       rotated=self.rotated, ftol=self.FTOL)
+                                       rotated=self.rotated)
             return a, b, GaussianProcess(kernel).fit(z[near], y[near])
 
         self.windows_ = [window((a, b)) for a in c0 for b in c1]

@@ -223,7 +223,6 @@ class ResponseManifold:
         self.gp_quadrature_ = self._fit_one(z, np.asarray(quadrature, dtype=float), starts[1])
         self._gps = (self.gp_in_phase_, self.gp_quadrature_)
         self.n_points_ = f.size
-        self.frequencies_ = freqs.size
         self.sweep_corrected_ = False  # fit_scurves sets these after a sweep correction
         self.as_recorded_ = None
         return self

@@ -686,7 +686,7 @@ def write_frc(path, curves, first: int = 0) -> None:
             if value is not None:
                 data[extra] = np.asarray(value)
         attrs = {"force_amplitude": float(level)}
-        for extra in ("branch_closed", "isolas", "branch_peak_amplitude", "branch_peak_frequency_hz"):
+        for extra in BRANCH_ATTRS:
             value = getattr(curve, extra, None)
             if value is not None:
                 attrs[extra] = value

@@ -160,6 +160,7 @@ class Arclength(CurveStrategy):
         self.config = config
         self.phase_sense = None
         self.secant = False      # predict along the last chord instead of the model's FRC
+        self.why = ""            # why the last correction failed
         self.time_offset = 0.0   # rig time before this rig opened (a seeding S-curve's) [s]
         self.rig = None
         if rig:
@@ -191,7 +192,7 @@ class Arclength(CurveStrategy):
                 step *= 0.5
                 self.retries.append(f"{last.frequency_hz:.4g} Hz")
                 if step < s.arclength_step_min:
-                    why = f" ({self.why})" if getattr(self, "why", "") else ""
+                    why = f" ({self.why})" if self.why else ""
                     raise Diverged(f"the step fell below arclength_step_min {s.arclength_step_min:g} after a failed "
                                    f"correction at {last.frequency_hz:.4g} Hz{why}" + self._retried())
                 self._refresh(last)

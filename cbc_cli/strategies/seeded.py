@@ -176,6 +176,7 @@ def _branch(arc, start, direction, w_seed, f_lo, f_hi, crossing, crossings, poin
         reach[0] = max(reach[0], abs(new.at[0] - w_seed))
         points.place(piece, direction * count[0])
         last = accepted[-2]
+        f_seed_hz = arc.config.strategy.seed_frequency
         if (new.frequency_hz - f_seed_hz) * (last.frequency_hz - f_seed_hz) <= 0.0 and count[0] > 1:
             # a pass through the seed frequency: the crossing it passes, or the start again
             a = abs(new.frequency_hz - last.frequency_hz)
@@ -196,7 +197,6 @@ def _branch(arc, start, direction, w_seed, f_lo, f_hi, crossing, crossings, poin
             return "end"
         return None
 
-    f_seed_hz = w_seed * arc.w_scale / (2 * math.pi)
     try:
         return arc._follow(accepted, arc.config.strategy.arclength_step, points, folds, on_point, total, save,
                            ended, before=before)
