@@ -59,17 +59,19 @@ def fold_span(config) -> tuple:
     return (min(freqs), max(freqs)) if len(freqs) > 1 else (0.97 * freqs[0], 1.03 * freqs[0])
 
 
-def reference_folds(config, harmonics: int = DEFAULT_HARMONICS, frequencies: int = FOLD_FREQUENCIES) -> dict:
+def reference_folds(config, harmonics: int = DEFAULT_HARMONICS, frequencies: int = FOLD_FREQUENCIES,
+                    grids=None) -> dict:
     """The model's fold curve as the /folds/<j>/ group (docs/reference/results.md): one continuous
     curve, the upper folds (kind +1) from the span's top down to the cusp, then the lower folds
-    (-1) back up; force_std 0 (the model's)."""
+    (-1) back up; force_std 0 (the model's). ``grids``: a :class:`_Grids` of the model, shared."""
     from .folds import fold_curve
 
     start = time.perf_counter()
     lo, hi = fold_span(config)
     model = Model.from_config(config)
     if model.modes:    # several modes: S-curves with several fold pairs, from the model's S-curve grid
-        return _every_fold(model, lo, hi, config.amplitude_range[1], harmonics, start)
+        grids = grids or _Grids(model, harmonics)
+        return _every_fold(grids, (lo, hi), config.amplitude_range[1], start)
     c = fold_curve(model, np.linspace(lo, hi, frequencies), config.amplitude_range, harmonics)
     upper = np.nonzero(c.kind == 1)[0]
     lower = np.nonzero(c.kind == -1)[0]
@@ -96,14 +98,14 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
               for i, f in enumerate(config.experiment.frequency_list)}
     write_results(out, Results(config.to_yaml(), curves, {"reference_harmonics": harmonics}))
     lines = [f"wrote {out}: {len(curves)} harmonic-balance S-curve(s), H = {harmonics}"]
+    model = Model.from_config(config)
+    grids = _Grids(model, harmonics)   # the model's S-curve grids, each computed once for all that use it
     if force_levels:
-        model = Model.from_config(config)
-        freqs = config.experiment.frequency_list
-        span = (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
+        span = _span(config)
         curves_frc = []
         for level in force_levels:
             if model.modes:      # several modes may interact: every branch, isolas included
-                c, more = _every_branch(model, level, span, config.amplitude_range[1], harmonics)
+                c, more = _every_branch(model, level, span, config.amplitude_range[1], harmonics, grids)
             else:                # one mode, stiffness terms and viscous damping: one branch
                 c, more = frc(model, level, span, harmonics=harmonics), []
             curves_frc.append((level, c))
@@ -116,8 +118,8 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
             )
             lines += more
         write_frc(out, curves_frc)
-    if model_has_modes(config) and (force_levels or with_folds):
-        lines += write_critical_points(config, out, harmonics)
+    if model.modes and (force_levels or with_folds):
+        lines += write_critical_points(config, out, harmonics, grids)
     if with_backbone:
         bb = reference_backbone(config, config.amplitude_range, points, harmonics)
         n = bb.frequency_hz.size
@@ -131,7 +133,7 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                      f"{bb.response_amplitude[-1]:.4g} m, {bb.frequency_hz[0]:.5g} to {bb.frequency_hz[-1]:.5g} Hz, "
                      f"force {bb.force_amplitude[0]:.4g} to {bb.force_amplitude[-1]:.4g} N")
     if with_folds:
-        group = reference_folds(config, harmonics)
+        group = reference_folds(config, harmonics, grids=grids)
         replace_groups(out, {"folds/0": group})
         d, a = group["datasets"], group["attrs"]
         cusp = (f"cusp at {a['cusp_frequency_hz']:.5g} Hz and {a['cusp_force']:.4g} N"
@@ -142,17 +144,14 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
     return "\n".join(lines)
 
 
-def _every_fold(model, lo, hi, top, harmonics, start):
+def _every_fold(grids, span, top, start):
     """The /folds/<j>/ group of a model with several modes: every fold of its S-curves on the
     CRITICAL_GRID grid (reference.critical.model_fold_points), the upper folds (+1) by falling
     frequency, then the lower (-1) by rising; no cusp computed (a single mode's)."""
-    from .branches import surface
     from .critical import model_fold_points
 
-    fg = np.linspace(lo, hi, CRITICAL_GRID[0])
-    ag = np.linspace(top / CRITICAL_GRID[1], top, CRITICAL_GRID[1])
-    F, X, _ = surface(model, fg, ag, harmonics)
-    d = model_fold_points(model, fg, ag, F, X, harmonics)
+    fg, ag, F, X, _ = grids.grid(span, top, CRITICAL_GRID)
+    d = model_fold_points(grids.model, fg, ag, F, X, grids.harmonics, valleys=grids.valleys(span, top))
     upper, lower = np.nonzero(d["kind"] == 1)[0], np.nonzero(d["kind"] == -1)[0]
     order = np.r_[upper[np.argsort(-d["frequency_hz"][upper], kind="stable")],
                   lower[np.argsort(d["frequency_hz"][lower], kind="stable")]].astype(int)
@@ -164,27 +163,56 @@ def _every_fold(model, lo, hi, top, harmonics, start):
             "datasets": {**{k: v[order] for k, v in d.items()}, "force_std": np.zeros(n), "time": np.zeros(n)}}
 
 
-def model_has_modes(config) -> bool:
-    return bool(Model.from_config(config).modes)
+class _Grids:
+    """The model's S-curve grids (reference.branches.surface_grid) and their refined valleys
+    (reference.critical.refined_valleys), each computed once by span, amplitude and shape: the FRCs
+    at every force share one, the critical points and the folds another."""
+
+    def __init__(self, model, harmonics):
+        self.model, self.harmonics = model, harmonics
+        self._grids, self._valleys = {}, {}
+        self.last_seconds = 0.0     # the time the last call of grid() took [s] (0: already computed)
+
+    def grid(self, span, top, shape):
+        from .branches import surface_grid
+
+        key = (tuple(map(float, span)), float(top), tuple(shape))
+        start = time.perf_counter()
+        if key not in self._grids:
+            self._grids[key] = surface_grid(self.model, span, top, self.harmonics, shape)
+        self.last_seconds = time.perf_counter() - start
+        return self._grids[key]
+
+    def valleys(self, span, top):
+        """The refined valleys of the CRITICAL_GRID grid."""
+        from .critical import refined_valleys
+
+        key = (tuple(map(float, span)), float(top))
+        if key not in self._valleys:
+            fg, ag, F, X, _ = self.grid(span, top, CRITICAL_GRID)
+            self._valleys[key] = refined_valleys(self.model, fg, ag, F, X, self.harmonics)
+        return self._valleys[key]
 
 
-def write_critical_points(config, out, harmonics: int = DEFAULT_HARMONICS) -> list:
+def _span(config) -> tuple:
+    """The config's frequency span [Hz] (its one frequency +-10 % if one)."""
+    freqs = config.experiment.frequency_list
+    return (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
+
+
+def write_critical_points(config, out, harmonics: int = DEFAULT_HARMONICS, grids=None) -> list:
     """/reference/critical_points/ of a model with several modes (reference.critical), over the
-    config's span and amplitude range; returns the summary's lines."""
+    config's span and amplitude range; returns the summary's lines. ``grids``: a :class:`_Grids`
+    of the model, shared."""
     from ..progress import critical_point_lines
     from ..store import replace_groups
-    from .branches import surface
     from .critical import model_critical_points
 
     start = time.perf_counter()
-    model = Model.from_config(config)
-    freqs = config.experiment.frequency_list
-    span = (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
-    top = config.amplitude_range[1]
-    fg = np.linspace(span[0], span[1], CRITICAL_GRID[0])
-    ag = np.linspace(top / CRITICAL_GRID[1], top, CRITICAL_GRID[1])
-    F, X, _ = surface(model, fg, ag, harmonics)
-    points = model_critical_points(model, fg, ag, F, X, harmonics)
+    grids = grids or _Grids(Model.from_config(config), harmonics)
+    span, top = _span(config), config.amplitude_range[1]
+    fg, ag, F, X, _ = grids.grid(span, top, CRITICAL_GRID)
+    points = model_critical_points(grids.model, fg, ag, F, X, harmonics, valleys=grids.valleys(span, top))
     data = points.as_datasets()
     replace_groups(out, {"reference/critical_points": {"datasets": data}}, whole=False)
     lines = [f"  {line}" for line in critical_point_lines(points)] or ["  no critical point of the response surface"]
@@ -195,14 +223,17 @@ def write_critical_points(config, out, harmonics: int = DEFAULT_HARMONICS) -> li
 CRITICAL_GRID = (31, 61)   # the S-curve grid the model's critical points start from (frequencies, amplitudes)
 
 
-def _every_branch(model, level, span, amplitude_max, harmonics):
+def _every_branch(model, level, span, amplitude_max, harmonics, grids=None):
     """The model's FRC at ``level`` [N] as its pieces (reference.branches), joined for /frc/<j>
-    with ``branch``, and the lines naming each isola."""
+    with ``branch``, and the lines naming each isola. ``grids``: a :class:`_Grids` of the model,
+    whose S-curve grid every force shares."""
     from types import SimpleNamespace
 
-    from .branches import frc_branches
+    from .branches import GRID_AMPLITUDES, GRID_FREQUENCIES, frc_branches
 
-    got = frc_branches(model, level, span, amplitude_max, harmonics=harmonics)
+    grid = grids.grid(span, amplitude_max, (GRID_FREQUENCIES, GRID_AMPLITUDES)) if grids is not None else None
+    got = frc_branches(model, level, span, amplitude_max, harmonics=harmonics, grid=grid)
+    seconds = got.wall_time_s + (grids.last_seconds if grids is not None else 0.0)   # its grid's, if made here
     f, x, fh, stable, branch = got.joined()
     amp = np.hypot(x[:, 1], x[:, 2])
     peaks_x = np.array([c.response_amplitude.max() for c in got.curves])
@@ -215,5 +246,5 @@ def _every_branch(model, level, span, amplitude_max, harmonics):
              "unstable" for c, closed in zip(got.curves[1:], got.closed[1:]) if closed]
     if got.failed:
         lines.append(f"  {got.failed} point(s) of the {got.grid[2].size}-point S-curve grid did not converge")
-    lines.append(f"  every branch from the model's S-curve grid in {got.wall_time_s:.1f} s")
+    lines.append(f"  every branch from the model's S-curve grid in {seconds:.1f} s")
     return curve, lines

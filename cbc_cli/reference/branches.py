@@ -92,6 +92,16 @@ def surface(model: Model, frequencies, amplitudes, harmonics: int = DEFAULT_HARM
     return F, X, int((~np.isfinite(F)).sum())
 
 
+def surface_grid(model: Model, span_hz, amplitude_max: float, harmonics: int = DEFAULT_HARMONICS,
+                 shape=(GRID_FREQUENCIES, GRID_AMPLITUDES)):
+    """(frequencies, amplitudes, F_f, harmonics, failed): :func:`surface` on ``shape`` S-curves
+    evenly across ``span_hz`` [Hz], each of points evenly up to ``amplitude_max`` [m]; the force
+    does not enter, so every FRC, the critical points and the folds of one model share it."""
+    freqs = np.linspace(float(min(span_hz)), float(max(span_hz)), shape[0])
+    amps = np.linspace(amplitude_max / shape[1], amplitude_max, shape[1])
+    return (freqs, amps, *surface(model, freqs, amps, harmonics))
+
+
 def _seed(hb, omega, a0, a1, x0, force_amplitude):
     """The orbit with X_f in [a0, a1] whose force is F0 at ``omega``: secant on the amplitude."""
     def force(a, guess):
@@ -117,16 +127,17 @@ def _seed(hb, omega, a0, a1, x0, force_amplitude):
 
 def frc_branches(model: Model, force_amplitude: float, span_hz, amplitude_max: float,
                  harmonics: int = DEFAULT_HARMONICS, frequencies: int = GRID_FREQUENCIES,
-                 amplitudes: int = GRID_AMPLITUDES, stability: bool = True, max_step: float = 0.1) -> Branches:
+                 amplitudes: int = GRID_AMPLITUDES, stability: bool = True, max_step: float = 0.1,
+                 grid=None) -> Branches:
     """Every piece of the model's FRC at ``force_amplitude`` [N] across ``span_hz`` [Hz] with
     X_f up to ``amplitude_max`` [m]: the main branch (continued from the span's low end), then
-    each branch seeded by a crossing of the S-curve grid that is on none traced yet."""
+    each branch seeded by a crossing of the S-curve grid that is on none traced yet. ``grid``:
+    :func:`surface_grid` of the same span and amplitudes, where several forces share it."""
     start = time.perf_counter()
     f_lo, f_hi = float(min(span_hz)), float(max(span_hz))
     w_min, w_max = 2 * math.pi * f_lo, 2 * math.pi * f_hi
-    freqs = np.linspace(f_lo, f_hi, frequencies)
-    amps = np.linspace(amplitude_max / amplitudes, amplitude_max, amplitudes)
-    F, X, failed = surface(model, freqs, amps, harmonics)
+    freqs, amps, F, X, failed = grid or surface_grid(model, (f_lo, f_hi), amplitude_max, harmonics,
+                                                     (frequencies, amplitudes))
     out = Branches(float(force_amplitude), failed=failed, grid=(freqs, amps, F))
     cell = np.array([freqs[1] - freqs[0], amps[1] - amps[0]])
     try:

@@ -80,63 +80,78 @@ def _chains(freqs, amps, F, sign):
     return chains
 
 
-def model_fold_points(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS) -> dict:
-    """Every fold of the model's S-curves on the grid (several modes: an S-curve may have more than
-    one pair): each interior local maximum (kind +1) and minimum (-1) of F_f along X_f refined by
-    Brent's method on harmonic balance. Returns frequency_hz, response_amplitude, force_amplitude,
-    kind (arrays, by frequency then amplitude)."""
-    freqs, amps = np.asarray(freqs, float), np.asarray(amps, float)
-    surface = _Surface(model, harmonics, lambda f, x: None)
-    rows = []
-    for sign, kind in ((1, -1), (-1, 1)):
-        for chain in _chains(freqs, amps, F, sign):
-            for i, j in chain:
-                try:
-                    x, v = _extremum_along_x(surface, freqs[i], amps[j - 1], amps[j + 1], sign, X[i, j])
-                except (HarmonicBalanceError, np.linalg.LinAlgError):
-                    continue
-                rows.append((freqs[i], x, v, kind))
-    rows.sort()
-    arr = np.array(rows, dtype=float).reshape(-1, 4)
-    return {"frequency_hz": arr[:, 0], "response_amplitude": arr[:, 1], "force_amplitude": arr[:, 2],
-            "kind": arr[:, 3].astype(np.int8)}
-
-
-def model_critical_points(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS) -> CriticalPoints:
-    """The surface's critical points from the model's S-curve grid ``F`` (nf, na) [N] with its
-    response harmonics ``X`` (nf, na, 2H+1) at ``freqs`` (nf,) [Hz] x ``amps`` (na,) [m]."""
-    freqs, amps = np.asarray(freqs, float), np.asarray(amps, float)
-
+def _grid_surface(model, freqs, amps, X, harmonics):
+    """F_f by harmonic balance, warm-started from the grid's solution nearest the point."""
     def nearest(f, x):
         i = int(np.clip(np.searchsorted(freqs, f), 0, len(freqs) - 1))
         j = int(np.clip(np.searchsorted(amps, x), 0, len(amps) - 1))
         return X[i, j] if np.isfinite(X[i, j]).all() else None
 
-    surface = _Surface(model, harmonics, nearest)
-    found = []
+    return _Surface(model, harmonics, nearest)
+
+
+def refined_valleys(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS) -> list:
+    """[(sign, chain, floors)]: the chains of the grid's S-curve minima (sign +1) and maxima (-1)
+    and, for each point of a chain, (X_f, F_f) of its extremum along X_f refined by Brent's method
+    on harmonic balance (F_f NaN where it failed): what the fold points and the critical points
+    are both made of."""
+    freqs, amps = np.asarray(freqs, float), np.asarray(amps, float)
+    surface = _grid_surface(model, freqs, amps, X, harmonics)
+    out = []
     for sign in (1, -1):
         for chain in _chains(freqs, amps, F, sign):
-            if len(chain) < 3:
-                continue
             floors = []
             for i, j in chain:
                 try:
                     floors.append(_extremum_along_x(surface, freqs[i], amps[j - 1], amps[j + 1], sign, X[i, j]))
                 except (HarmonicBalanceError, np.linalg.LinAlgError):
                     floors.append((amps[j], math.nan))
-            value = np.array([v for _, v in floors])
-            for k in range(1, len(chain) - 1):
-                v = value[k - 1:k + 2]
-                if not np.isfinite(v).all():
-                    continue
-                low, high = v[1] < v[0] and v[1] <= v[2], v[1] > v[0] and v[1] >= v[2]
-                if not (low or high):
-                    continue
-                point = _refine_in_f(surface, chain, floors, k, freqs, amps, sign, 1 if low else -1)
-                if point is None:
-                    continue
-                kind = (MINIMUM if low else SADDLE) if sign > 0 else (SADDLE if low else MAXIMUM)
-                found.append((*point, kind))
+            out.append((sign, chain, floors))
+    return out
+
+
+def model_fold_points(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS, valleys=None) -> dict:
+    """Every fold of the model's S-curves on the grid (several modes: an S-curve may have more than
+    one pair): each interior local maximum (kind +1) and minimum (-1) of F_f along X_f refined by
+    Brent's method on harmonic balance (``valleys``: :func:`refined_valleys` of the same grid, if
+    already made). Returns frequency_hz, response_amplitude, force_amplitude, kind (arrays, by
+    frequency then amplitude)."""
+    if valleys is None:
+        valleys = refined_valleys(model, freqs, amps, F, X, harmonics)
+    rows = [(freqs[i], x, v, -sign) for sign, chain, floors in valleys
+            for (i, _), (x, v) in zip(chain, floors) if math.isfinite(v)]
+    rows.sort()
+    arr = np.array(rows, dtype=float).reshape(-1, 4)
+    return {"frequency_hz": arr[:, 0], "response_amplitude": arr[:, 1], "force_amplitude": arr[:, 2],
+            "kind": arr[:, 3].astype(np.int8)}
+
+
+def model_critical_points(model: Model, freqs, amps, F, X, harmonics: int = DEFAULT_HARMONICS,
+                          valleys=None) -> CriticalPoints:
+    """The surface's critical points from the model's S-curve grid ``F`` (nf, na) [N] with its
+    response harmonics ``X`` (nf, na, 2H+1) at ``freqs`` (nf,) [Hz] x ``amps`` (na,) [m]
+    (``valleys``: :func:`refined_valleys` of the same grid, if already made)."""
+    freqs, amps = np.asarray(freqs, float), np.asarray(amps, float)
+    if valleys is None:
+        valleys = refined_valleys(model, freqs, amps, F, X, harmonics)
+    surface = _grid_surface(model, freqs, amps, X, harmonics)
+    found = []
+    for sign, chain, floors in valleys:
+        if len(chain) < 3:
+            continue
+        value = np.array([v for _, v in floors])
+        for k in range(1, len(chain) - 1):
+            v = value[k - 1:k + 2]
+            if not np.isfinite(v).all():
+                continue
+            low, high = v[1] < v[0] and v[1] <= v[2], v[1] > v[0] and v[1] >= v[2]
+            if not (low or high):
+                continue
+            point = _refine_in_f(surface, chain, floors, k, freqs, amps, sign, 1 if low else -1)
+            if point is None:
+                continue
+            kind = (MINIMUM if low else SADDLE) if sign > 0 else (SADDLE if low else MAXIMUM)
+            found.append((*point, kind))
     found.sort()
     arr = np.array(found, dtype=float).reshape(-1, 4)
     return CriticalPoints(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3].astype(np.int8))
