@@ -24,6 +24,7 @@ SCURVE_2D = ("response_harmonics", "force_harmonics")
 SCURVE_EXTRA_1D = ("corrections", "converged", "saturated", "steady_state_indicator")
 HISTORY = ("time", "reference_amplitude", "response_amplitude", "invasiveness")
 FRC_1D = ("frequency_hz", "response_amplitude", "stable")
+HARMONIC_DATASETS = ("harmonic_amplitude", "harmonic_phase_lag_deg")   # a lock on harmonic k > 1
 FRC_MEASURED_1D = ("phase_lag_deg", "time")   # /frc/<j> written by a pll or arclength run
 STABILITY = ("floquet_multipliers", "stable_from_data")   # with stability: (Third round)
 BACKBONE_1D = ("frequency_hz", "response_amplitude", "force_amplitude", "phase_lag_deg", "time")
@@ -141,6 +142,33 @@ class _Checker:
         want = np.hypot(harmonics[:, 1], harmonics[:, 2])
         if not np.allclose(amplitude, want, rtol=RELATIVE_TOLERANCE, atol=0.0, equal_nan=True):
             self.problem(where, f"{name} is not hypot(_1s, _1c) of its harmonics")
+
+    def tracked_harmonic(self, c, where, m, x, force) -> tuple:
+        """A lock on harmonic k > 1 (attr ``harmonic``): attr ``subharmonic`` and the datasets
+        ``harmonic_amplitude`` [m] and ``harmonic_phase_lag_deg`` [deg] (m,), consistent with the
+        harmonics. Returns the names it knows."""
+        if "harmonic" not in c.attrs:
+            return ()
+        k = c.attrs["harmonic"]
+        if not isinstance(k, (int, np.integer)) or k < 1:
+            self.problem(f"{where}.harmonic", f"{k!r} is not a harmonic (an integer >= 1)")
+            return HARMONIC_DATASETS
+        self.attr_number(c, where, "subharmonic", positive=True)
+        a = self.vector(c, where, "harmonic_amplitude", m)
+        lag = self.vector(c, where, "harmonic_phase_lag_deg", m)
+        if x is not None and x.shape[1] < 2 * k + 1:
+            self.problem(f"{where}.harmonic", f"harmonic {k} is above the {(x.shape[1] - 1) // 2} of response_harmonics")
+        elif x is not None and a is not None and a.shape[0] == x.shape[0]:
+            from .analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_deg
+
+            if not np.allclose(a, harmonic_amplitude(x, k), rtol=RELATIVE_TOLERANCE, atol=0.0, equal_nan=True):
+                self.problem(f"{where}/harmonic_amplitude", f"is not hypot(_{k}s, _{k}c) of its harmonics")
+            if force is not None and lag is not None and lag.shape[0] == force.shape[0]:
+                d = np.remainder(lag - harmonic_phase_lag_deg(x, force, k) + 180.0, 360.0) - 180.0
+                if not np.all(np.abs(d) < 1e-6):
+                    self.problem(f"{where}/harmonic_phase_lag_deg", f"is not harmonic {k}'s lag behind {k} times "
+                                                                    "the force's phase")
+        return HARMONIC_DATASETS
 
     # -- groups -----------------------------------------------------------------------------
     def root(self, f):
@@ -307,7 +335,8 @@ class _Checker:
             known = FRC_1D + ("amplitude_std", "response_harmonics", "force_harmonics", "branch")
             # harmonics: optional for a model's or a manifold's FRC, required for a measured one
             x = self.matrix(c, where, "response_harmonics", m, required=measured)
-            self.matrix(c, where, "force_harmonics", m, required=measured)
+            fh = self.matrix(c, where, "force_harmonics", m, required=measured)
+            known += self.tracked_harmonic(c, where, m, x, fh)
             self.hypot_of(c["response_amplitude"][()] if "response_amplitude" in c else None, x, where,
                           "response_amplitude")
             if measured:
@@ -373,12 +402,13 @@ class _Checker:
             if d == "time":
                 self.non_decreasing(v, f"{where}/time")
         x = self.matrix(g, where, "response_harmonics", m)
-        self.matrix(g, where, "force_harmonics", m, required=False)
+        fh = self.matrix(g, where, "force_harmonics", m, required=False)
         self.hypot_of(g["response_amplitude"][()] if "response_amplitude" in g else None, x, where,
                       "response_amplitude")
         self.stability(g, where, m)
         self.samples(g, where, m)
-        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics", "samples") + STABILITY)
+        self.unknown(g, where, BACKBONE_1D + ("response_harmonics", "force_harmonics", "samples") + STABILITY
+                     + self.tracked_harmonic(g, where, m, x, fh))
 
     def manifold(self, g):
         where = "/manifold"

@@ -159,6 +159,7 @@ class Strategy(_Model):
     force_step: float = Field(0.05, description="[N] (backbone); its sign must lead from force_start to force_stop")
     frequency_start: Optional[float] = Field(None, gt=0.0, description="folds: the seeding S-curve's frequency, where the fold curve starts [Hz]")
     frequency_stop: Optional[float] = Field(None, gt=0.0, description="folds: the far end of the fold curve [Hz]; at a cusp the curve turns onto the other branch")
+    harmonic: int = Field(1, ge=1, description="pll, backbone: the response's harmonic k whose lag behind k times the forcing phase the lock holds (3 near a third of a natural frequency: the 3:1 superharmonic resonance) [-]")
     phase_tolerance: float = Field(1.0, gt=0.0, description="a PLL point is taken when the phase error stays within this [deg]")
     pll_kp: Optional[float] = Field(None, ge=0.0, description="PI gain of the phase-locked loop [rad/s per rad]; default: the closed-form design")
     pll_ki: Optional[float] = Field(None, ge=0.0, description="integral gain of the phase-locked loop [rad/s^2 per rad]; default: the closed-form design")
@@ -195,6 +196,9 @@ class Strategy(_Model):
             if self.amplitude_stop <= self.amplitude_start:
                 raise ValueError(f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
                                  f"amplitude_start ({self.amplitude_start:g} m)")
+        if self.harmonic != 1 and t not in ("pll", "backbone"):
+            raise ValueError(f"strategy.harmonic: only a phase-locked loop (pll, backbone) follows a harmonic "
+                             f"other than the fundamental (strategy {t})")
         if t == "folds" and self.frequency_start == self.frequency_stop:
             raise ValueError(f"strategy.frequency_stop: must differ from frequency_start ({self.frequency_start:g} Hz)")
         if t in SCURVE_STRATEGIES + FOLD_STRATEGIES and self.amplitude_stop <= self.amplitude_start:
@@ -414,7 +418,12 @@ def strategy_defaults(config) -> dict:
                            f"{f0:g} Hz (2/mu = {2.0 / mu:.0f} samples at {exp.sample_rate:g} Hz)")
     if "interval_periods" not in given:
         out["interval_periods"] = (PLL_INTERVAL_PERIODS, "the lock's steady-state test every 2 periods")
-    if "tol_convergence" not in given:
+    if "tol_convergence" not in given and s.harmonic != 1:
+        # a superharmonic's amplitude grows as the force to the power k (X_3 over 1e-6 to 1e-3 m on
+        # a backbone): no one absolute tolerance suits every point; the locked loop's noise floor does
+        out["tol_convergence"] = ("auto", f"harmonic {s.harmonic}'s amplitude spans decades along the curve: "
+                                  "the tolerance from the locked loop's noise floor")
+    elif "tol_convergence" not in given:
         m, c, k = config.system.mode_at(f0)
         force = config.largest_force
         amplitude = force / max(c * math.sqrt(k / m), 1e-300)
@@ -462,6 +471,9 @@ class Config(_Model):
         t = self.strategy.type
         if t in ("pll", "backbone") and len(freqs) != 1:
             raise ValueError(f"experiment.frequencies: {t} starts its lock at one frequency, got {len(freqs)}")
+        if self.strategy.harmonic > exp.harmonics:
+            raise ValueError(f"strategy.harmonic: {self.strategy.harmonic} is above experiment.harmonics "
+                             f"({exp.harmonics}): the lock's harmonic must be one the filters estimate")
         if t == "arclength" and (len(freqs) != 2 or freqs[0] == freqs[1]):
             raise ValueError("experiment.frequencies: arclength continues across [f_start, f_end], two different "
                              f"frequencies, got {freqs}")

@@ -319,7 +319,10 @@ def print_curve_summary(cfg, curve, out):
     console = _console()
     what = {"pll": "phase-locked FRC", "backbone": "phase-resonance backbone", "arclength": "arclength CBC FRC"}
     table = Table(title=f"{cfg.name}: {what.get(curve.strategy, curve.strategy)} -> {out}")
-    columns = ["status", "points", "f [Hz]", "X_f [m]", "phase [deg]"]
+    k = curve.harmonic
+    columns = ["status", "points", "f [Hz]", "X_f [m]" if k == 1 else f"X_{k} [m]", "phase [deg]" if k == 1 else f"phi_{k} [deg]"]
+    if k != 1:
+        table.title = f"{cfg.name}: {what.get(curve.strategy, curve.strategy)} on harmonic {k} -> {out}"
     if curve.kind == "frc":
         columns += ["force [N]", "unstable", "folds [Hz]"]
     else:
@@ -332,8 +335,10 @@ def print_curve_summary(cfg, curve, out):
         values = np.asarray(values, dtype=float)
         return f"{fmt.format(values.min())}-{fmt.format(values.max())}" if values.size else "-"
 
-    cells = [curve.status, str(curve.points), span(curve.frequency_hz, "{:.4g}"),
-             span(curve.response_amplitude, "{:.3g}"), span(curve.phase_lag_deg, "{:.1f}")]
+    amplitude, lag = ((curve.response_amplitude, curve.phase_lag_deg) if k == 1 else
+                      (curve.harmonic_amplitude, curve.harmonic_phase_lag_deg))
+    cells = [curve.status, str(curve.points), span(curve.frequency_hz, "{:.4g}"), span(amplitude, "{:.3g}"),
+             span(lag, "{:.1f}")]
     if curve.kind == "frc":
         folds = curve.folds["frequency_hz"] if curve.folds else []
         cells += [f"{curve.set_force:g}", str(int(np.sum(~curve.stable))) if curve.points else "0",
@@ -351,8 +356,24 @@ def print_curve_summary(cfg, curve, out):
     per_point = curve.experiment_time_s / curve.points if curve.points else float("nan")
     console.print(f"experiment time {mmss(curve.experiment_time_s)} ({curve.experiment_time_s:.1f} s of rig time, "
                   f"{per_point:.2f} s per point); wall {duration_text(curve.wall_time_s)}, {factor:.0f}x real time")
-    for line in curve_branch_lines(curve):
+    for line in curve_branch_lines(curve) + harmonic_lines(curve):
         console.print(line)
+
+
+def harmonic_lines(curve) -> list:
+    """A lock on harmonic k > 1: where its lag crossed 90 deg (the superharmonic's phase resonance),
+    and the largest amplitude."""
+    if curve.harmonic == 1 or not curve.points:
+        return []
+    a, lag, f = curve.harmonic_amplitude, curve.harmonic_phase_lag_deg, curve.frequency_hz
+    j = int(np.argmax(a))
+    out = [f"harmonic {curve.harmonic}: peak X_{curve.harmonic} = {a[j]:.4g} m at {f[j]:.5g} Hz"]
+    cross = np.nonzero((lag[:-1] - 90.0) * (lag[1:] - 90.0) <= 0.0)[0]
+    if curve.kind == "frc" and cross.size:
+        i = int(cross[0])
+        share = (90.0 - lag[i]) / (lag[i + 1] - lag[i]) if lag[i + 1] != lag[i] else 0.0
+        out.append(f"phase resonance (phi_{curve.harmonic} = 90 deg) at {f[i] + share * (f[i + 1] - f[i]):.5g} Hz")
+    return out
 
 
 def curve_branch_lines(curve) -> list:

@@ -94,6 +94,11 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
         group.attrs["bifurcations"] = curve.bifurcations
     if curve.samples is not None:
         write_samples(group, curve.samples)
+    if curve.harmonic != 1:
+        group.attrs["harmonic"] = int(curve.harmonic)
+        group.attrs["subharmonic"] = 1
+        for name in HARMONIC_DATASETS:
+            _dataset(group, name, np.asarray(getattr(curve, name), dtype=float))
     if curve.kind == "backbone":
         _dataset(group, "force_amplitude", np.asarray(curve.force_amplitude, dtype=float))
     else:
@@ -108,6 +113,7 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
             group.attrs["branch_peak_frequency_hz"] = np.asarray(curve.branch_peak_frequency_hz, dtype=float)
 
 
+HARMONIC_DATASETS = ("harmonic_amplitude", "harmonic_phase_lag_deg")   # a lock on a harmonic k > 1
 BRANCH_ATTRS = ("branch_closed", "isolas", "branch_peak_amplitude", "branch_peak_frequency_hz")
 
 
@@ -133,6 +139,8 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
                  **({"samples": _read_samples(group["samples"])} if "samples" in group else {}),
                  **({"branch": group["branch"][()], **{n: a[n] for n in BRANCH_ATTRS if n in a}}
                     if kind == "frc" and "branch" in group else {}),
+                 **({"harmonic": int(a["harmonic"]), **{n: group[n][()] for n in HARMONIC_DATASETS if n in group}}
+                    if "harmonic" in a else {}),
                  **{n: int(a[n]) for n in LINK_ATTRS if n in a})
 
 

@@ -52,3 +52,21 @@ def phase_lag_deg(response_coefficients, force_coefficients):
     """Phase lag of the response behind the fundamental force [deg], in [0, 180] for a damped plant."""
     fp, fq = force_components(response_coefficients, force_coefficients)
     return np.degrees(np.arctan2(fq, fp))
+
+
+def harmonic_amplitude(coefficients, k: int = 1):
+    """|X_k| = hypot(Xks, Xkc) of harmonic k [m]."""
+    c = np.asarray(coefficients, dtype=float)
+    return np.hypot(c[..., 2 * k - 1], c[..., 2 * k])
+
+
+def harmonic_phase_lag_deg(response_coefficients, force_coefficients, k: int = 1):
+    """phi_k [deg]: the lag of the response's harmonic k behind k times the force's fundamental
+    phase (docs: Secondary resonances). With x_k = A_k sin(k theta - psi_k), psi_k = atan2(-Xkc,
+    Xks), and the force's psi_1 likewise, phi_k = psi_k - k psi_1, wrapped to (-180, 180]; for
+    k = 1 it is :func:`phase_lag_deg`."""
+    x = np.asarray(response_coefficients, dtype=float)
+    f = np.asarray(force_coefficients, dtype=float)
+    zx = x[..., 2 * k - 1] - 1j * x[..., 2 * k]
+    zf = f[..., 1] - 1j * f[..., 2]
+    return np.degrees(np.angle(zx * np.conj(zf) ** k))

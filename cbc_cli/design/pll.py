@@ -49,7 +49,7 @@ class PllTune:
 def recommended_settings(config) -> dict:
     """The strategy's defaults as if none of TUNED_KEYS were set, and the PI gains for them."""
     from ..config import parse_config
-    from ..strategies.pll import pi_gains
+    from ..strategies.pll import lock_gains
 
     data = config.resolved()
     for key in TUNED_KEYS:
@@ -57,8 +57,9 @@ def recommended_settings(config) -> dict:
     data["strategy"].pop("tol_convergence", None)
     bare = parse_config(data)
     s = bare.strategy
-    m, c, _ = bare.system.mode_at(bare.experiment.frequency_list[0])
-    kp, ki = pi_gains(c / (2.0 * m), bare.lms_step, 1.0 / bare.experiment.sample_rate)
+    h = s.harmonic
+    m, c, _ = bare.system.mode_at(h * bare.experiment.frequency_list[0])
+    kp, ki = lock_gains(c / (2.0 * m), bare.lms_step, 1.0 / bare.experiment.sample_rate, h)
     return {"lms_step": bare.lms_step, "interval_periods": s.interval_periods, "buffer_periods": s.buffer_periods,
             "tol_convergence": s.tol_convergence, "phase_tolerance": s.phase_tolerance,
             "pll_kp": float(f"{kp:.4g}"), "pll_ki": float(f"{ki:.4g}")}
@@ -67,20 +68,27 @@ def recommended_settings(config) -> dict:
 def _model_frequencies(config, targets) -> list[float]:
     """The frequency [Hz] at which the model's curve reaches each target (lag of the FRC at its
     force, or the backbone's force at 90 deg): harmonic balance, interpolated."""
-    from ..reference.api import reference_backbone, reference_frc
+    from ..reference.api import reference_backbone, reference_frc, reference_harmonic_backbone
+
+    from ..analysis.harmonics import harmonic_phase_lag_deg
 
     s = config.strategy
+    h = s.harmonic
     f0 = config.experiment.frequency_list[0]
-    m, c, k = config.system.mode_at(f0)
-    fn = math.sqrt(k / m) / (2 * math.pi)
+    m, c, k = config.system.mode_at(h * f0)
+    fn = math.sqrt(k / m) / (2 * math.pi) / h
+    harmonics = max(5, 2 * h + 1)
     if s.type == "pll":
-        curve = reference_frc(config, s.force_amplitude, (0.7 * fn, 1.4 * fn), harmonics=5, stability=False)
-        lag = curve.phase_lag_deg
+        curve = reference_frc(config, s.force_amplitude, (0.7 * fn, 1.4 * fn), harmonics=harmonics, stability=False)
+        lag = harmonic_phase_lag_deg(curve.response_harmonics, curve.force_harmonics, h)
         order = np.argsort(lag)
         return [float(np.interp(t[0], lag[order], curve.frequency_hz[order])) for t in targets]
+    if h != 1:
+        bb = reference_harmonic_backbone(config, [t[1] for t in targets], harmonics=harmonics)
+        return [float(v) for v in bb.frequency_hz]
     top = s.force_amplitude if s.force_amplitude else max(s.force_start, s.force_stop)
     amp_hi = 1.5 * top / max(c * math.sqrt(k / m), 1e-300)
-    bb = reference_backbone(config, (1e-3 * amp_hi, amp_hi), points=40, harmonics=5)
+    bb = reference_backbone(config, (1e-3 * amp_hi, amp_hi), points=40, harmonics=harmonics)
     return [float(np.interp(t[1], bb.force_amplitude, bb.frequency_hz)) for t in targets]
 
 
@@ -128,6 +136,8 @@ def _explicit(config, rec, factor: float = 1.0) -> list:
         v = config.lms_step if k == "lms_step" else getattr(s, k)
         if v is None or rec[k] is None:
             return False
+        if isinstance(v, str) or isinstance(rec[k], str):   # tol_convergence: auto
+            return v != rec[k]
         if factor > 1.0 and v > 0 and rec[k] > 0:
             return not (1.0 / factor <= v / rec[k] <= factor)
         return v != rec[k]

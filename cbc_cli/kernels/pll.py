@@ -8,8 +8,10 @@ Per sample i (dt = 1 / sample rate):
   measure   xm = x + noise + drift (then ADC), as the CBC rig (loop.measure_displacement)
   LMS       e_x = xm - w_x.q, w_x += mu q e_x; the same for the force f: the paper's Fourier-basis
             filter (eq. 23) at the excitation phase, q = [1, sin theta, cos theta, ..., cos H theta]
-  phase     lag = arg(W_f1 conj(W_x1)) - w dt / 2, W_1 = w_1c + i w_1s (the force held over a
-            sample acts half a sample after its samples); error e = target - lag (wrapped)
+  phase     lag = arg(Z_xk conj(Z_f1)^k) - k w dt / 2, Z_j = w_js - i w_jc: the lag of the
+            response's harmonic k (P_HARMONIC; 1, the fundamental, but for a superharmonic
+            resonance) behind k times the force's phase (the force held over a sample acts half a
+            sample after its samples); error e = target - lag (wrapped)
   PI        w = w_I + kp e, w_I += (ki e + r) dt (rad/s): the lag grows with the frequency through
             a single mode's resonance, so a lag short of the target raises the frequency; r is a
             feed-forward rate (the frequency change a step is expected to need, spread over it)
@@ -48,7 +50,8 @@ P_ERROR = 9          # the latest phase error [rad], out
 P_RAMP = 10          # feed-forward: the integral part also moves at this rate [rad/s^2]
 P_DECAY = 11         # the mode's decay rate delta_s [1/s]: a point's steady lag, its lag and the lag's
                      # rate over delta_s, must be within the phase tolerance (0: no such test)
-N_PLL = 12
+P_HARMONIC = 12      # k: the harmonic of the response whose lag is held (1: the fundamental)
+N_PLL = 13
 
 
 @njit(cache=True, fastmath=FAST)
@@ -88,6 +91,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     err = pll[P_ERROR]
     ramp_step = pll[P_RAMP] * dt
     decay = pll[P_DECAY]
+    k = max(1, int(pll[P_HARMONIC]))
 
     nb = 2 * harmonics + 1
     n_modes = plant.shape[0]
@@ -135,11 +139,10 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
                 wf[b] += ef * qb
                 bx[b] += qb * xm
                 bf[b] += qb * f
-            # the lag of the response's fundamental behind the force's, against the target; the force
-            # held over the sample interval (zero-order hold) acts half a sample after its samples
-            # arg(W_f) - arg(W_x) = arg(W_f conj(W_x)): one arctangent per sample
-            lag = math.atan2(wf[2] * wx[1] - wf[1] * wx[2], wf[1] * wx[1] + wf[2] * wx[2]) \
-                - 0.5 * (w_int + kp * err) * dt
+            # the lag of the response's harmonic k behind k times the force's phase, against the
+            # target; the force held over the sample interval (zero-order hold) acts half a sample
+            # after its samples
+            lag = harmonic_lag(wx, wf, k) - 0.5 * k * (w_int + kp * err) * dt
             err = target - lag
             err -= two_pi * math.floor((err + math.pi) / two_pi)
             if abs(err) > worst:
@@ -180,7 +183,7 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
                 if out_error[r] > phase_tol:
                     locked = False
             if locked and decay > 0.0:
-                locked = steady_lag_error(out_x, out_f, out_frequency, written, buffer, target, decay) <= phase_tol
+                locked = steady_lag_error(out_x, out_f, out_frequency, written, buffer, target, decay, k) <= phase_tol
             if indicator < tol and locked:
                 status = STEADY
                 break
@@ -188,19 +191,33 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     return status, written
 
 
+@njit(cache=True, inline="always")
+def harmonic_lag(x, f, k):
+    """arg(Z_xk conj(Z_f1)^k) [rad], Z_j = X_js - i X_jc: the lag of the response's harmonic k
+    behind k times the force's fundamental phase (analysis.harmonics.harmonic_phase_lag_deg)."""
+    pr = 1.0
+    pi = 0.0
+    for _ in range(k):   # conj(Z_f1)^k, Z_f1 conj = f_1s + i f_1c
+        pr, pi = pr * f[1] - pi * f[2], pr * f[2] + pi * f[1]
+    xr = x[2 * k - 1]
+    xi = -x[2 * k]
+    return math.atan2(xr * pi + xi * pr, xr * pr - xi * pi)
+
+
 @njit(cache=True)
-def steady_lag_error(out_x, out_f, out_frequency, end, buffer, target, decay):
+def steady_lag_error(out_x, out_f, out_frequency, end, buffer, target, decay, k=1):
     """How far from ``target`` [rad] the steady orbit's lag is at the buffer's frequency, judged
     from the ``buffer`` periods before ``end``: the orbit relaxes at ``decay`` delta_s [1/s], so its
     lag phi moving at phi' stands phi' / delta_s short of the steady lag there (rig.base.lock_decay).
-    phi is the periods' mean lag of the response's fundamental behind the force's, phi' their
-    least-squares slope times the last period's frequency."""
+    phi is the periods' mean lag of the response's harmonic k behind k times the force's phase,
+    phi' their least-squares slope times the last period's frequency."""
     mean_k = 0.5 * (buffer - 1)
     lags = np.empty(buffer)
     for r in range(buffer):
         x = out_x[end - buffer + r]
         f = out_f[end - buffer + r]
-        lags[r] = math.atan2(f[2] * x[1] - f[1] * x[2], f[1] * x[1] + f[2] * x[2])
+        d = harmonic_lag(x, f, k) - target   # about the target: a lag near 180 deg does not wrap
+        lags[r] = d - 2.0 * math.pi * math.floor((d + math.pi) / (2.0 * math.pi))
     mean_lag = lags.mean()
     num = 0.0
     den = 0.0
@@ -209,8 +226,7 @@ def steady_lag_error(out_x, out_f, out_frequency, end, buffer, target, decay):
         num += dk * (lags[r] - mean_lag)
         den += dk * dk
     rate = num / den * out_frequency[end - 1] if den > 0.0 else 0.0
-    error = mean_lag + rate / decay - target
-    return abs(error - 2.0 * math.pi * math.floor((error + math.pi) / (2.0 * math.pi)))
+    return abs(mean_lag + rate / decay)
 
 
 @njit(cache=True, inline="always")

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from ..results import SCurve
-from .harmonic_balance import DEFAULT_HARMONICS, Model, backbone, frc, scurve
+from .harmonic_balance import DEFAULT_HARMONICS, Model, backbone, frc, harmonic_backbone, scurve
 
 
 def reference_frc(config, force_amplitude: float, span_hz, harmonics: int = DEFAULT_HARMONICS, stability=True):
@@ -30,6 +30,15 @@ def reference_backbone(config, amplitude_range, points: int = 60, harmonics: int
     amplitudes = np.geomspace(lo, hi, points) if lo > 0 and hi / lo > 20 else np.linspace(lo, hi, points)
     m, c, k = config.system.mode_at(config.experiment.frequency_list[0])
     return backbone(Model.from_config(config), amplitudes, (k / m) ** 0.5 / (2 * np.pi), harmonics=harmonics)
+
+
+def reference_harmonic_backbone(config, forces, harmonics: int = DEFAULT_HARMONICS):
+    """The model's backbone of the k:1 superharmonic resonance (k = strategy.harmonic) at each
+    force [N]: the orbit where the response's harmonic k lags k times the force's phase by 90 deg
+    (harmonic_balance.harmonic_backbone)."""
+    h = config.strategy.harmonic
+    m, c, k = config.system.mode_at(h * config.experiment.frequency_list[0])
+    return harmonic_backbone(Model.from_config(config), forces, (k / m) ** 0.5 / (2 * np.pi), h, harmonics=harmonics)
 
 
 def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS) -> SCurve:

@@ -598,6 +598,64 @@ def backbone(model: Model, amplitudes, natural_frequency_hz: float, harmonics: i
     return ReferenceCurve(ws / (2 * math.pi), xs, fs)
 
 
+def harmonic_lag(X, force, k: int) -> float:
+    """phi_k [rad]: the lag of harmonic k of X behind k times the phase of the force's fundamental
+    (force[1:3]); analysis.harmonics.harmonic_phase_lag_deg for one orbit."""
+    z = complex(X[2 * k - 1], -X[2 * k]) * complex(force[1], force[2]) ** k
+    return math.atan2(z.imag, z.real)
+
+
+def harmonic_backbone(model: Model, forces, natural_frequency_hz: float, harmonic: int,
+                      harmonics: int = DEFAULT_HARMONICS, n_time: Optional[int] = None,
+                      width: float = 0.08) -> ReferenceCurve:
+    """The backbone of a k:1 superharmonic resonance (k = ``harmonic``): for each force [N], the
+    orbit on its FRC where the response's harmonic k lags k times the force's phase by 90 deg.
+    The FRC at that force is traced by arclength across ``width`` about natural_frequency_hz / k
+    (folds and all), the crossing of 90 deg is bracketed along it, and the orbit is solved for
+    exactly: the FRC's equations at the force with phi_k = 90 deg added, unknowns the orbit and
+    the frequency (Newton, the phase condition's row by differences)."""
+    from scipy.optimize import root
+
+    hb = HarmonicBalance(model, harmonics, n_time)
+    k = int(harmonic)
+    f_k = float(natural_frequency_hz) / k
+    xs, fs, ws = [], [], []
+    for force in np.asarray(forces, dtype=float):
+        span = width
+        while True:   # the FRC across the span, widened upward until it crosses 90 deg (a bent resonance)
+            curve = frc(model, force, (f_k * (1 - width), f_k * (1 + span)), harmonics=harmonics, n_time=n_time,
+                        stability=False, max_step=0.05)
+            lag = np.array([harmonic_lag(X, F, k) for X, F in zip(curve.response_harmonics, curve.force_harmonics)])
+            # the first crossing of 90 deg along the curve (the lag grows through the resonance)
+            cross = np.nonzero((lag[:-1] - math.pi / 2) * (lag[1:] - math.pi / 2) <= 0.0)[0]
+            if cross.size:
+                break
+            if span >= 0.5:
+                raise HarmonicBalanceError(f"the FRC at {force:g} N does not reach phi_{k} = 90 deg within "
+                                           f"{100 * span:g} % of {f_k:.5g} Hz")
+            span *= 2.0
+        j = int(cross[0])
+        share = (math.pi / 2 - lag[j]) / (lag[j + 1] - lag[j])
+        sysf = _FrcSystem(hb, force)
+        y0 = (1 - share) * sysf.pack(curve.response_harmonics[j], 2 * math.pi * curve.frequency_hz[j]) \
+            + share * sysf.pack(curve.response_harmonics[j + 1], 2 * math.pi * curve.frequency_hz[j + 1])
+
+        def equations(y):
+            G, _, r = sysf.evaluate(y)
+            X, _ = sysf.unpack(y)
+            return np.concatenate([G, [math.cos(harmonic_lag(X, r, k))]])
+
+        sol = root(equations, y0, method="hybr", options={"xtol": 1e-13})
+        if not sol.success or np.max(np.abs(equations(sol.x))) > 1e-9:
+            raise HarmonicBalanceError(f"the superharmonic backbone's orbit at {force:g} N did not converge")
+        X, w = sysf.unpack(sol.x)
+        r = hb.residual(X, w)
+        F = np.zeros(hb.nb)
+        F[1:3] = r[1:3]
+        xs.append(X), fs.append(F), ws.append(w)
+    return ReferenceCurve(np.array(ws) / (2 * math.pi), np.array(xs), np.array(fs))
+
+
 def floquet_multipliers(model: Model, coefficients, force_coefficients, omega: float,
                         steps: int = MONODROMY_STEPS) -> np.ndarray:
     """Floquet multipliers of the orbit X at w under the forcing F (monodromy of one period)."""

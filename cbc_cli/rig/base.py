@@ -244,6 +244,8 @@ def lock_decay(config, frequency_hz: float) -> float:
     phi' = w_r(X) - w, so a lag still moving at phi' has the frequency phi' away from the steady
     orbit's at that amplitude and the steady lag at that frequency phi' / delta_s (dphi/dw =
     1/delta_s) from the lag measured. A point is steady when phi + phi' / delta_s is within the
-    phase tolerance of the target (kernels.pll.steady_lag_error)."""
-    m, c, _ = config.system.mode_at(frequency_hz)
+    phase tolerance of the target (kernels.pll.steady_lag_error). A lock on the response's
+    harmonic k (a k:1 superharmonic resonance) follows the mode at k times the forcing frequency:
+    the harmonic relaxes at its delta_s, and its lag moves k times as fast with the frequency."""
+    m, c, _ = config.system.mode_at(config.strategy.harmonic * frequency_hz)
     return c / (2.0 * m)

@@ -23,7 +23,7 @@ from typing import Optional
 import numpy as np
 
 from ..kernels.fourier import zoh_correct
-from ..kernels.pll import steady_lag_error
+from ..kernels.pll import harmonic_lag, steady_lag_error
 from . import protocol as p
 from .client import Client, Stream, TargetRefused  # noqa: F401  (Stream, TargetRefused: the rig's errors' names)
 from .dialect import REST_SAMPLES, check_units, dialect_for
@@ -666,6 +666,7 @@ class RemotePllRig(RemoteRig):
         self.locked = False
         self.design = None            # bandwidth [rad/s] -> (kp, ki), from the strategy
         self._locks: list = []        # (lag [rad], w [rad/s]) of the points locked so far
+        self.harmonic = config.strategy.harmonic        # the response's harmonic whose lag is held
         self.decay = lock_decay(config, frequency_hz)   # the mode's delta_s [1/s]: the gains' design point
         self.stale_periods = 0        # periods the PI law did not act on: measured before its last command landed
         self.late = 0.0               # [periods] how far behind the stream the host acts (its running mean)
@@ -757,7 +758,7 @@ class RemotePllRig(RemoteRig):
                 self.late += LATE_WEIGHT * (behind - self.late)
                 self._project(period, 2 * math.pi * self.frequency_hz * self.dt, out_x[written], out_f[written])
                 x, f = out_x[written], out_f[written]
-                lag = math.atan2(f[2] * x[1] - f[1] * x[2], f[1] * x[1] + f[2] * x[2])
+                lag = harmonic_lag(x, f, self.harmonic)
                 err = math.remainder(self.target - lag, 2 * math.pi)
                 T = n * self.dt
                 # the PI law sees the error clipped: a response still building from rest (its lag
@@ -783,7 +784,8 @@ class RemotePllRig(RemoteRig):
                     b = s.buffer_periods
                     ind = float(np.max(out_x[written - b:written].std(axis=0)))
                     if (ind < tol and float(np.max(out_e[written - b:written])) < phase_tol
-                            and steady_lag_error(out_x, out_f, out_w, written, b, self.target, self.decay) <= phase_tol):
+                            and steady_lag_error(out_x, out_f, out_w, written, b, self.target, self.decay,
+                                                     self.harmonic) <= phase_tol):
                         code = status.STEADY
                         break
                 if written >= periods:

@@ -229,6 +229,7 @@ class SimulatedPllRig(SimulatedRig):
         self.pll[pll_kernel.P_OMEGA_I] = w0
         self.pll[pll_kernel.P_PHASE_TOL] = math.radians(config.strategy.phase_tolerance)
         self.pll[pll_kernel.P_DECAY] = lock_decay(config, frequency_hz)
+        self.pll[pll_kernel.P_HARMONIC] = config.strategy.harmonic
         self._tolerance = self.settings[loop.S_TOL]
 
     # the lock's steady-state tolerance [m] is the base's _tolerance; the loop's own is set per drive()

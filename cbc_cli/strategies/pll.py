@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from ..analysis.harmonics import phase_lag_deg
+from ..analysis.harmonics import harmonic_phase_lag_deg
 from ..analysis.steady_state import AUTO_TOLERANCE_FACTOR, noise_floor
 from ..rig import open_pll_rig
 from ..rig import status as codes
@@ -78,18 +78,30 @@ def pi_gains_for(decay_rate: float, w_lp: float) -> tuple[float, float]:
 
 def pll_design(config) -> dict:
     """The lock's design figures for a pll or backbone config (``cbc tune``): the mode's decay
-    rate, the LMS low-pass, the closed-form PI gains and their pole, the step boost."""
+    rate, the LMS low-pass, the closed-form PI gains and their pole, the step boost. A lock on
+    harmonic k follows the mode at k times the start frequency, whose lag moves k times as fast
+    with the frequency: the gains are the fundamental's over k, and no step is boosted."""
     f0 = config.experiment.frequency_list[0]
-    m, c, k = config.system.mode_at(f0)
+    k = config.strategy.harmonic
+    m, c, _ = config.system.mode_at(k * f0)
     dt = 1.0 / config.experiment.sample_rate
     mu = config.lms_step
     decay = c / (2.0 * m)
-    kp, ki = pi_gains(decay, mu, dt)
+    kp, ki = lock_gains(decay, mu, dt, k)
     w_lp = mu / (2.0 * dt)
-    return {"frequency_hz": f0, "decay_rate": decay, "amplitude_time_constant_periods": f0 / decay,
+    return {"frequency_hz": f0, "harmonic": k, "decay_rate": decay, "amplitude_time_constant_periods": f0 / decay,
             "lms_step": mu, "w_lp": w_lp, "pole": -(w_lp + decay) / 3.0, "kp": kp, "ki": ki,
             "configured": config.strategy.pll_kp is not None or config.strategy.pll_ki is not None,
-            "boost_periods": BOOST_PERIODS, "boost_factor": boost_factor(decay, BOOST_PERIODS / f0)}
+            "boost_periods": BOOST_PERIODS if k == 1 else 0,
+            "boost_factor": boost_factor(decay, BOOST_PERIODS / f0) if k == 1 else 1.0}
+
+
+def lock_gains(decay_rate: float, mu: float, dt: float, harmonic: int = 1) -> tuple[float, float]:
+    """:func:`pi_gains` for a lock on the response's harmonic ``harmonic``: its lag answers the
+    frequency ``harmonic`` times as strongly (the plant's gain in the loop), so the gains are
+    divided by it to keep the poles where the fundamental's are."""
+    kp, ki = pi_gains(decay_rate, mu, dt)
+    return kp / harmonic, ki / harmonic
 
 
 def boost_factor(decay_rate: float, duration: float) -> float:
@@ -99,12 +111,13 @@ def boost_factor(decay_rate: float, duration: float) -> float:
 
 
 class _Point:
-    """A recorded point: scaled coordinates (for the fold tracker), frequency, coefficients."""
+    """A recorded point: scaled coordinates (for the fold tracker: frequency, the tracked
+    harmonic's amplitude and lag), frequency, coefficients."""
 
-    def __init__(self, x, f, frequency_hz, w_scale, x_scale):
+    def __init__(self, x, f, frequency_hz, w_scale, x_scale, k=1):
         self.x, self.f, self.frequency_hz = x, f, frequency_hz
-        self.at = np.array([2 * math.pi * frequency_hz / w_scale, math.hypot(x[1], x[2]) / x_scale,
-                            math.radians(float(phase_lag_deg(x, f))) / PHASE_UNIT])
+        self.at = np.array([2 * math.pi * frequency_hz / w_scale, math.hypot(x[2 * k - 1], x[2 * k]) / x_scale,
+                            math.radians(float(harmonic_phase_lag_deg(x, f, k))) / PHASE_UNIT])
 
 
 class _PhaseLocked(CurveStrategy):
@@ -119,32 +132,34 @@ class _PhaseLocked(CurveStrategy):
     def measure(self, config, points, on_point, save, seed):
         s = config.strategy
         f0 = config.experiment.frequency_list[0]
-        m, c, k = config.system.mode_at(f0)
+        h = s.harmonic
+        m, c, k = config.system.mode_at(h * f0)
         self.decay = c / (2.0 * m)
         dt = 1.0 / config.experiment.sample_rate
         mu = config.lms_step
-        kp, ki = pi_gains(self.decay, mu, dt)
+        kp, ki = lock_gains(self.decay, mu, dt, h)
         kp = s.pll_kp if s.pll_kp is not None else kp
         ki = s.pll_ki if s.pll_ki is not None else ki
         self.rig = rig = open_pll_rig(config, f0, kp, ki, FREQUENCY_BOUND)
         if config.target is not None and s.pll_kp is None and s.pll_ki is None:
             decay = self.decay   # the host's per-period detector, its bandwidth measured as the lock runs
-            rig.design = lambda bandwidth: pi_gains_for(decay, bandwidth)
+            rig.design = lambda bandwidth: tuple(g / h for g in pi_gains_for(decay, bandwidth))
         rig.seed(seed)
         targets = self.targets(s)[:s.max_points]
         w_scale, x_scale = c / m, targets[0][1] / max(c * math.sqrt(k / m), 1e-300)
         tracker = FoldTracker(1.0, FOLD_MOVE)
-        self.extras = {"set_force": s.force_amplitude if s.force_amplitude is not None else math.nan}
+        self.extras = {"set_force": s.force_amplitude if s.force_amplitude is not None else math.nan, "harmonic": h}
         if self.kind == "frc":
             self.extras["folds"] = tracker.folds
         accepted = []
         period = 1.0 / f0
-        boost = boost_factor(self.decay, BOOST_PERIODS * period)
+        # a harmonic's amplitude is not the first-order answer of the in-phase drive: no boost
+        boost = boost_factor(self.decay, BOOST_PERIODS * period) if h == 1 else 1.0
         # acquisition: the LMS settles at the start frequency before the lock closes (a backbone's
         # first force boosted over that time: the start frequency is the linear resonance)
         settle = int(math.ceil(START_LMS_SETTLE * 2.0 / mu * dt / period))
         lag, force = targets[0]
-        rig.set(force=force * (boost_factor(self.decay, settle * period) if self.kind == "backbone" else 1.0),
+        rig.set(force=force * (boost_factor(self.decay, settle * period) if self.kind == "backbone" and h == 1 else 1.0),
                 phase_deg=lag, locked=False)
         rig.drive(settle, steady=False)
         rig.set(force=force, phase_deg=lag)
@@ -197,7 +212,7 @@ class _PhaseLocked(CurveStrategy):
                                f"{s.phase_tolerance:g} deg) at {rig.frequency:.4g} Hz")
             b = s.buffer_periods
             xm, fm = x[-b:].mean(axis=0), f[-b:].mean(axis=0)
-            p = _Point(xm, fm, float(w[-b:].mean()), w_scale, x_scale)
+            p = _Point(xm, fm, float(w[-b:].mean()), w_scale, x_scale, h)
             accepted.append(p)
             points.add(xm, fm, p.frequency_hz, rig.time, points.stable[-1] if len(points) else True,
                        samples=rig.last_period())
