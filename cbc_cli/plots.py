@@ -487,6 +487,8 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
     the open-loop sweeps' jumps and a manifold's FRC at the same force where the file has one."""
     from .reference.api import reference_backbone
 
+    if any(c.harmonic != 1 for c in curves.values()):
+        return plot_harmonic_curves(config, curves, out, reference)
     backbone = curves.get("backbone")
     fig, axes = plt.subplots(1, 2, figsize=(13, 5))
     ax, axp = axes
@@ -549,6 +551,72 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
     ax.set_xlabel("excitation frequency [Hz]")
     ax.set_ylabel("response amplitude $X_f$ [mm]")
     ax.set_title(f"{config.name}: measured directly" + (" (unstable: dashed, open markers)" if backbone is None else ""))
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="best")
+    return _save(fig, out)
+
+
+def plot_harmonic_curves(config, curves, out: Path, reference: bool = True) -> Path:
+    """Curves locked on a harmonic k > 1 (a k:1 superharmonic resonance): X_k against frequency and
+    phi_k against frequency (an FRC) or X_k against the force (a backbone), over the model's
+    (harmonic balance at 15 harmonics: the FRC at the curve's force, the backbone at its forces;
+    thin grey, unstable dashed)."""
+    from .analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_deg
+    from .reference.api import reference_harmonic_backbone
+    from .reference.harmonic_balance import Model, frc
+
+    model = Model.from_config(config) if reference else None
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    ax, axp = axes
+    k = next(c.harmonic for c in curves.values() if c.harmonic != 1)
+    backbone = curves.get("backbone")
+    for key, c in sorted(curves.items()):
+        if c.kind != "frc" or not c.points:
+            continue
+        color = CURVE_COLORS.get(c.strategy, "tab:blue")
+        if reference:
+            lo, hi = float(c.frequency_hz.min()), float(c.frequency_hz.max())
+            pad = 0.05 * (hi - lo)
+            ref = frc(model, c.set_force, (lo - pad, hi + pad), harmonics=15, stability="sparse", max_step=0.02)
+            plot_frc(ax, ref.frequency_hz, harmonic_amplitude(ref.response_harmonics, k), ref.stable, MODEL_COLOR,
+                     lw=0.9, label=f"model (harmonic balance), {c.set_force:g} N")
+            axp.plot(ref.frequency_hz, harmonic_phase_lag_deg(ref.response_harmonics, ref.force_harmonics, k),
+                     color=MODEL_COLOR, lw=0.9, label="model")
+        plot_frc(ax, c.frequency_hz, c.harmonic_amplitude, c.stable, color, lw=1.4,
+                 label=f"{c.strategy} on harmonic {k}: {c.points} points")
+        ax.plot(c.frequency_hz, c.harmonic_amplitude * 1e3, "o", ms=3, color=color)
+        axp.plot(c.frequency_hz, c.harmonic_phase_lag_deg, "o-", ms=3, lw=1.0, color=color, label=c.strategy)
+        axp.axhline(90.0, color="k", lw=0.6, ls=":")
+        axp.set_xlabel("excitation frequency [Hz]")
+        axp.set_ylabel(f"lag $\\varphi_{k}$ of harmonic {k} behind {k}x the force's phase [deg]")
+        axp.set_title(f"phase of harmonic {k} (resonance at 90 deg)")
+    if backbone is not None and backbone.points:
+        color = CURVE_COLORS["backbone"]
+        if reference:
+            ref = reference_harmonic_backbone(config, backbone.force_amplitude, harmonics=15)
+            xr = harmonic_amplitude(ref.response_harmonics, k)
+            lo, hi = float(ref.frequency_hz.min()), float(ref.frequency_hz.max())
+            for n, force in enumerate(np.linspace(backbone.force_amplitude.min(), backbone.force_amplitude.max(), 4)[1:]):
+                # the model's FRCs the backbone runs through (their unstable sides dashed)
+                rf = frc(model, float(force), (lo - 0.2 * (hi - lo), hi + 0.1 * (hi - lo)), harmonics=15,
+                         stability="sparse", max_step=0.01)
+                plot_frc(ax, rf.frequency_hz, harmonic_amplitude(rf.response_harmonics, k), rf.stable, MODEL_COLOR,
+                         lw=0.6, label="model FRCs at three of its forces" if n == 0 else None)
+            ax.plot(ref.frequency_hz, xr * 1e3, color=MODEL_COLOR, lw=0.9,
+                    label=f"model backbone (harmonic balance, $\\varphi_{k}$ = 90 deg)")
+            axp.plot(ref.force_amplitude, xr * 1e3, color=MODEL_COLOR, lw=0.9, label="model")
+        ax.plot(backbone.frequency_hz, backbone.harmonic_amplitude * 1e3, "o-", ms=3.5, lw=1.4, color=color,
+                label=f"backbone on harmonic {k} ({backbone.strategy}): {backbone.points} points")
+        axp.plot(backbone.force_amplitude, backbone.harmonic_amplitude * 1e3, "o-", ms=3.5, lw=1.4, color=color,
+                 label="backbone")
+        axp.set_xlabel("force amplitude $F_f$ [N]")
+        axp.set_ylabel(f"amplitude $X_{k}$ [mm]")
+        axp.set_title(f"harmonic {k} along the backbone")
+    ax.set_xlabel("excitation frequency [Hz]")
+    ax.set_ylabel(f"amplitude $X_{k}$ of harmonic {k} [mm]")
+    ax.set_title(f"{config.name}: {k}:1 superharmonic resonance")
     for a in axes:
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")

@@ -42,6 +42,10 @@ def main():
                 cbc("identify", out, "--mass", "1.0", "--plot", OUT / "backbone-identified.png")
         cbc("run", "configs/two-mode-isola-arclength.yaml", "-o", tmp / "isola.h5", "--quiet")
         cbc("plot", tmp / "isola.h5", "-o", OUT / "isola-arclength.png")
+        for name, figure in (("duffing-superharmonic", "superharmonic-frc"),
+                             ("duffing-superharmonic-backbone", "superharmonic-backbone")):
+            cbc("run", f"configs/{name}.yaml", "-o", tmp / f"{name}.h5", "--quiet")
+            cbc("plot", tmp / f"{name}.h5", "-o", OUT / f"{figure}.png")
         cbc("tune", "configs/beam-cubic-stepped.yaml", "--plot", OUT / "tune-plane.png")
         cbc("reference", "configs/beam-six-modes-stepped.yaml", "-o", tmp / "six.h5", "--frf", OUT / "six-mode-frf.png")
         cbc("reference", "configs/beam-cubic-manifold.yaml", "--folds", "--points", "20", "-o", tmp / "folds.h5")

@@ -117,6 +117,7 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                 c, more = _every_branch(model, level, span, config.amplitude_range[1], harmonics, grids)
             else:                # one mode, stiffness terms and viscous damping: one branch
                 c, more = frc(model, level, span, harmonics=harmonics), []
+            tracked = _track_harmonic(c, config.strategy.harmonic) if config.strategy.harmonic != 1 else []
             curves_frc.append((level, c))
             main = np.asarray(getattr(c, "branch", np.zeros(c.frequency_hz.size))) == 0
             peak = int(np.argmax(np.where(main, c.response_amplitude, -np.inf)))
@@ -125,11 +126,13 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                 f"at {c.frequency_hz[peak]:.4g} Hz, {int((~c.stable).sum())} unstable point(s)"
                 + (f", {c.isolas} isola(s)" if getattr(c, "isolas", 0) else "")
             )
-            lines += more
+            lines += tracked + more
         write_frc(out, curves_frc)
     if model.modes and (force_levels or with_folds):
         lines += write_critical_points(config, out, harmonics, grids)
-    if with_backbone:
+    if with_backbone and config.strategy.harmonic != 1:
+        lines += _write_harmonic_backbone(config, out, harmonics, min(points, HARMONIC_BACKBONE_POINTS))
+    elif with_backbone:
         bb = reference_backbone(config, config.amplitude_range, points, harmonics)
         n = bb.frequency_hz.size
         data = {"frequency_hz": bb.frequency_hz, "response_amplitude": bb.response_amplitude,
@@ -151,6 +154,50 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                      f"{int((d['kind'] == -1).sum())} lower) over {fold_span(config)[0]:.4g}-{fold_span(config)[1]:.4g} Hz, "
                      f"{cusp}")
     return "\n".join(lines)
+
+
+HARMONIC_BACKBONE_POINTS = 30   # a superharmonic backbone's forces at most (an FRC is traced at each)
+
+
+def _track_harmonic(curve, k: int) -> list:
+    """Give a model's FRC the tracked harmonic's amplitude and lag (a k:1 superharmonic
+    resonance's, written beside it); the line of its peak and of its phase resonance."""
+    from ..analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_deg
+
+    curve.harmonic = k
+    curve.harmonic_amplitude = a = harmonic_amplitude(curve.response_harmonics, k)
+    curve.harmonic_phase_lag_deg = lag = harmonic_phase_lag_deg(curve.response_harmonics, curve.force_harmonics, k)
+    j = int(np.argmax(a))
+    line = f"  harmonic {k}: peak X_{k} = {a[j]:.4g} m at {curve.frequency_hz[j]:.5g} Hz"
+    cross = np.nonzero((lag[:-1] - 90.0) * (lag[1:] - 90.0) <= 0.0)[0]
+    if cross.size:
+        i = int(cross[0])
+        share = (90.0 - lag[i]) / (lag[i + 1] - lag[i])
+        line += f", phi_{k} = 90 deg at {curve.frequency_hz[i] + share * (curve.frequency_hz[i + 1] - curve.frequency_hz[i]):.5g} Hz"
+    return [line]
+
+
+def _write_harmonic_backbone(config, out, harmonics, points) -> list:
+    """/backbone/ of a k:1 superharmonic resonance: harmonic k at 90 deg at each force of the
+    config's backbone (force_start to force_stop), or of a tenth to the whole of a pll's force."""
+    from ..analysis.harmonics import harmonic_amplitude
+    from ..store import replace_groups
+
+    s, k = config.strategy, config.strategy.harmonic
+    lo, hi = (s.force_start, s.force_stop) if s.type == "backbone" else (0.1 * s.force_amplitude, s.force_amplitude)
+    bb = reference_harmonic_backbone(config, np.linspace(min(lo, hi), max(lo, hi), points), harmonics)
+    n = bb.frequency_hz.size
+    a = harmonic_amplitude(bb.response_harmonics, k)
+    data = {"frequency_hz": bb.frequency_hz, "response_amplitude": bb.response_amplitude,
+            "force_amplitude": bb.force_amplitude, "phase_lag_deg": bb.phase_lag_deg, "time": np.zeros(n),
+            "response_harmonics": bb.response_harmonics, "force_harmonics": bb.force_harmonics,
+            "harmonic_amplitude": a, "harmonic_phase_lag_deg": np.full(n, 90.0)}
+    replace_groups(out, {"backbone": {"attrs": {"strategy": "harmonic_balance", "status": "complete",
+                                                "experiment_time_s": 0.0, "wall_time_s": 0.0,
+                                                "harmonic": k, "subharmonic": 1}, "datasets": data}})
+    return [f"backbone of the {k}:1 superharmonic resonance (phi_{k} = 90 deg): {n} points, force "
+            f"{bb.force_amplitude[0]:.4g} to {bb.force_amplitude[-1]:.4g} N, X_{k} {a[0]:.4g} to {a[-1]:.4g} m, "
+            f"{bb.frequency_hz[0]:.5g} to {bb.frequency_hz[-1]:.5g} Hz"]
 
 
 def _every_fold(grids, span, top, start):

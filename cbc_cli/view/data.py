@@ -257,12 +257,14 @@ class FileView:
                  "experiment_time_s": _num(a.get("experiment_time_s")),
                  "frequency_span": [_num(freq.min()), _num(freq.max())] if freq.size else None}
             for ds in ("force_amplitude", "force_amplitude_measured", "stable", "kind", "force_std",
-                       "phase_lag_deg", "branch"):
+                       "phase_lag_deg", "branch", "harmonic_amplitude", "harmonic_phase_lag_deg"):
                 if ds in g and isinstance(g[ds], h5py.Dataset):
                     c[ds] = _list(g[ds][()])
             if "branch_closed" in a:
                 c["branch_closed"] = [bool(v) for v in np.atleast_1d(a["branch_closed"])]
                 c["isolas"] = int(a.get("isolas", 0))
+            if "harmonic" in a:   # a lock on harmonic k > 1: its amplitude is the curve's
+                c["harmonic"] = int(a["harmonic"])
             for at in ("force_amplitude", "cusp_frequency_hz", "cusp_force", "lost_packets", "recaptured_periods"):
                 if at in a:
                     c["set_force" if at == "force_amplitude" else at] = _num(a[at])

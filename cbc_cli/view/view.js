@@ -113,18 +113,22 @@ function drawLatest(p) {
 
 function drawCurves(c) {
   const frc = [], folds = [];
-  let k = 0;
+  let k = 0, harmonic = 1;
   for (const [name, v] of Object.entries(c)) {
     const color = COLORS[k++ % COLORS.length];
     if (v.type === "frc" || v.type === "backbone") {
-      const label = v.type === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`;
+      // a lock on harmonic h > 1 (a superharmonic resonance): the curve is that harmonic's amplitude
+      const h = v.harmonic || 1, amp = h > 1 && v.harmonic_amplitude ? v.harmonic_amplitude : v.response_amplitude;
+      harmonic = Math.max(harmonic, h);
+      const label = (v.type === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`)
+        + (h > 1 ? `, harmonic ${h}` : "");
       // each piece of the FRC its own trace (an isola closed on itself), never a line between two
       const pieces = v.branch ? [...new Set(v.branch)] : [0];
       for (const b of pieces) {
         const idx = v.frequency_hz.map((_, j) => j).filter((j) => !v.branch || v.branch[j] === b);
         const closed = v.branch_closed && v.branch_closed[b];
         const sym = v.stable ? idx.map((j) => (v.stable[j] ? "circle" : "circle-open")) : "circle";
-        frc.push({ x: idx.map((j) => v.frequency_hz[j]), y: idx.map((j) => v.response_amplitude[j]),
+        frc.push({ x: idx.map((j) => v.frequency_hz[j]), y: idx.map((j) => amp[j]),
                    name: b === 0 ? label : `${label}: ${closed ? "isola" : "piece"} ${b}`, legendgroup: name,
                    showlegend: b === 0 || !!closed, mode: v.points > 150 ? "lines" : "lines+markers",
                    line: { color, width: 1.2, dash: closed ? "dot" : "solid" }, marker: { color, size: 4, symbol: sym } });
@@ -156,7 +160,7 @@ function drawCurves(c) {
   if (frc.length) {
     $("frc-box").classList.remove("hidden");
     Plotly.react("frc", frc, { ...LAYOUT, legend: TOP_LEGEND, xaxis: { title: { text: "f [Hz]" } },
-                               yaxis: { title: { text: "X_f [m]" }, exponentformat: "e" } }, CONFIG);
+                               yaxis: { title: { text: harmonic > 1 ? `X_${harmonic} [m]` : "X_f [m]" }, exponentformat: "e" } }, CONFIG);
   }
   if (folds.length) {
     $("folds-box").classList.remove("hidden");
