@@ -154,20 +154,23 @@ class _Checker:
             self.problem(f"{where}.harmonic", f"{k!r} is not a harmonic (an integer >= 1)")
             return HARMONIC_DATASETS
         self.attr_number(c, where, "subharmonic", positive=True)
+        nu = int(c.attrs.get("subharmonic", 1)) if isinstance(c.attrs.get("subharmonic", 1), (int, np.integer)) else 1
         a = self.vector(c, where, "harmonic_amplitude", m)
         lag = self.vector(c, where, "harmonic_phase_lag_deg", m)
         if x is not None and x.shape[1] < 2 * k + 1:
             self.problem(f"{where}.harmonic", f"harmonic {k} is above the {(x.shape[1] - 1) // 2} of response_harmonics")
         elif x is not None and a is not None and a.shape[0] == x.shape[0]:
-            from .analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_deg
+            from .analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_deg, subharmonic_lag_deg
 
             if not np.allclose(a, harmonic_amplitude(x, k), rtol=RELATIVE_TOLERANCE, atol=0.0, equal_nan=True):
                 self.problem(f"{where}/harmonic_amplitude", f"is not hypot(_{k}s, _{k}c) of its harmonics")
-            if force is not None and lag is not None and lag.shape[0] == force.shape[0]:
-                d = np.remainder(lag - harmonic_phase_lag_deg(x, force, k) + 180.0, 360.0) - 180.0
+            if force is not None and lag is not None and lag.shape[0] == force.shape[0] and force.shape[1] >= 2 * nu + 1:
+                want = subharmonic_lag_deg(x, force, nu)[0] if nu > 1 else harmonic_phase_lag_deg(x, force, k)
+                d = np.remainder(lag - want + 180.0, 360.0) - 180.0
                 if not np.all(np.abs(d) < 1e-6):
-                    self.problem(f"{where}/harmonic_phase_lag_deg", f"is not harmonic {k}'s lag behind {k} times "
-                                                                    "the force's phase")
+                    what = (f"the base component's lag behind the forcing phase over {nu}" if nu > 1 else
+                            f"harmonic {k}'s lag behind {k} times the force's phase")
+                    self.problem(f"{where}/harmonic_phase_lag_deg", f"is not {what}")
         return HARMONIC_DATASETS
 
     # -- groups -----------------------------------------------------------------------------

@@ -160,6 +160,8 @@ class Strategy(_Model):
     frequency_start: Optional[float] = Field(None, gt=0.0, description="folds: the seeding S-curve's frequency, where the fold curve starts [Hz]")
     frequency_stop: Optional[float] = Field(None, gt=0.0, description="folds: the far end of the fold curve [Hz]; at a cusp the curve turns onto the other branch")
     harmonic: int = Field(1, ge=1, description="pll, backbone: the response's harmonic k whose lag behind k times the forcing phase the lock holds (3 near a third of a natural frequency: the 3:1 superharmonic resonance) [-]")
+    subharmonic: int = Field(1, ge=1, description="pll: nu > 1 measures a 1:nu subharmonic branch: the response's period is nu forcing periods (the phase generator at the forcing frequency over nu, the force on its harmonic nu); the run transfers the structure onto the branch from rest at the start frequency, then steps the forcing frequency to frequency_stop [-]")
+    frequency_step: float = Field(0.05, gt=0.0, description="pll with subharmonic: the forcing frequency's step along the branch [Hz]")
     phase_tolerance: float = Field(1.0, gt=0.0, description="a PLL point is taken when the phase error stays within this [deg]")
     pll_kp: Optional[float] = Field(None, ge=0.0, description="PI gain of the phase-locked loop [rad/s per rad]; default: the closed-form design")
     pll_ki: Optional[float] = Field(None, ge=0.0, description="integral gain of the phase-locked loop [rad/s^2 per rad]; default: the closed-form design")
@@ -179,7 +181,8 @@ class Strategy(_Model):
         if self.tol_convergence != "auto" and not self.tol_convergence > 0:
             raise ValueError(f"tol_convergence: must be > 0 m or 'auto', got {self.tol_convergence!r}")
         t = self.type
-        need = {"pll": ("force_amplitude", "phase_start", "phase_stop"),
+        need = {"pll": ("force_amplitude",) + (("phase_start", "phase_stop") if self.subharmonic == 1 else
+                                               ("frequency_stop",)),
                 "backbone": ("force_start", "force_stop"),
                 "arclength": ("force_amplitude",),
                 "folds": ("amplitude_start", "amplitude_stop", "frequency_start", "frequency_stop")}.get(
@@ -196,6 +199,11 @@ class Strategy(_Model):
             if self.amplitude_stop <= self.amplitude_start:
                 raise ValueError(f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
                                  f"amplitude_start ({self.amplitude_start:g} m)")
+        if self.subharmonic != 1 and t != "pll":
+            raise ValueError(f"strategy.subharmonic: only pll measures a subharmonic branch (strategy {t})")
+        if self.subharmonic != 1 and self.harmonic != 1:
+            raise ValueError("strategy.subharmonic: a subharmonic run follows the base frequency's own component; "
+                             f"harmonic must be 1 (got {self.harmonic})")
         if self.harmonic != 1 and t not in ("pll", "backbone"):
             raise ValueError(f"strategy.harmonic: only a phase-locked loop (pll, backbone) follows a harmonic "
                              f"other than the fundamental (strategy {t})")
@@ -206,7 +214,7 @@ class Strategy(_Model):
                 f"amplitude_stop ({self.amplitude_stop:g} m) must be greater than "
                 f"amplitude_start ({self.amplitude_start:g} m)"
             )
-        if t == "pll":
+        if t == "pll" and self.subharmonic == 1:
             for key in ("phase_start", "phase_stop"):
                 v = getattr(self, key)
                 if not 0.0 < v < 180.0:
@@ -418,7 +426,9 @@ def strategy_defaults(config) -> dict:
                            f"{f0:g} Hz (2/mu = {2.0 / mu:.0f} samples at {exp.sample_rate:g} Hz)")
     if "interval_periods" not in given:
         out["interval_periods"] = (PLL_INTERVAL_PERIODS, "the lock's steady-state test every 2 periods")
-    if "tol_convergence" not in given and s.harmonic != 1:
+    if "tol_convergence" not in given and s.subharmonic != 1:
+        out["tol_convergence"] = ("auto", "a subharmonic orbit's amplitude is not known before it is found")
+    elif "tol_convergence" not in given and s.harmonic != 1:
         # a superharmonic's amplitude grows as the force to the power k (X_3 over 1e-6 to 1e-3 m on
         # a backbone): no one absolute tolerance suits every point; the locked loop's noise floor does
         out["tol_convergence"] = ("auto", f"harmonic {s.harmonic}'s amplitude spans decades along the curve: "
@@ -433,6 +443,7 @@ def strategy_defaults(config) -> dict:
     return out
 
 
+SUBHARMONIC_SCALE = 10.0   # a subharmonic run's amplitude scale: this many times the forced response
 TRIP_FACTOR = 4.0    # the target's trip, default: this many times the run's largest amplitude
 GUARD_FACTOR = 3.0   # the host's guard, default
 
@@ -452,12 +463,13 @@ class Config(_Model):
     @model_validator(mode="after")
     def _cross(self):
         exp = self.experiment
-        fmax = max(exp.frequency_list)
+        # the harmonics are of the base frequency: the forcing's, or its 1/nu for a subharmonic run
+        fmax = max(exp.frequency_list) / self.strategy.subharmonic
         need = MIN_SAMPLES_PER_HARMONIC_CYCLE * exp.harmonics * fmax
         if exp.sample_rate < need:
             raise ValueError(
                 f"experiment.sample_rate: {exp.sample_rate:g} Hz cannot resolve harmonic {exp.harmonics} "
-                f"of {fmax:g} Hz (needs >= {MIN_SAMPLES_PER_HARMONIC_CYCLE:g} samples per cycle: "
+                f"of {'the base frequency ' if self.strategy.subharmonic > 1 else ''}{fmax:g} Hz (needs >= {MIN_SAMPLES_PER_HARMONIC_CYCLE:g} samples per cycle: "
                 f">= {need:g} Hz)"
             )
         mu = self.lms_step
@@ -471,6 +483,15 @@ class Config(_Model):
         t = self.strategy.type
         if t in ("pll", "backbone") and len(freqs) != 1:
             raise ValueError(f"experiment.frequencies: {t} starts its lock at one frequency, got {len(freqs)}")
+        nu = self.strategy.subharmonic
+        if nu > 1:
+            if exp.harmonics < 3 * nu:
+                raise ValueError(f"experiment.harmonics: {exp.harmonics} harmonics of the base frequency (the forcing's "
+                                 f"over {nu}) cannot hold a 1:{nu} subharmonic orbit: the force sits on harmonic {nu} "
+                                 f"and a cubic's products reach {3 * nu} (give >= {3 * nu})")
+            stop = self.strategy.frequency_stop
+            if stop == freqs[0]:
+                raise ValueError(f"strategy.frequency_stop: must differ from the start frequency {freqs[0]:g} Hz")
         if self.strategy.harmonic > exp.harmonics:
             raise ValueError(f"strategy.harmonic: {self.strategy.harmonic} is above experiment.harmonics "
                              f"({exp.harmonics}): the lock's harmonic must be one the filters estimate")
@@ -513,6 +534,11 @@ class Config(_Model):
         s = self.strategy
         if s.type in SCURVE_STRATEGIES + FOLD_STRATEGIES:
             return s.amplitude_start, s.amplitude_stop
+        if s.subharmonic > 1:   # the forced response off resonance, a subharmonic orbit a few times it
+            f = self.experiment.frequency_list[0]
+            m, c, k = self.system.mode_at(f / s.subharmonic)
+            top = SUBHARMONIC_SCALE * self.largest_force / max(abs(k - m * (2 * math.pi * f) ** 2), 1e-300)
+            return 1e-3 * top, top
         m, c, k = self.system.mode_at(self.experiment.frequency_list[0])
         top = self.largest_force / max(c * math.sqrt(k / m), 1e-300)
         return 1e-3 * top, top

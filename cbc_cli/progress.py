@@ -319,10 +319,13 @@ def print_curve_summary(cfg, curve, out):
     console = _console()
     what = {"pll": "phase-locked FRC", "backbone": "phase-resonance backbone", "arclength": "arclength CBC FRC"}
     table = Table(title=f"{cfg.name}: {what.get(curve.strategy, curve.strategy)} -> {out}")
-    k = curve.harmonic
+    k, nu = curve.harmonic, curve.subharmonic
     columns = ["status", "points", "f [Hz]", "X_f [m]" if k == 1 else f"X_{k} [m]", "phase [deg]" if k == 1 else f"phi_{k} [deg]"]
     if k != 1:
         table.title = f"{cfg.name}: {what.get(curve.strategy, curve.strategy)} on harmonic {k} -> {out}"
+    if nu != 1:
+        columns[3:5] = [f"X_1/{nu} [m]", f"phi_1/{nu} [deg]"]
+        table.title = f"{cfg.name}: 1:{nu} subharmonic branch -> {out}"
     if curve.kind == "frc":
         columns += ["force [N]", "unstable", "folds [Hz]"]
     else:
@@ -335,7 +338,7 @@ def print_curve_summary(cfg, curve, out):
         values = np.asarray(values, dtype=float)
         return f"{fmt.format(values.min())}-{fmt.format(values.max())}" if values.size else "-"
 
-    amplitude, lag = ((curve.response_amplitude, curve.phase_lag_deg) if k == 1 else
+    amplitude, lag = ((curve.response_amplitude, curve.phase_lag_deg) if k == 1 and nu == 1 else
                       (curve.harmonic_amplitude, curve.harmonic_phase_lag_deg))
     cells = [curve.status, str(curve.points), span(curve.frequency_hz, "{:.4g}"), span(amplitude, "{:.3g}"),
              span(lag, "{:.1f}")]
@@ -363,6 +366,10 @@ def print_curve_summary(cfg, curve, out):
 def harmonic_lines(curve) -> list:
     """A lock on harmonic k > 1: where its lag crossed 90 deg (the superharmonic's phase resonance),
     and the largest amplitude."""
+    if curve.subharmonic != 1 and curve.points:
+        a, f = curve.harmonic_amplitude, curve.frequency_hz
+        return [f"1:{curve.subharmonic} subharmonic: X_1/{curve.subharmonic} {a.min():.4g} to {a.max():.4g} m over "
+                f"{f.min():.5g}-{f.max():.5g} Hz"]
     if curve.harmonic == 1 or not curve.points:
         return []
     a, lag, f = curve.harmonic_amplitude, curve.harmonic_phase_lag_deg, curve.frequency_hz

@@ -192,6 +192,7 @@ class Curve:
     branch_peak_amplitude: Optional[np.ndarray] = None     # (b,) [m]
     branch_peak_frequency_hz: Optional[np.ndarray] = None  # (b,) [Hz]
     harmonic: int = 1                                  # pll, backbone: the response's harmonic the lock held
+    subharmonic: int = 1                               # pll: nu of a 1:nu subharmonic branch (harmonics of the base)
     harmonic_amplitude: Optional[np.ndarray] = None    # (m,) [m]: its amplitude (harmonic > 1)
     harmonic_phase_lag_deg: Optional[np.ndarray] = None  # (m,) [deg]: its lag behind harmonic x the force's phase
 

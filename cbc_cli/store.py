@@ -94,9 +94,9 @@ def write_curve(group: h5py.Group, curve: Curve) -> None:
         group.attrs["bifurcations"] = curve.bifurcations
     if curve.samples is not None:
         write_samples(group, curve.samples)
-    if curve.harmonic != 1:
+    if curve.harmonic != 1 or curve.subharmonic != 1:
         group.attrs["harmonic"] = int(curve.harmonic)
-        group.attrs["subharmonic"] = 1
+        group.attrs["subharmonic"] = int(curve.subharmonic)
         for name in HARMONIC_DATASETS:
             _dataset(group, name, np.asarray(getattr(curve, name), dtype=float))
     if curve.kind == "backbone":
@@ -139,8 +139,8 @@ def read_curve(group: h5py.Group, kind: str) -> Curve:
                  **({"samples": _read_samples(group["samples"])} if "samples" in group else {}),
                  **({"branch": group["branch"][()], **{n: a[n] for n in BRANCH_ATTRS if n in a}}
                     if kind == "frc" and "branch" in group else {}),
-                 **({"harmonic": int(a["harmonic"]), **{n: group[n][()] for n in HARMONIC_DATASETS if n in group}}
-                    if "harmonic" in a else {}),
+                 **({"harmonic": int(a["harmonic"]), "subharmonic": int(a.get("subharmonic", 1)),
+                     **{n: group[n][()] for n in HARMONIC_DATASETS if n in group}} if "harmonic" in a else {}),
                  **{n: int(a[n]) for n in LINK_ATTRS if n in a})
 
 

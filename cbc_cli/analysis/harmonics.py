@@ -70,3 +70,18 @@ def harmonic_phase_lag_deg(response_coefficients, force_coefficients, k: int = 1
     zx = x[..., 2 * k - 1] - 1j * x[..., 2 * k]
     zf = f[..., 1] - 1j * f[..., 2]
     return np.degrees(np.angle(zx * np.conj(zf) ** k))
+
+
+def subharmonic_lag_deg(response_coefficients, force_coefficients, nu: int):
+    """(phi_1, copy) of a 1:nu subharmonic orbit, coefficients in harmonics of the base frequency
+    (the forcing's over nu, the force on harmonic nu): phi_full = psi_1 - psi_nu(force) / nu [deg]
+    is the base component's lag behind the forcing phase over nu; shifting the orbit by one forcing
+    period moves it by 360/nu, so phi_1 is phi_full wrapped into (-180/nu, 180/nu] and ``copy``
+    (0 .. nu-1) says which of the nu shifted copies was measured."""
+    x = np.asarray(response_coefficients, dtype=float)
+    f = np.asarray(force_coefficients, dtype=float)
+    full = np.degrees(np.angle(x[..., 1] - 1j * x[..., 2]) - np.angle(f[..., 2 * nu - 1] - 1j * f[..., 2 * nu]) / nu)
+    full = np.remainder(full + 180.0, 360.0) - 180.0
+    width = 360.0 / nu
+    phi = width / 2.0 - np.remainder(width / 2.0 - full, width)
+    return phi, np.remainder(np.round((full - phi) / width), nu).astype(int)

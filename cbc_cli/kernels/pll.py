@@ -15,7 +15,10 @@ Per sample i (dt = 1 / sample rate):
   PI        w = w_I + kp e, w_I += (ki e + r) dt (rad/s): the lag grows with the frequency through
             a single mode's resonance, so a lag short of the target raises the frequency; r is a
             feed-forward rate (the frequency change a step is expected to need, spread over it)
-  command   f = F sin theta, through the delay line and the amplifier (loop.actuate)
+  command   f = F sin(nu theta) + G sin(theta - gamma), through the delay line and the amplifier
+            (loop.actuate): nu = 1 and G = 0 but for a subharmonic's run (P_SUBHARMONIC: theta the
+            base phase, the forcing on its harmonic nu; G, gamma: the drive that transfers the
+            structure onto the subharmonic branch)
   plant     RK4 over [t_i, t_i + dt) with f held, then theta += w dt
 Per period: least-squares Fourier coefficients of xm and f over the period's samples (at the
 period's mean phase increment: exact at a constant frequency; at lock the frequency moves by the
@@ -51,7 +54,10 @@ P_RAMP = 10          # feed-forward: the integral part also moves at this rate [
 P_DECAY = 11         # the mode's decay rate delta_s [1/s]: a point's steady lag, its lag and the lag's
                      # rate over delta_s, must be within the phase tolerance (0: no such test)
 P_HARMONIC = 12      # k: the harmonic of the response whose lag is held (1: the fundamental)
-N_PLL = 13
+P_SUBHARMONIC = 13   # nu: theta is the base phase, the force F sin(nu theta) (1: the forcing's own phase)
+P_INJECT = 14        # a subharmonic's transfer: an added drive G sin(theta - gamma) at the base frequency [N]
+P_INJECT_PHASE = 15  # ... its phase gamma [rad]
+N_PLL = 16
 
 
 @njit(cache=True, fastmath=FAST)
@@ -92,6 +98,9 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
     ramp_step = pll[P_RAMP] * dt
     decay = pll[P_DECAY]
     k = max(1, int(pll[P_HARMONIC]))
+    nu = max(1, int(pll[P_SUBHARMONIC]))
+    inject = pll[P_INJECT]
+    inject_s, inject_c = math.cos(pll[P_INJECT_PHASE]), -math.sin(pll[P_INJECT_PHASE])
 
     nb = 2 * harmonics + 1
     n_modes = plant.shape[0]
@@ -122,7 +131,10 @@ def advance(plant, poly, terms, settings, options, pll, state, counters, delay_l
             c1 = math.cos(theta)
             fill_basis(q, s1, c1, harmonics)
             xm, du, dd = measure_displacement(x, noise, use_drift, a_drift, b_drift, du, dd, qx, range_x)
-            f, clipped = actuate(force * s1, i, delay, delay_line, gain, vlimit)
+            command = force * (s1 if nu == 1 else q[2 * nu - 1])
+            if inject != 0.0:
+                command += inject * (inject_s * s1 + inject_c * c1)
+            f, clipped = actuate(command, i, delay, delay_line, gain, vlimit)
             if n < room:
                 out_last[0, n] = xm
                 out_last[1, n] = f

@@ -405,19 +405,22 @@ class _FrcSystem:
     """G(y) = [R_nf(X, w); (hypot(R1s, R1c) - F0)/F0] in scaled unknowns y = [X\\X1c / a, w / b].
 
     a is the linear resonant amplitude F0 / (c wn) and b the half-power bandwidth c / m, so a
-    unit step crosses the resonance peak whatever the damping.
+    unit step crosses the resonance peak whatever the damping. ``forced`` nu > 1: a subharmonic
+    orbit, w the base frequency (the forcing's over nu) and the force on harmonic nu of it
+    (R_nu's amplitude F0, every other harmonic's zero); X1c = 0 still fixes the phase.
     """
 
-    def __init__(self, hb: HarmonicBalance, force_amplitude: float):
+    def __init__(self, hb: HarmonicBalance, force_amplitude: float, forced: int = 1):
         self.hb = hb
         self.F0 = float(force_amplitude)
+        self.fs = (2 * forced - 1, 2 * forced)   # the forced harmonic's coefficients
         m = hb.model
         wn = math.sqrt(m.stiffness / m.mass) if m.stiffness > 0 else 1.0
         damping = max(m.damping, 2e-4 * math.sqrt(max(m.stiffness, 1e-300) * m.mass))
         self.a = self.F0 / (damping * wn)  # linear resonant amplitude: the length scale
         self.wn = damping / m.mass  # named for the role in unpack/pack: the frequency scale
         self.free = np.array([j for j in range(hb.nb) if j != 2], dtype=int)  # X1c = 0 fixes the phase
-        self.nf = hb.nf
+        self.nf = np.array([j for j in range(hb.nb) if j not in self.fs], dtype=int)
 
     def unpack(self, y):
         X = np.zeros(self.hb.nb)
@@ -432,15 +435,16 @@ class _FrcSystem:
         hb = self.hb
         r = hb.residual(X, omega)
         jx, jw = hb.jacobian(X, omega)
-        g = math.hypot(r[1], r[2])
+        s, c = self.fs
+        g = math.hypot(r[s], r[c])
         G = np.empty(hb.nb - 1)
         G[:-1] = r[self.nf] / self.F0
         G[-1] = (g - self.F0) / self.F0
         J = np.empty((hb.nb - 1, hb.nb))
         J[:-1, :-1] = jx[np.ix_(self.nf, self.free)] * self.a / self.F0
         J[:-1, -1] = jw[self.nf] * self.wn / self.F0
-        dg_dX = (r[1] * jx[1] + r[2] * jx[2]) / max(g, 1e-300)
-        dg_dw = (r[1] * jw[1] + r[2] * jw[2]) / max(g, 1e-300)
+        dg_dX = (r[s] * jx[s] + r[c] * jx[c]) / max(g, 1e-300)
+        dg_dw = (r[s] * jw[s] + r[c] * jw[c]) / max(g, 1e-300)
         J[-1, :-1] = dg_dX[self.free] * self.a / self.F0
         J[-1, -1] = dg_dw * self.wn / self.F0
         return G, J, r
@@ -654,6 +658,63 @@ def harmonic_backbone(model: Model, forces, natural_frequency_hz: float, harmoni
         F[1:3] = r[1:3]
         xs.append(X), fs.append(F), ws.append(w)
     return ReferenceCurve(np.array(ws) / (2 * math.pi), np.array(xs), np.array(fs))
+
+
+def subharmonic_branch(model: Model, force_amplitude: float, span_hz, nu: int, start_hz: float,
+                       harmonics: int = DEFAULT_HARMONICS, n_time: Optional[int] = None, stability=True,
+                       max_step: float = 0.5, max_points: int = 20000) -> ReferenceCurve:
+    """The 1:nu subharmonic branch at forcing F0 [N] across the forcing span [Hz]: orbits of nu
+    forcing periods, in harmonics of the base frequency (the forcing's over nu) with the force on
+    harmonic nu. An orbit at ``start_hz`` (forcing) is found by Newton from base amplitudes of
+    0.05 to 20 times the force's own response (the largest found: the branch's upper side), then the
+    branch is traced by arclength both ways until it leaves the span (round its fold). The curve's
+    frequency_hz is the forcing frequency; ``stable`` from the Floquet multipliers of one base
+    period. Raises HarmonicBalanceError when no subharmonic orbit exists at start_hz."""
+    hb = HarmonicBalance(model, harmonics, n_time)
+    sysf = _FrcSystem(hb, force_amplitude, forced=nu)
+    lo, hi = float(min(span_hz)), float(max(span_hz))
+    w0 = 2 * math.pi * float(start_hz) / nu
+    own = force_amplitude / max(abs(model.dynamic_stiffness(nu * w0)), 1e-300)
+    sysf.a = own    # the length scale: the force's own response (the linear resonant amplitude is far off)
+    best = None
+    for guess in np.geomspace(0.05, 20.0, 30) * own:
+        X = np.zeros(hb.nb)
+        X[1], X[2 * nu - 1] = guess, -own
+        y = sysf.pack(X, w0)
+        for _ in range(60):
+            G, J, _ = sysf.evaluate(y)
+            try:
+                dy = np.linalg.solve(J[:, :-1], -G)
+            except np.linalg.LinAlgError:
+                break
+            y[:-1] += dy
+            if not np.all(np.isfinite(y)):
+                break
+            if np.max(np.abs(dy)) < 1e-12:
+                amp = math.hypot(*sysf.unpack(y)[0][1:3])
+                if amp > 1e-3 * own and (best is None or amp > best[0]):
+                    best = (amp, y.copy())
+                break
+    if best is None:
+        raise HarmonicBalanceError(f"no 1:{nu} subharmonic orbit at {start_hz:g} Hz and {force_amplitude:g} N "
+                                   "(below the branch's threshold, or outside its span)")
+    y = best[1]
+    G, J, r = sysf.evaluate(y)
+    pieces = []
+    for sense in (-1.0, 1.0):
+        t = _tangent(J, sense * np.eye(y.size)[-1])
+        ys, forces, _ = _trace(sysf, y, t, r, 2 * math.pi * lo / nu, 2 * math.pi * hi / nu, max_points, max_step)
+        pieces.append((ys, forces))
+    ys = pieces[0][0][::-1] + pieces[1][0][1:]
+    forces = pieces[0][1][::-1] + pieces[1][1][1:]
+    Xs = np.array([sysf.unpack(v)[0] for v in ys])
+    ws = np.array([sysf.unpack(v)[1] for v in ys])
+    inside = (ws >= 2 * math.pi * lo / nu * (1 - 1e-12)) & (ws <= 2 * math.pi * hi / nu * (1 + 1e-12))
+    Xs, ws = Xs[inside], ws[inside]
+    Fs = np.zeros_like(Xs)
+    Fs[:, 2 * nu - 1:2 * nu + 1] = np.array(forces)[inside][:, 2 * nu - 1:2 * nu + 1]
+    stable = floquet_stable(model, Xs, Fs, ws) if stability else np.ones(ws.size, dtype=bool)
+    return ReferenceCurve(nu * ws / (2 * math.pi), Xs, Fs, stable)
 
 
 def floquet_multipliers(model: Model, coefficients, force_coefficients, omega: float,

@@ -230,6 +230,7 @@ class SimulatedPllRig(SimulatedRig):
         self.pll[pll_kernel.P_PHASE_TOL] = math.radians(config.strategy.phase_tolerance)
         self.pll[pll_kernel.P_DECAY] = lock_decay(config, frequency_hz)
         self.pll[pll_kernel.P_HARMONIC] = config.strategy.harmonic
+        self.pll[pll_kernel.P_SUBHARMONIC] = config.strategy.subharmonic
         self._tolerance = self.settings[loop.S_TOL]
 
     # the lock's steady-state tolerance [m] is the base's _tolerance; the loop's own is set per drive()
@@ -244,6 +245,24 @@ class SimulatedPllRig(SimulatedRig):
         if phase_deg is not None:
             self.pll[pll_kernel.P_TARGET] = math.radians(phase_deg)
         self.pll[pll_kernel.P_KP], self.pll[pll_kernel.P_KI] = self.gains if locked else (0.0, 0.0)
+
+    def inject(self, amplitude: float, phase_deg: float = 0.0) -> None:
+        """A subharmonic's transfer: add G sin(theta - gamma) [N] at the base frequency (0: none)."""
+        self.pll[pll_kernel.P_INJECT] = float(amplitude)
+        self.pll[pll_kernel.P_INJECT_PHASE] = math.radians(phase_deg)
+
+    def hold(self, frequency_hz: float) -> None:
+        """Hold the phase generator at ``frequency_hz`` [Hz] (the loop open: set(locked=False))."""
+        self.pll[pll_kernel.P_OMEGA_I] = 2 * math.pi * float(frequency_hz)
+
+    def judge_lock(self, on: bool) -> None:
+        """Whether the steady-state test also asks the lag to be locked (off: the frequency is held)."""
+        if on:
+            self.pll[pll_kernel.P_PHASE_TOL] = math.radians(self.config.strategy.phase_tolerance)
+            self.pll[pll_kernel.P_DECAY] = lock_decay(self.config, self.frequency_hz)
+        else:
+            self.pll[pll_kernel.P_PHASE_TOL] = math.inf
+            self.pll[pll_kernel.P_DECAY] = 0.0
 
     def drive(self, periods: int, steady: bool):
         """Run ``periods`` periods (steady: stop at the first passed test). Returns (status, x, f,

@@ -9,7 +9,8 @@ from typing import Callable, ClassVar, Optional
 
 import numpy as np
 
-from ..analysis.harmonics import fundamental_amplitude, harmonic_amplitude, harmonic_phase_lag_deg, phase_lag_deg
+from ..analysis.harmonics import (fundamental_amplitude, harmonic_amplitude, harmonic_phase_lag_deg, phase_lag_deg,
+                                  subharmonic_lag_deg)
 from ..config import Config
 from ..results import Curve, Samples
 from ..rig import LinkLost, RigError
@@ -80,7 +81,7 @@ class CurvePoints:
         return np.array(order, dtype=int), np.array(branch, dtype=np.int16), np.array(closed, dtype=bool)
 
     def curve(self, kind, strategy, status, experiment_time, wall, set_force=math.nan, message="",
-              folds=None, harmonic=1) -> Curve:
+              folds=None, harmonic=1, subharmonic=1) -> Curve:
         x = np.array(self.x).reshape(-1, self.nb)
         f = np.array(self.f).reshape(-1, self.nb)
         freq, t = np.array(self.frequency, dtype=float), np.array(self.time, dtype=float)
@@ -94,13 +95,18 @@ class CurvePoints:
             peak = [int(np.flatnonzero(branch == b)[np.argmax(amp[branch == b])]) for b in range(closed.size)]
             pieces = dict(branch=branch, branch_closed=closed, isolas=int(closed[1:].sum()),
                           branch_peak_amplitude=amp[peak], branch_peak_frequency_hz=freq[peak])
+        force, lag = fundamental_amplitude(f), phase_lag_deg(x, f) if len(self) else np.zeros(0)
         if harmonic != 1:   # the tracked harmonic (a superharmonic resonance's)
             pieces.update(harmonic=int(harmonic), harmonic_amplitude=harmonic_amplitude(x, harmonic),
                           harmonic_phase_lag_deg=harmonic_phase_lag_deg(x, f, harmonic))
+        if subharmonic != 1:   # a subharmonic orbit: harmonics of the base, the force on harmonic nu
+            lag = subharmonic_lag_deg(x, f, subharmonic)[0] if len(self) else np.zeros(0)
+            force = harmonic_amplitude(f, subharmonic)
+            pieces.update(subharmonic=int(subharmonic), harmonic_amplitude=fundamental_amplitude(x),
+                          harmonic_phase_lag_deg=lag)
         return Curve(kind=kind, strategy=strategy, status=status, experiment_time_s=float(experiment_time),
                      wall_time_s=float(wall), frequency_hz=freq,
-                     response_amplitude=fundamental_amplitude(x), force_amplitude=fundamental_amplitude(f),
-                     phase_lag_deg=phase_lag_deg(x, f) if len(self) else np.zeros(0),
+                     response_amplitude=fundamental_amplitude(x), force_amplitude=force, phase_lag_deg=lag,
                      time=t, response_harmonics=x, force_harmonics=f,
                      stable=stable if kind == "frc" else None,
                      set_force=float(set_force), message=message, folds=folds,

@@ -127,10 +127,18 @@ class _PhaseLocked(CurveStrategy):
         raise NotImplementedError
 
     def expected_points(self, config):
-        return min(config.strategy.max_points, len(self.targets(config.strategy)))
+        s = config.strategy
+        if s.subharmonic > 1:
+            return min(s.max_points, 1 + int(abs(s.frequency_stop - config.experiment.frequency_list[0]) / s.frequency_step))
+        return min(s.max_points, len(self.targets(s)))
 
     def measure(self, config, points, on_point, save, seed):
         s = config.strategy
+        if s.subharmonic > 1:   # a subharmonic branch: transferred onto, then followed (.subharmonic)
+            from .subharmonic import measure_subharmonic
+
+            self.rig = None
+            return measure_subharmonic(self, config, points, on_point, save)
         f0 = config.experiment.frequency_list[0]
         h = s.harmonic
         m, c, k = config.system.mode_at(h * f0)
