@@ -200,3 +200,134 @@ def test_bad_harmonic_is_one_line(tmp_path, change, words):
     path.write_text(yaml.safe_dump(data))
     res = runner.invoke(app, ["run", str(path), "-o", str(out)])
     assert res.exit_code == 2 and "Traceback" not in res.output and not out.exists()
+
+
+# ----------------------------------------------------------------------------- the 1:3 subharmonic
+
+
+@pytest.fixture(scope="module")
+def subharmonic_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sub") / "sub.h5"
+    res = runner.invoke(app, ["run", str(CONFIGS / "duffing-subharmonic.yaml"), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    from cbc_cli.store import read_curves
+
+    return load_config(CONFIGS / "duffing-subharmonic.yaml"), read_curves(out)["frc/0"], out, res.output
+
+
+def _model_subharmonic(cfg, harmonics=15):
+    from cbc_cli.reference.harmonic_balance import subharmonic_branch
+
+    s = cfg.strategy
+    return subharmonic_branch(Model.from_config(cfg), s.force_amplitude, (31.0, 35.0), s.subharmonic, 34.5,
+                              harmonics=harmonics, max_step=0.1)
+
+
+def _side(curve, upper: bool):
+    """(frequency, base amplitude) of the branch's upper or lower side (about its fold), by frequency."""
+    fold = int(np.argmin(curve.frequency_hz))      # the curve runs along one side, round the fold, back
+    n = curve.frequency_hz.size
+    before, after = np.arange(n) < fold, np.arange(n) > fold
+    f = 0.5 * (curve.frequency_hz[fold] + min(curve.frequency_hz[before].max(), curve.frequency_hz[after].max()))
+    amp = [np.interp(f, *zip(*sorted(zip(curve.frequency_hz[side], curve.response_amplitude[side]))))
+           for side in (before, after)]
+    sel = (before if amp[0] > amp[1] else after) if upper else (after if amp[0] > amp[1] else before)
+    order = np.argsort(curve.frequency_hz[sel])
+    return curve.frequency_hz[sel][order], curve.response_amplitude[sel][order], curve.stable[sel][order]
+
+
+def test_the_models_subharmonic_branch_converges_and_folds():
+    """The model's 1:3 branch: 9 and 15 harmonics of the base frequency agree to 1e-5 on the base
+    component at 33 Hz, on both sides, and on the fold's frequency to 1e-6; the upper side is
+    stable and the lower unstable (Floquet); each orbit balances a force on harmonic 3 alone, of
+    the amplitude held."""
+    from cbc_cli.reference.harmonic_balance import HarmonicBalance
+
+    cfg = load_config(CONFIGS / "duffing-subharmonic.yaml")
+    b15, b9 = _model_subharmonic(cfg), _model_subharmonic(cfg, harmonics=9)
+    assert 31.5 < b15.frequency_hz.min() < 31.7
+    assert abs(b9.frequency_hz.min() / b15.frequency_hz.min() - 1) < 1e-6
+    for upper in (True, False):
+        f15, a15, s15 = _side(b15, upper)
+        f9, a9, _ = _side(b9, upper)
+        assert np.interp(33.0, f15, a15) == pytest.approx(np.interp(33.0, f9, a9), rel=1e-5)
+        # stability changes at the fold only (the point at the fold itself may take either label)
+        assert np.mean(s15[1:] if upper else ~s15[1:]) == 1.0
+    hb = HarmonicBalance(Model.from_config(cfg), 15)
+    for j in (0, b15.frequency_hz.size // 2, b15.frequency_hz.size - 1):
+        r = hb.residual(b15.response_harmonics[j], 2 * math.pi * b15.frequency_hz[j] / 3)
+        assert math.hypot(r[5], r[6]) == pytest.approx(100.0, rel=1e-9)
+        assert np.max(np.abs(np.delete(r, [5, 6]))) < 1e-8 * 100.0
+
+
+def test_subharmonic_branch_reached_from_rest_and_followed(subharmonic_run):
+    """The issue's bars: reached from rest, the stable branch followed over >= 15 % of its span
+    (from the transfer to the fold), the base component within 2 % median / 5 % max of harmonic
+    balance at the same forcing frequency; the transfer's rig time stated. Measured: 29 points
+    from 34.5 to 31.7 Hz (91 % of the stable side's 31.60-34.68 Hz), 0.003 / 0.22 %, the transfer
+    in 63 s of rig time at its first phase, the fold between 31.7 and 31.6 Hz (model: 31.603)."""
+    cfg, curve, out, output = subharmonic_run
+    assert curve.status == "complete" and curve.subharmonic == 3, curve.message
+    ref = _model_subharmonic(cfg)
+    fold = ref.frequency_hz.min()
+    f_up, a_up, stable = _side(ref, True)
+    assert stable[1:].all()
+    want = np.interp(curve.frequency_hz, f_up, a_up)
+    err = np.abs(curve.harmonic_amplitude / want - 1)
+    assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
+    span = 34.5 - fold
+    assert (curve.frequency_hz.max() - curve.frequency_hz.min()) >= 0.15 * span
+    # it ended at the fold: within one step of the model's
+    assert abs(curve.frequency_hz.min() - fold) <= cfg.strategy.frequency_step + 1e-9
+    assert "transferred onto the 1:3 subharmonic at 34.5 Hz in" in curve.message
+    assert "the subharmonic branch ended between" in curve.message
+    # phi_1 modulo 120 deg: the copy named, the lag of every point within (-60, 60]
+    assert np.all((curve.harmonic_phase_lag_deg > -60.0) & (curve.harmonic_phase_lag_deg <= 60.0))
+    assert "copy " in curve.message and "of 3" in curve.message
+    res = runner.invoke(app, ["check", str(out)])
+    assert res.exit_code == 0, res.output
+
+
+def test_a_subharmonic_that_does_not_exist_is_not_reached_and_says_so(tmp_path):
+    """Below the branch's threshold (3 N) there is no subharmonic orbit at 34.5 Hz
+    (the model's scan finds none): every transfer falls back to the force's own response, and the
+    run ends as diverged with the attempts named, one line, the file readable."""
+    from cbc_cli.config import safe_load
+    from cbc_cli.reference.harmonic_balance import HarmonicBalanceError, subharmonic_branch
+
+    data = safe_load((CONFIGS / "duffing-subharmonic.yaml").read_text())
+    data["strategy"]["force_amplitude"] = 3.0
+    cfg = parse_config(data)
+    with pytest.raises(HarmonicBalanceError):
+        subharmonic_branch(Model.from_config(cfg), 3.0, (31.0, 35.0), 3, 34.5, harmonics=9, stability=False)
+    import yaml
+
+    path, out = tmp_path / "c.yaml", tmp_path / "c.h5"
+    path.write_text(yaml.safe_dump(data))
+    res = runner.invoke(app, ["run", str(path), "-o", str(out)])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "no transfer onto the 1:3 subharmonic branch at 34.5 Hz" in res.output and "6 attempts" in res.output
+    assert runner.invoke(app, ["check", str(out)]).exit_code == 0
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"experiment": {"harmonics": 7}}, "experiment.harmonics: 7 harmonics of the base frequency"),
+    ({"experiment": {"sample_rate": 300.0}}, "experiment.sample_rate"),
+    ({"strategy": {"harmonic": 3}}, "harmonic must be 1"),
+    ({"strategy": {"frequency_stop": 34.5}}, "strategy.frequency_stop"),
+])
+def test_bad_subharmonic_is_one_line(tmp_path, change, words):
+    import yaml
+
+    from cbc_cli.config import safe_load
+
+    data = safe_load((CONFIGS / "duffing-subharmonic.yaml").read_text())
+    for section, values in change.items():
+        data[section].update(values)
+    with pytest.raises(ConfigError) as exc:
+        parse_config(data)
+    assert words in str(exc.value) and "\n" not in str(exc.value).strip()
+    path, out = tmp_path / "c.yaml", tmp_path / "c.h5"
+    path.write_text(yaml.safe_dump(data))
+    res = runner.invoke(app, ["run", str(path), "-o", str(out)])
+    assert res.exit_code == 2 and "Traceback" not in res.output and not out.exists()
