@@ -487,6 +487,8 @@ def plot_curves(config, curves, out: Path, reference: bool = True, manifold_frcs
     the open-loop sweeps' jumps and a manifold's FRC at the same force where the file has one."""
     from .reference.api import reference_backbone
 
+    if any(c.subharmonic != 1 for c in curves.values()):
+        return plot_subharmonic_curves(config, curves, out, reference)
     if any(c.harmonic != 1 for c in curves.values()):
         return plot_harmonic_curves(config, curves, out, reference)
     backbone = curves.get("backbone")
@@ -618,6 +620,46 @@ def plot_harmonic_curves(config, curves, out: Path, reference: bool = True) -> P
     ax.set_ylabel(f"amplitude $X_{k}$ of harmonic {k} [mm]")
     ax.set_title(f"{config.name}: {k}:1 superharmonic resonance")
     for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="best")
+    return _save(fig, out)
+
+
+def plot_subharmonic_curves(config, curves, out: Path, reference: bool = True) -> Path:
+    """A 1:nu subharmonic branch: its base component's amplitude X_1/nu and lag phi_1 (modulo
+    360/nu) against the forcing frequency, over the model's branch (harmonic balance at 15
+    harmonics of the base: its stable side solid, the unstable one dashed)."""
+    from .reference.api import reference_subharmonic
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    ax, axp = axes
+    for key, c in sorted(curves.items()):
+        if c.kind != "frc" or not c.points or c.subharmonic == 1:
+            continue
+        nu = c.subharmonic
+        if reference:
+            lo, hi = float(c.frequency_hz.min()), float(c.frequency_hz.max())
+            span = sorted((config.experiment.frequency_list[0], config.strategy.frequency_stop))
+            lo, hi = 0.98 * lo, 1.02 * hi
+            try:
+                ref = reference_subharmonic(config, c.set_force, (min(lo, span[0]), max(hi, span[1])), 15)
+                plot_frc(ax, ref.frequency_hz, ref.response_amplitude, ref.stable, MODEL_COLOR, lw=0.9,
+                         label=f"model's 1:{nu} branch (harmonic balance), {c.set_force:g} N")
+                for sel, ls in ((ref.stable, "-"), (~ref.stable, "--")):
+                    axp.plot(np.where(sel, ref.frequency_hz, np.nan), ref.harmonic_phase_lag_deg, ls, color=MODEL_COLOR,
+                             lw=0.9, label="model" if ls == "-" else None)
+            except Exception as exc:   # the model has no branch at the start: the figure says so
+                ax.text(0.02, 0.02, f"model: {exc}", transform=ax.transAxes, fontsize=7)
+        color = CURVE_COLORS["pll"]
+        ax.plot(c.frequency_hz, c.harmonic_amplitude * 1e3, "o-", ms=3.5, lw=1.4, color=color,
+                label=f"measured (from rest: transfer, then frequency steps): {c.points} points")
+        axp.plot(c.frequency_hz, c.harmonic_phase_lag_deg, "o-", ms=3, lw=1.0, color=color, label="measured")
+        ax.set_ylabel(f"base component $X_{{1/{nu}}}$ [mm]")
+        axp.set_ylabel(f"lag $\\varphi_1$ of the base component (modulo {360 / nu:g}) [deg]")
+        ax.set_title(f"{config.name}: 1:{nu} subharmonic branch")
+        axp.set_title("phase of the base component")
+    for a in axes:
+        a.set_xlabel("excitation (forcing) frequency [Hz]")
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")
     return _save(fig, out)

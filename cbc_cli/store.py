@@ -698,8 +698,9 @@ def write_frc(path, curves, first: int = 0) -> None:
             value = getattr(curve, extra, None)
             if value is not None:
                 attrs[extra] = value
-        if getattr(curve, "harmonic", 1) != 1:   # a superharmonic resonance's: the tracked harmonic
-            attrs.update(harmonic=int(curve.harmonic), subharmonic=1)
+        if getattr(curve, "harmonic", 1) != 1 or getattr(curve, "subharmonic", 1) != 1:
+            # a superharmonic resonance's tracked harmonic, or a subharmonic branch's base component
+            attrs.update(harmonic=int(curve.harmonic), subharmonic=int(getattr(curve, "subharmonic", 1)))
             data.update({name: np.asarray(getattr(curve, name), dtype=float) for name in HARMONIC_DATASETS})
         groups[f"frc/{j}"] = {"attrs": attrs, "datasets": data}
     replace_groups(path, groups, whole=first == 0)

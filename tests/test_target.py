@@ -348,3 +348,28 @@ def test_superharmonic_pll_through_the_target(tmp_path):
     want = np.interp(curve.frequency_hz, ref.frequency_hz, harmonic_amplitude(ref.response_harmonics, 3))
     err = np.abs(curve.harmonic_amplitude / want - 1)
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
+
+
+def test_subharmonic_through_the_target(tmp_path):
+    """The 1:3 subharmonic (configs/duffing-subharmonic.yaml, four steps of 0.25 Hz) through `cbc
+    target serve`: the forcing series on harmonic 3 of the base frequency, the transfer's drive on
+    harmonic 1, the host's per-period projection; the base component within the in-process bars
+    of harmonic balance (2 % median, 5 % max). Measured on the whole branch (29 points, pace 20):
+    0.003 / 0.22 %, the transfer in 57 s of rig time."""
+    from cbc_cli.reference.harmonic_balance import Model, subharmonic_branch
+
+    cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=33.5, frequency_step=0.25)
+    path = tmp_path / "sub.yaml"
+    path.write_text(cfg.to_yaml())
+    with served_target(path, 20.0) as address:
+        curve = get_curve("pll").run(cfg.with_target(address))
+    assert curve.status == "complete" and curve.points == 5, curve.message
+    assert "transferred onto the 1:3 subharmonic" in curve.message
+    ref = subharmonic_branch(Model.from_config(cfg), 100.0, (33.0, 35.0), 3, 34.5, harmonics=15, stability=False,
+                             max_step=0.1)
+    # 33-35 Hz holds the branch's upper side only (its fold is at 31.6 Hz): one value per frequency
+    assert ref.frequency_hz.min() > 32.9
+    order = np.argsort(ref.frequency_hz)
+    want = np.interp(curve.frequency_hz, ref.frequency_hz[order], ref.response_amplitude[order])
+    err = np.abs(curve.harmonic_amplitude / want - 1)
+    assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())

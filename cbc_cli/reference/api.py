@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from ..results import SCurve
-from .harmonic_balance import DEFAULT_HARMONICS, Model, backbone, frc, harmonic_backbone, scurve
+from .harmonic_balance import DEFAULT_HARMONICS, Model, backbone, frc, harmonic_backbone, scurve, subharmonic_branch
 
 
 def reference_frc(config, force_amplitude: float, span_hz, harmonics: int = DEFAULT_HARMONICS, stability=True):
@@ -113,6 +113,11 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
         span = _span(config)
         curves_frc = []
         for level in force_levels:
+            if config.strategy.subharmonic > 1:   # the 1:nu subharmonic branch, from the run's start frequency
+                c = reference_subharmonic(config, level, span, harmonics)
+                curves_frc.append((level, c))
+                lines.append(_subharmonic_line(c, level, config.strategy.subharmonic))
+                continue
             if model.modes:      # several modes may interact: every branch, isolas included
                 c, more = _every_branch(model, level, span, config.amplitude_range[1], harmonics, grids)
             else:                # one mode, stiffness terms and viscous damping: one branch
@@ -154,6 +159,28 @@ def write_reference(config, out, harmonics: int = DEFAULT_HARMONICS, points: int
                      f"{int((d['kind'] == -1).sum())} lower) over {fold_span(config)[0]:.4g}-{fold_span(config)[1]:.4g} Hz, "
                      f"{cusp}")
     return "\n".join(lines)
+
+
+def reference_subharmonic(config, force_amplitude, span_hz, harmonics: int = DEFAULT_HARMONICS):
+    """The model's 1:nu subharmonic branch (nu = strategy.subharmonic) at ``force_amplitude`` [N]
+    across the forcing span [Hz], found at the config's start frequency (harmonic_balance.
+    subharmonic_branch), with the base component's amplitude and lag beside it."""
+    from ..analysis.harmonics import subharmonic_lag_deg
+
+    nu = config.strategy.subharmonic
+    c = subharmonic_branch(Model.from_config(config), force_amplitude, span_hz, nu,
+                           config.experiment.frequency_list[0], harmonics=harmonics)
+    c.harmonic, c.subharmonic = 1, nu
+    c.harmonic_amplitude = c.response_amplitude
+    c.harmonic_phase_lag_deg = subharmonic_lag_deg(c.response_harmonics, c.force_harmonics, nu)[0]
+    return c
+
+
+def _subharmonic_line(c, level, nu) -> str:
+    fold = int(np.argmin(c.frequency_hz))
+    return (f"1:{nu} subharmonic branch at {level:g} N: {c.frequency_hz.size} points, its fold at "
+            f"{c.frequency_hz[fold]:.5g} Hz (X_1/{nu} = {c.response_amplitude[fold]:.4g} m), "
+            f"{int(c.stable.sum())} stable, {int((~c.stable).sum())} unstable")
 
 
 HARMONIC_BACKBONE_POINTS = 30   # a superharmonic backbone's forces at most (an FRC is traced at each)
@@ -251,8 +278,12 @@ class _Grids:
 
 
 def _span(config) -> tuple:
-    """The config's frequency span [Hz] (its one frequency +-10 % if one)."""
+    """The config's frequency span [Hz] (its one frequency +-10 % if one; a subharmonic run's from
+    its start to frequency_stop, 5 % wider)."""
     freqs = config.experiment.frequency_list
+    if config.strategy.subharmonic > 1:
+        lo, hi = sorted((freqs[0], config.strategy.frequency_stop))
+        return 0.95 * lo, 1.05 * hi
     return (min(freqs), max(freqs)) if len(freqs) > 1 else (0.9 * freqs[0], 1.1 * freqs[0])
 
 

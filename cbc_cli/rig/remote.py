@@ -667,6 +667,9 @@ class RemotePllRig(RemoteRig):
         self.design = None            # bandwidth [rad/s] -> (kp, ki), from the strategy
         self._locks: list = []        # (lag [rad], w [rad/s]) of the points locked so far
         self.harmonic = config.strategy.harmonic        # the response's harmonic whose lag is held
+        self.subharmonic = config.strategy.subharmonic  # nu: freq is the base frequency, the force on harmonic nu
+        self.injected = (0.0, 0.0)                      # a subharmonic's transfer: G [N], gamma [rad]
+        self.judge = True                               # the steady test also judges the lag (off: frequency held)
         self.decay = lock_decay(config, frequency_hz)   # the mode's delta_s [1/s]: the gains' design point
         self.stale_periods = 0        # periods the PI law did not act on: measured before its last command landed
         self.late = 0.0               # [periods] how far behind the stream the host acts (its running mean)
@@ -716,6 +719,13 @@ class RemotePllRig(RemoteRig):
     def frequency(self) -> float:
         return self._omega_i / (2 * math.pi)
 
+    def inject(self, amplitude: float, phase_deg: float = 0.0) -> None:
+        """A subharmonic's transfer: G sin(theta - gamma) [N] added at the base frequency (0: none)."""
+        self.injected = (float(amplitude), math.radians(phase_deg))
+
+    def judge_lock(self, on: bool) -> None:
+        self.judge = bool(on)
+
     def set(self, force=None, phase_deg=None, locked=True, ramp=0.0):
         self.ramp = ramp
         if force is not None:
@@ -729,7 +739,10 @@ class RemotePllRig(RemoteRig):
         largest |phase error| [rad]) per period."""
         s = self.config.strategy
         series = np.zeros(2 * 16 + 1)
-        series[1 + 16] = self.force           # b1: F sin(theta)
+        series[self.subharmonic + 16] = self.force      # b_nu: F sin(nu theta) (nu = 1 but for a subharmonic)
+        g, gamma = self.injected
+        series[1 + 16] += g * math.cos(gamma)           # + G sin(theta - gamma): a subharmonic's transfer
+        series[1] -= g * math.sin(gamma)
         self._set("forcing_coeffs", self.dialect.forcing(series))
         self._wait_applied()
         nb = 2 * self.harmonics + 1
@@ -783,7 +796,8 @@ class RemotePllRig(RemoteRig):
                 if tol > 0.0 and written % s.interval_periods == 0 and written >= s.buffer_periods:
                     b = s.buffer_periods
                     ind = float(np.max(out_x[written - b:written].std(axis=0)))
-                    if (ind < tol and float(np.max(out_e[written - b:written])) < phase_tol
+                    if (ind < tol and not self.judge) or (
+                            ind < tol and float(np.max(out_e[written - b:written])) < phase_tol
                             and steady_lag_error(out_x, out_f, out_w, written, b, self.target, self.decay,
                                                      self.harmonic) <= phase_tol):
                         code = status.STEADY
