@@ -12,6 +12,7 @@ from cbc_cli.analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_de
 from cbc_cli.cli import app
 from cbc_cli.config import ConfigError, load_config, parse_config
 from cbc_cli.reference.harmonic_balance import Model, frc, harmonic_backbone
+from cbc_cli.reference.scoring import subharmonic_errors, superharmonic_backbone_errors, superharmonic_frc_errors
 from tests.helpers import CONFIGS
 
 runner = CliRunner()
@@ -95,15 +96,6 @@ def test_the_models_superharmonic_backbone_is_its_frcs_peak_and_converged_in_har
 # ----------------------------------------------------------------------------- the experiment
 
 
-def _model_frc(cfg, curve):
-    model = Model.from_config(cfg)
-    ref = frc(model, cfg.strategy.force_amplitude, (curve.frequency_hz.min() - 0.05, curve.frequency_hz.max() + 0.05),
-              harmonics=15, stability=False, max_step=0.01)
-    assert np.all(np.diff(ref.frequency_hz) > 0)   # single-valued at 14 N: compared at the same frequency
-    return (ref.frequency_hz, harmonic_amplitude(ref.response_harmonics, K),
-            harmonic_phase_lag_deg(ref.response_harmonics, ref.force_harmonics, K))
-
-
 def test_superharmonic_frc_by_pll_on_the_third_harmonic(frc_run):
     """The issue's bars: |X_3| within 2 % median, 5 % max of the model's at the same frequency; the
     phase resonance (phi_3 = 90 deg) within 0.2 % in frequency; at least 60 points. Measured:
@@ -111,13 +103,11 @@ def test_superharmonic_frc_by_pll_on_the_third_harmonic(frc_run):
     cfg, curve, out, output = frc_run
     assert curve.status == "complete", curve.message
     assert curve.harmonic == K and curve.points >= 60
-    f_ref, x3_ref, lag_ref = _model_frc(cfg, curve)
-    err = np.abs(curve.harmonic_amplitude / np.interp(curve.frequency_hz, f_ref, x3_ref) - 1)
+    err, resonance, model_resonance = superharmonic_frc_errors(cfg, curve)
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
     lag = curve.harmonic_phase_lag_deg
     assert lag.min() < 15.0 and lag.max() > 165.0         # through the resonance
-    resonance = float(np.interp(90.0, lag, curve.frequency_hz))
-    assert abs(resonance / float(np.interp(90.0, lag_ref, f_ref)) - 1) <= 0.002
+    assert abs(resonance / model_resonance - 1) <= 0.002
     # the fundamental is off resonance: its lag stays near zero while phi_3 runs through 160 deg
     assert np.all(np.abs(curve.phase_lag_deg) < 5.0)
     assert "harmonic 3: peak X_3" in output and "phase resonance (phi_3 = 90 deg) at 10.1" in output
@@ -149,10 +139,8 @@ def test_superharmonic_backbone_by_pll(backbone_run):
     Measured: 5.9 % bend, X_3 0.03 / 0.9 %, frequency 1e-4 / 1e-3 %, 68 periods a point."""
     cfg, curve, _ = backbone_run
     assert curve.status == "complete", curve.message
-    ref = harmonic_backbone(Model.from_config(cfg), curve.force_amplitude, 30.0, K, harmonics=15)
     assert curve.frequency_hz.max() / curve.frequency_hz.min() - 1 >= 0.05
-    ea = np.abs(curve.harmonic_amplitude / harmonic_amplitude(ref.response_harmonics, K) - 1)
-    ef = np.abs(curve.frequency_hz / ref.frequency_hz - 1)
+    ea, ef = superharmonic_backbone_errors(cfg, curve)
     assert np.median(ea) <= 0.02 and ea.max() <= 0.05, (np.median(ea), ea.max())
     assert ef.max() <= 0.002, ef.max()
     np.testing.assert_allclose(curve.harmonic_phase_lag_deg, 90.0, atol=1.0)   # phase_tolerance 1 deg
@@ -268,12 +256,8 @@ def test_subharmonic_branch_reached_from_rest_and_followed(subharmonic_run):
     in 63 s of rig time at its first phase, the fold between 31.7 and 31.6 Hz (model: 31.603)."""
     cfg, curve, out, output = subharmonic_run
     assert curve.status == "complete" and curve.subharmonic == 3, curve.message
-    ref = _model_subharmonic(cfg)
+    err, ref = subharmonic_errors(cfg, curve, (31.0, 35.0))
     fold = ref.frequency_hz.min()
-    f_up, a_up, stable = _side(ref, True)
-    assert stable[1:].all()
-    want = np.interp(curve.frequency_hz, f_up, a_up)
-    err = np.abs(curve.harmonic_amplitude / want - 1)
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
     span = 34.5 - fold
     assert (curve.frequency_hz.max() - curve.frequency_hz.min()) >= 0.15 * span
@@ -331,3 +315,17 @@ def test_bad_subharmonic_is_one_line(tmp_path, change, words):
     path.write_text(yaml.safe_dump(data))
     res = runner.invoke(app, ["run", str(path), "-o", str(out)])
     assert res.exit_code == 2 and "Traceback" not in res.output and not out.exists()
+
+
+def test_tune_predicts_the_superharmonic_locks_wait(frc_run):
+    """cbc tune on the superharmonic config rehearses stretches of the curve on harmonic 3 (the
+    model's lag phi_3 gives each stretch's frequency): the predicted periods a point within a
+    factor 2 of what the whole run took (measured: 28 predicted, 20 taken)."""
+    from cbc_cli.design.pll import tune_pll
+
+    cfg, curve, _, _ = frc_run
+    report = tune_pll(cfg)
+    taken = curve.experiment_time_s * float(np.mean(curve.frequency_hz)) / curve.points
+    assert report.design["harmonic"] == 3 and 0.5 <= report.predicted_periods_per_point / taken <= 2.0
+    res = runner.invoke(app, ["tune", str(CONFIGS / "duffing-subharmonic.yaml")])
+    assert res.exit_code == 2 and "strategy.subharmonic" in res.output and "Traceback" not in res.output

@@ -335,8 +335,7 @@ def test_superharmonic_pll_through_the_target(tmp_path):
     `cbc target serve`, the host's per-period detector on harmonic 3: X_3 against the model's at
     the same frequency (harmonic balance, 15 harmonics) within the in-process bars, 2 % median and
     5 % max. Measured on the whole curve (81 points, pace 20): 0.59 / 1.53 %."""
-    from cbc_cli.analysis.harmonics import harmonic_amplitude
-    from cbc_cli.reference.harmonic_balance import Model, frc
+    from cbc_cli.reference.scoring import superharmonic_frc_errors
 
     cfg = shipped("duffing-superharmonic").with_strategy("pll", phase_step=8.0)
     path = tmp_path / "sup.yaml"
@@ -344,9 +343,7 @@ def test_superharmonic_pll_through_the_target(tmp_path):
     with served_target(path, 20.0) as address:
         curve = get_curve("pll").run(cfg.with_target(address))
     assert curve.status == "complete" and curve.points == 21, curve.message
-    ref = frc(Model.from_config(cfg), 14.0, (9.7, 10.5), harmonics=15, stability=False, max_step=0.01)
-    want = np.interp(curve.frequency_hz, ref.frequency_hz, harmonic_amplitude(ref.response_harmonics, 3))
-    err = np.abs(curve.harmonic_amplitude / want - 1)
+    err, _, _ = superharmonic_frc_errors(cfg, curve)
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
 
 
@@ -356,7 +353,7 @@ def test_subharmonic_through_the_target(tmp_path):
     harmonic 1, the host's per-period projection; the base component within the in-process bars
     of harmonic balance (2 % median, 5 % max). Measured on the whole branch (29 points, pace 20):
     0.003 / 0.22 %, the transfer in 57 s of rig time."""
-    from cbc_cli.reference.harmonic_balance import Model, subharmonic_branch
+    from cbc_cli.reference.scoring import subharmonic_errors
 
     cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=33.5, frequency_step=0.25)
     path = tmp_path / "sub.yaml"
@@ -365,11 +362,5 @@ def test_subharmonic_through_the_target(tmp_path):
         curve = get_curve("pll").run(cfg.with_target(address))
     assert curve.status == "complete" and curve.points == 5, curve.message
     assert "transferred onto the 1:3 subharmonic" in curve.message
-    ref = subharmonic_branch(Model.from_config(cfg), 100.0, (33.0, 35.0), 3, 34.5, harmonics=15, stability=False,
-                             max_step=0.1)
-    # 33-35 Hz holds the branch's upper side only (its fold is at 31.6 Hz): one value per frequency
-    assert ref.frequency_hz.min() > 32.9
-    order = np.argsort(ref.frequency_hz)
-    want = np.interp(curve.frequency_hz, ref.frequency_hz[order], ref.response_amplitude[order])
-    err = np.abs(curve.harmonic_amplitude / want - 1)
+    err, _ = subharmonic_errors(cfg, curve, (33.0, 35.0))
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())

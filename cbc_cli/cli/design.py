@@ -17,6 +17,10 @@ def _tune_pll(cfg, json_out, output, plot_path):
 
     if plot_path is not None:
         _fail("--plot: the (kd, mu) plane is CBC's; a pll or backbone config has no CBC controller")
+    if cfg.strategy.subharmonic != 1:
+        _fail(f"strategy.subharmonic: a 1:{cfg.strategy.subharmonic} subharmonic run holds its frequency along the "
+              "branch (no lock to design); its settings are the steady-state test's (interval_periods, "
+              "buffer_periods, tol_convergence)")
     if output is not None:
         from ..store import check_writable
 
@@ -29,8 +33,10 @@ def _tune_pll(cfg, json_out, output, plot_path):
 
         typer.echo(json.dumps(report.as_json(), indent=1))
     else:
-        typer.echo(f"phase-locked loop at {d['frequency_hz']:g} Hz (no CBC controller: kd, kp and the unfolding do "
-                   "not apply)")
+        on = f" on harmonic {d['harmonic']} (its lag behind {d['harmonic']}x the forcing phase; gains over {d['harmonic']})" \
+            if d.get("harmonic", 1) != 1 else ""
+        typer.echo(f"phase-locked loop{on} at {d['frequency_hz']:g} Hz (no CBC controller: kd, kp and the unfolding "
+                   "do not apply)")
         typer.echo(f"  plant: decay rate delta_s = c/2m = {d['decay_rate']:.4g} 1/s "
                    f"({d['amplitude_time_constant_periods']:.0f} periods: the amplitude's time constant)")
         typer.echo(f"  LMS phase detector: mu = {d['lms_step']:g}, low-pass w_LP = mu/(2 dt) = {d['w_lp']:.4g} rad/s")
@@ -38,7 +44,8 @@ def _tune_pll(cfg, json_out, output, plot_path):
                    f"ki = {d['ki']:.4g} rad/s^2 per rad" + (" (configured: pll_kp/pll_ki override)"
                                                            if d["configured"] else ""))
         typer.echo(f"  step boost: {d['boost_periods']} periods at {d['boost_factor']:.3g}x the drive's step")
-        typer.echo("recommended: " + ", ".join(f"{k} = {v:g}" for k, v in rec.items()))
+        typer.echo("recommended: " + ", ".join(f"{k} = {v:g}" if not isinstance(v, str) else f"{k} = {v}"
+                                               for k, v in rec.items()))
         where = ", ".join(f"{t:g}: {p:.0f}" for t, p in report.stretches)
         typer.echo(f"predicted: {report.predicted_periods_per_point:.0f} periods a point with the recommendation "
                    f"(stretches rehearsed on the model at {where}); configured settings: "

@@ -51,3 +51,52 @@ def branch_amplitude_errors(curve, piece: int, ref) -> np.ndarray:
         k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
         out.append(abs(x / ref.response_amplitude[k] - 1.0))
     return np.array(out)
+
+
+SECONDARY_HARMONICS = 15   # secondary resonances are scored at 15 harmonics of the base frequency
+
+
+def superharmonic_frc_errors(config, curve):
+    """A lock on harmonic k's FRC (strategy.harmonic) against the model's at the curve's force:
+    (|X_k| relative errors at each measured frequency, the measured and the model's frequency
+    where phi_k = 90 deg [Hz]). The model's FRC is traced finely across the measured span and must
+    be single-valued in frequency there (it is below the superharmonic's own fold)."""
+    from ..analysis.harmonics import harmonic_amplitude, harmonic_phase_lag_deg
+    from .harmonic_balance import frc
+
+    k = curve.harmonic
+    ref = frc(Model.from_config(config), curve.set_force,
+              (curve.frequency_hz.min() - 0.05, curve.frequency_hz.max() + 0.05),
+              harmonics=SECONDARY_HARMONICS, stability=False, max_step=0.01)
+    if not np.all(np.diff(ref.frequency_hz) > 0):
+        raise ValueError("the model's FRC folds across the measured span: not scored at the same frequency")
+    want = np.interp(curve.frequency_hz, ref.frequency_hz, harmonic_amplitude(ref.response_harmonics, k))
+    lag_ref = harmonic_phase_lag_deg(ref.response_harmonics, ref.force_harmonics, k)
+    return (np.abs(curve.harmonic_amplitude / want - 1.0),
+            float(np.interp(90.0, curve.harmonic_phase_lag_deg, curve.frequency_hz)),
+            float(np.interp(90.0, lag_ref, ref.frequency_hz)))
+
+
+def superharmonic_backbone_errors(config, curve):
+    """A superharmonic backbone against the model's at each measured force: (|X_k| relative errors,
+    frequency relative errors)."""
+    from ..analysis.harmonics import harmonic_amplitude
+    from .api import reference_harmonic_backbone
+
+    ref = reference_harmonic_backbone(config, curve.force_amplitude, harmonics=SECONDARY_HARMONICS)
+    return (np.abs(curve.harmonic_amplitude / harmonic_amplitude(ref.response_harmonics, curve.harmonic) - 1.0),
+            np.abs(curve.frequency_hz / ref.frequency_hz - 1.0))
+
+
+def subharmonic_errors(config, curve, span_hz):
+    """A measured 1:nu subharmonic branch against the model's stable side at the same forcing
+    frequencies: (the base component's relative errors, the model's branch). ``span_hz`` [Hz]: the
+    forcing span the model's branch is traced over (from the run's start frequency)."""
+    from .harmonic_balance import subharmonic_branch
+
+    s = config.strategy
+    ref = subharmonic_branch(Model.from_config(config), s.force_amplitude, span_hz, s.subharmonic,
+                             config.experiment.frequency_list[0], harmonics=SECONDARY_HARMONICS, max_step=0.1)
+    f, a = ref.frequency_hz[ref.stable], ref.response_amplitude[ref.stable]
+    order = np.argsort(f)
+    return np.abs(curve.harmonic_amplitude / np.interp(curve.frequency_hz, f[order], a[order]) - 1.0), ref
