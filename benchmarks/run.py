@@ -7,7 +7,7 @@ formed from timings taken in this same run, side by side.
     python benchmarks/run.py TOPIC [TOPIC]   those topics measured again, their sections replaced
 
 Topics (one module each, the shared harness in harness.py): kernel, startup, manifold, campaigns,
-curves (speed.py), seam (speed.py), targets, helic (targets.py), folds, isolas, view.
+curves (speed.py), seam (speed.py), targets, helic (targets.py), folds, isolas, secondary, view.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import folds  # noqa: E402
 import isolas  # noqa: E402
+import secondary  # noqa: E402
 import manifold  # noqa: E402
 import speed  # noqa: E402
 import targets  # noqa: E402
@@ -51,6 +52,7 @@ TOPICS = {
     "helic": targets.helic_figures,
     "folds": folds.folds_figures,
     "isolas": _with_tmp(isolas.isola_figures),
+    "secondary": _with_tmp(secondary.secondary_figures),
     "view": lambda add: view.view_figures(add, shot=ROOT / "docs" / "gallery" / "view-live.png"),
 }
 

@@ -252,8 +252,8 @@ def test_subharmonic_branch_reached_from_rest_and_followed(subharmonic_run):
     """The issue's bars: reached from rest, the stable branch followed over >= 15 % of its span
     (from the transfer to the fold), the base component within 2 % median / 5 % max of harmonic
     balance at the same forcing frequency; the transfer's rig time stated. Measured: 29 points
-    from 34.5 to 31.7 Hz (91 % of the stable side's 31.60-34.68 Hz), 0.003 / 0.22 %, the transfer
-    in 63 s of rig time at its first phase, the fold between 31.7 and 31.6 Hz (model: 31.603)."""
+    from 34.5 to 31.7 Hz (91 % of the stable side's 31.60-34.68 Hz), 0.012 / 0.37 %, the transfer
+    in 56 s of rig time at its first phase, the fold between 31.7 and 31.6 Hz (model: 31.603)."""
     cfg, curve, out, output = subharmonic_run
     assert curve.status == "complete" and curve.subharmonic == 3, curve.message
     err, ref = subharmonic_errors(cfg, curve, (31.0, 35.0))

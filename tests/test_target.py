@@ -352,7 +352,7 @@ def test_subharmonic_through_the_target(tmp_path):
     target serve`: the forcing series on harmonic 3 of the base frequency, the transfer's drive on
     harmonic 1, the host's per-period projection; the base component within the in-process bars
     of harmonic balance (2 % median, 5 % max). Measured on the whole branch (29 points, pace 20):
-    0.003 / 0.22 %, the transfer in 57 s of rig time."""
+    see benchmarks/RESULTS.md, Secondary resonances."""
     from cbc_cli.reference.scoring import subharmonic_errors
 
     cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=33.5, frequency_step=0.25)

@@ -157,8 +157,8 @@ def _cannot_lock(config, rec, failure: str, predicted: float) -> str:
 def configured_warnings(config) -> list[str]:
     """Before a run (cbc validate, cbc run): explicit settings of a phase-locked loop that cannot
     lock, by rehearsing two stretches of the curve on the model (only when some are set)."""
-    if config.strategy.type not in ("pll", "backbone"):
-        return []
+    if config.strategy.type not in ("pll", "backbone") or config.strategy.subharmonic != 1:
+        return []   # (a subharmonic run holds its frequency: no lock to rehearse)
     rec = recommended_settings(config)
     if not _explicit(config, rec, PRE_RUN_FACTOR):
         return []
