@@ -54,6 +54,7 @@ nav:
       - Stability from data: stability.md
       - Folds and the cusp: folds.md
       - Modal interactions and isolas: isolas.md
+      - Secondary resonances: secondary.md
       - Watching a campaign: view.md
       - Batches, clusters, interruptions: batches.md
       - Reproducing the paper: paper.md

@@ -43,7 +43,8 @@ def main():
         cbc("run", "configs/two-mode-isola-arclength.yaml", "-o", tmp / "isola.h5", "--quiet")
         cbc("plot", tmp / "isola.h5", "-o", OUT / "isola-arclength.png")
         for name, figure in (("duffing-superharmonic", "superharmonic-frc"),
-                             ("duffing-superharmonic-backbone", "superharmonic-backbone")):
+                             ("duffing-superharmonic-backbone", "superharmonic-backbone"),
+                             ("duffing-subharmonic", "subharmonic")):
             cbc("run", f"configs/{name}.yaml", "-o", tmp / f"{name}.h5", "--quiet")
             cbc("plot", tmp / f"{name}.h5", "-o", OUT / f"{figure}.png")
         cbc("tune", "configs/beam-cubic-stepped.yaml", "--plot", OUT / "tune-plane.png")
