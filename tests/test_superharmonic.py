@@ -113,7 +113,7 @@ def test_superharmonic_frc_by_pll_on_the_third_harmonic(frc_run):
     assert "harmonic 3: peak X_3" in output and "phase resonance (phi_3 = 90 deg) at 10.1" in output
 
 
-def test_superharmonic_results_are_checked(frc_run, backbone_run):
+def test_superharmonic_results_are_checked(frc_run, backbone_run, tmp_path):
     """The results carry attrs harmonic, subharmonic and the tracked harmonic's datasets, which
     cbc check recomputes from the harmonics (and rejects when they disagree)."""
     import h5py
@@ -127,9 +127,13 @@ def test_superharmonic_results_are_checked(frc_run, backbone_run):
         np.testing.assert_allclose(g["harmonic_amplitude"][()], harmonic_amplitude(g["response_harmonics"][()], 3))
     res = runner.invoke(app, ["check", str(backbone_run[2])])
     assert res.exit_code == 0, res.output
-    with h5py.File(out, "r+") as f:
+    import shutil
+
+    bad = tmp_path / "bad.h5"       # (a copy: the module's other tests read the run's file)
+    shutil.copy(out, bad)
+    with h5py.File(bad, "r+") as f:
         f["frc/0/harmonic_amplitude"][0] *= 1.1
-    res = runner.invoke(app, ["check", str(out)])
+    res = runner.invoke(app, ["check", str(bad)])
     assert res.exit_code != 0 and "harmonic_amplitude" in res.output
 
 
@@ -203,12 +207,12 @@ def subharmonic_run(tmp_path_factory):
     return load_config(CONFIGS / "duffing-subharmonic.yaml"), read_curves(out)["frc/0"], out, res.output
 
 
-def _model_subharmonic(cfg, harmonics=15):
+def _model_subharmonic(cfg, harmonics=15, stability=True):
     from cbc_cli.reference.harmonic_balance import subharmonic_branch
 
     s = cfg.strategy
     return subharmonic_branch(Model.from_config(cfg), s.force_amplitude, (31.0, 35.0), s.subharmonic, 34.5,
-                              harmonics=harmonics, max_step=0.1)
+                              harmonics=harmonics, max_step=0.1, stability=stability)
 
 
 def _side(curve, upper: bool):
@@ -232,7 +236,7 @@ def test_the_models_subharmonic_branch_converges_and_folds():
     from cbc_cli.reference.harmonic_balance import HarmonicBalance
 
     cfg = load_config(CONFIGS / "duffing-subharmonic.yaml")
-    b15, b9 = _model_subharmonic(cfg), _model_subharmonic(cfg, harmonics=9)
+    b15, b9 = _model_subharmonic(cfg), _model_subharmonic(cfg, harmonics=9, stability=False)
     assert 31.5 < b15.frequency_hz.min() < 31.7
     assert abs(b9.frequency_hz.min() / b15.frequency_hz.min() - 1) < 1e-6
     for upper in (True, False):
@@ -329,3 +333,17 @@ def test_tune_predicts_the_superharmonic_locks_wait(frc_run):
     assert report.design["harmonic"] == 3 and 0.5 <= report.predicted_periods_per_point / taken <= 2.0
     res = runner.invoke(app, ["tune", str(CONFIGS / "duffing-subharmonic.yaml")])
     assert res.exit_code == 2 and "strategy.subharmonic" in res.output and "Traceback" not in res.output
+
+
+def test_the_live_view_serves_the_tracked_component(frc_run, subharmonic_run):
+    """cbc view's data: a lock on harmonic 3 carries its harmonic and X_3 (the page plots it), a
+    subharmonic branch its nu; both as the file holds them."""
+    from cbc_cli.view.data import FileView
+
+    _, curve, out, _ = frc_run
+    c = FileView(out).curves()["frc/0"]
+    assert c["harmonic"] == 3 and c["subharmonic"] == 1
+    np.testing.assert_allclose(c["harmonic_amplitude"], curve.harmonic_amplitude)
+    _, sub, out, _ = subharmonic_run
+    c = FileView(out).curves()["frc/0"]
+    assert c["subharmonic"] == 3 and len(c["harmonic_amplitude"]) == sub.points

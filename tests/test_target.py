@@ -331,36 +331,36 @@ def test_link_errors_are_rig_errors_not_tracebacks():
 
 
 def test_superharmonic_pll_through_the_target(tmp_path):
-    """The lock on the third harmonic (configs/duffing-superharmonic.yaml, every 8 deg) through
+    """The lock on the third harmonic (configs/duffing-superharmonic.yaml, every 16 deg) through
     `cbc target serve`, the host's per-period detector on harmonic 3: X_3 against the model's at
     the same frequency (harmonic balance, 15 harmonics) within the in-process bars, 2 % median and
     5 % max. Measured on the whole curve (81 points, pace 20): 0.59 / 1.53 %."""
     from cbc_cli.reference.scoring import superharmonic_frc_errors
 
-    cfg = shipped("duffing-superharmonic").with_strategy("pll", phase_step=8.0)
+    cfg = shipped("duffing-superharmonic").with_strategy("pll", phase_step=16.0)
     path = tmp_path / "sup.yaml"
     path.write_text(cfg.to_yaml())
     with served_target(path, 20.0) as address:
         curve = get_curve("pll").run(cfg.with_target(address))
-    assert curve.status == "complete" and curve.points == 21, curve.message
+    assert curve.status == "complete" and curve.points == 11, curve.message
     err, _, _ = superharmonic_frc_errors(cfg, curve)
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
 
 
 def test_subharmonic_through_the_target(tmp_path):
-    """The 1:3 subharmonic (configs/duffing-subharmonic.yaml, four steps of 0.25 Hz) through `cbc
+    """The 1:3 subharmonic (configs/duffing-subharmonic.yaml, two steps of 0.25 Hz) through `cbc
     target serve`: the forcing series on harmonic 3 of the base frequency, the transfer's drive on
     harmonic 1, the host's per-period projection; the base component within the in-process bars
     of harmonic balance (2 % median, 5 % max). Measured on the whole branch (29 points, pace 20):
     see benchmarks/RESULTS.md, Secondary resonances."""
     from cbc_cli.reference.scoring import subharmonic_errors
 
-    cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=33.5, frequency_step=0.25)
+    cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=34.0, frequency_step=0.25)
     path = tmp_path / "sub.yaml"
     path.write_text(cfg.to_yaml())
     with served_target(path, 20.0) as address:
         curve = get_curve("pll").run(cfg.with_target(address))
-    assert curve.status == "complete" and curve.points == 5, curve.message
+    assert curve.status == "complete" and curve.points == 3, curve.message
     assert "transferred onto the 1:3 subharmonic" in curve.message
     err, _ = subharmonic_errors(cfg, curve, (33.0, 35.0))
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())

@@ -25,10 +25,16 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
     s = cfg.strategy
     if s.type == "arclength":
         what = f"arclength CBC: the FRC at {s.force_amplitude:g} N across {freqs[0]:g}-{freqs[-1]:g} Hz"
+    elif s.type == "pll" and s.subharmonic > 1:
+        what = (f"1:{s.subharmonic} subharmonic branch at {s.force_amplitude:g} N: transferred onto at {freqs[0]:g} Hz, "
+                f"followed to {s.frequency_stop:g} Hz in steps of {s.frequency_step:g} Hz")
     elif s.type == "pll":
-        what = f"phase-locked loop: the FRC at {s.force_amplitude:g} N from {s.phase_start:g} to {s.phase_stop:g} deg"
+        on = f" on harmonic {s.harmonic}" if s.harmonic != 1 else ""
+        what = (f"phase-locked loop{on}: the FRC at {s.force_amplitude:g} N from {s.phase_start:g} to "
+                f"{s.phase_stop:g} deg")
     elif s.type == "backbone":
-        what = f"phase-locked loop: the backbone from {s.force_start:g} to {s.force_stop:g} N"
+        on = f" on harmonic {s.harmonic}" if s.harmonic != 1 else ""
+        what = f"phase-locked loop{on}: the backbone from {s.force_start:g} to {s.force_stop:g} N"
     elif s.type == "folds":
         what = (f"folds: the fold curve from a stepped S-curve at {s.frequency_start:g} Hz toward "
                 f"{s.frequency_stop:g} Hz")
@@ -36,7 +42,7 @@ def validate(config: Path = typer.Argument(..., help="YAML config file (schema: 
         what = f"{len(freqs)} S-curve(s), {s.type} CBC"
     typer.echo(f"# {what}, output {cfg.output_path()}")
     for key, (value, why) in cfg.chosen_defaults.items():
-        typer.echo(f"# default for {s.type}: strategy.{key} = {value:g} ({why})")
+        typer.echo(f"# default for {s.type}: strategy.{key} = {value if isinstance(value, str) else format(value, 'g')} ({why})")
     from ..design.warnings import run_warnings
 
     for warning in run_warnings(cfg):

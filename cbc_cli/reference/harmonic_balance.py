@@ -713,7 +713,10 @@ def subharmonic_branch(model: Model, force_amplitude: float, span_hz, nu: int, s
     Xs, ws = Xs[inside], ws[inside]
     Fs = np.zeros_like(Xs)
     Fs[:, 2 * nu - 1:2 * nu + 1] = np.array(forces)[inside][:, 2 * nu - 1:2 * nu + 1]
-    stable = floquet_stable(model, Xs, Fs, ws) if stability else np.ones(ws.size, dtype=bool)
+    if stability == "sparse":
+        stable = floquet_stable_sparse(model, Xs, Fs, ws)
+    else:
+        stable = floquet_stable(model, Xs, Fs, ws) if stability else np.ones(ws.size, dtype=bool)
     return ReferenceCurve(nu * ws / (2 * math.pi), Xs, Fs, stable)
 
 

@@ -96,7 +96,8 @@ def subharmonic_errors(config, curve, span_hz):
 
     s = config.strategy
     ref = subharmonic_branch(Model.from_config(config), s.force_amplitude, span_hz, s.subharmonic,
-                             config.experiment.frequency_list[0], harmonics=SECONDARY_HARMONICS, max_step=0.1)
+                             config.experiment.frequency_list[0], harmonics=SECONDARY_HARMONICS, max_step=0.1,
+                             stability="sparse")
     f, a = ref.frequency_hz[ref.stable], ref.response_amplitude[ref.stable]
     order = np.argsort(f)
     return np.abs(curve.harmonic_amplitude / np.interp(curve.frequency_hz, f[order], a[order]) - 1.0), ref

@@ -263,8 +263,9 @@ class FileView:
             if "branch_closed" in a:
                 c["branch_closed"] = [bool(v) for v in np.atleast_1d(a["branch_closed"])]
                 c["isolas"] = int(a.get("isolas", 0))
-            if "harmonic" in a:   # a lock on harmonic k > 1: its amplitude is the curve's
+            if "harmonic" in a:   # a lock on harmonic k > 1 (its amplitude is the curve's), or a subharmonic
                 c["harmonic"] = int(a["harmonic"])
+                c["subharmonic"] = int(a.get("subharmonic", 1))
             for at in ("force_amplitude", "cusp_frequency_hz", "cusp_force", "lost_packets", "recaptured_periods"):
                 if at in a:
                     c["set_force" if at == "force_amplitude" else at] = _num(a[at])

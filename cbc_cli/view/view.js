@@ -113,15 +113,17 @@ function drawLatest(p) {
 
 function drawCurves(c) {
   const frc = [], folds = [];
-  let k = 0, harmonic = 1;
+  let k = 0, harmonic = 1, subharmonic = 1;
   for (const [name, v] of Object.entries(c)) {
     const color = COLORS[k++ % COLORS.length];
     if (v.type === "frc" || v.type === "backbone") {
       // a lock on harmonic h > 1 (a superharmonic resonance): the curve is that harmonic's amplitude
       const h = v.harmonic || 1, amp = h > 1 && v.harmonic_amplitude ? v.harmonic_amplitude : v.response_amplitude;
+      const nu = v.subharmonic || 1;   // a 1:nu subharmonic branch: its base component, against the forcing frequency
       harmonic = Math.max(harmonic, h);
+      subharmonic = Math.max(subharmonic, nu);
       const label = (v.type === "backbone" ? "backbone" : `${name}${v.set_force != null ? ` (${fmt(v.set_force, 3)} N)` : ""}`)
-        + (h > 1 ? `, harmonic ${h}` : "");
+        + (h > 1 ? `, harmonic ${h}` : "") + (nu > 1 ? `, 1:${nu} subharmonic` : "");
       // each piece of the FRC its own trace (an isola closed on itself), never a line between two
       const pieces = v.branch ? [...new Set(v.branch)] : [0];
       for (const b of pieces) {
@@ -160,7 +162,7 @@ function drawCurves(c) {
   if (frc.length) {
     $("frc-box").classList.remove("hidden");
     Plotly.react("frc", frc, { ...LAYOUT, legend: TOP_LEGEND, xaxis: { title: { text: "f [Hz]" } },
-                               yaxis: { title: { text: harmonic > 1 ? `X_${harmonic} [m]` : "X_f [m]" }, exponentformat: "e" } }, CONFIG);
+                               yaxis: { title: { text: harmonic > 1 ? `X_${harmonic} [m]` : subharmonic > 1 ? `X_1/${subharmonic} [m]` : "X_f [m]" }, exponentformat: "e" } }, CONFIG);
   }
   if (folds.length) {
     $("folds-box").classList.remove("hidden");
