@@ -122,10 +122,14 @@ def test_plot_writes_png(tmp_path):
 
 
 def test_console_script_and_shipped_configs_validate():
+    # the console script once (its start-up is benchmarked); every shipped config through the same
+    # command in-process (a process each cost 0.5 s)
     exe = os.path.join(os.path.dirname(sys.executable), "cbc")
+    out = subprocess.run([exe, "validate", str(CONFIGS / "beam-cubic-stepped.yaml")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
     for cfg in sorted(CONFIGS.glob("*.yaml")):
-        out = subprocess.run([exe, "validate", str(cfg)], capture_output=True, text=True)
-        assert out.returncode == 0, (cfg, out.stderr)
+        res = runner.invoke(app, ["validate", str(cfg)])
+        assert res.exit_code == 0 and ": valid" in res.output, (cfg, res.output)
 
 
 @pytest.mark.parametrize("args", [["--help"], ["validate", str(CONFIGS / "beam-cubic-stepped.yaml")]])

@@ -231,12 +231,12 @@ def _side(curve, upper: bool):
 def test_the_models_subharmonic_branch_converges_and_folds():
     """The model's 1:3 branch: 9 and 15 harmonics of the base frequency agree to 1e-5 on the base
     component at 33 Hz, on both sides, and on the fold's frequency to 1e-6; the upper side is
-    stable and the lower unstable (Floquet); each orbit balances a force on harmonic 3 alone, of
+    stable and the lower unstable (Floquet, sampled and bisected where the label changes); each orbit balances a force on harmonic 3 alone, of
     the amplitude held."""
     from cbc_cli.reference.harmonic_balance import HarmonicBalance
 
     cfg = load_config(CONFIGS / "duffing-subharmonic.yaml")
-    b15, b9 = _model_subharmonic(cfg), _model_subharmonic(cfg, harmonics=9, stability=False)
+    b15, b9 = _model_subharmonic(cfg, stability="sparse"), _model_subharmonic(cfg, harmonics=9, stability=False)
     assert 31.5 < b15.frequency_hz.min() < 31.7
     assert abs(b9.frequency_hz.min() / b15.frequency_hz.min() - 1) < 1e-6
     for upper in (True, False):

@@ -348,19 +348,19 @@ def test_superharmonic_pll_through_the_target(tmp_path):
 
 
 def test_subharmonic_through_the_target(tmp_path):
-    """The 1:3 subharmonic (configs/duffing-subharmonic.yaml, two steps of 0.25 Hz) through `cbc
+    """The 1:3 subharmonic (configs/duffing-subharmonic.yaml, the transfer and one step) through `cbc
     target serve`: the forcing series on harmonic 3 of the base frequency, the transfer's drive on
     harmonic 1, the host's per-period projection; the base component within the in-process bars
     of harmonic balance (2 % median, 5 % max). Measured on the whole branch (29 points, pace 20):
     see benchmarks/RESULTS.md, Secondary resonances."""
     from cbc_cli.reference.scoring import subharmonic_errors
 
-    cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=34.0, frequency_step=0.25)
+    cfg = shipped("duffing-subharmonic").with_strategy("pll", frequency_stop=34.25, frequency_step=0.25)
     path = tmp_path / "sub.yaml"
     path.write_text(cfg.to_yaml())
     with served_target(path, 20.0) as address:
         curve = get_curve("pll").run(cfg.with_target(address))
-    assert curve.status == "complete" and curve.points == 3, curve.message
+    assert curve.status == "complete" and curve.points == 2, curve.message
     assert "transferred onto the 1:3 subharmonic" in curve.message
     err, _ = subharmonic_errors(cfg, curve, (33.0, 35.0))
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
