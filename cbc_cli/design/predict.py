@@ -189,13 +189,15 @@ def _wait(ctx: Context, s: Settings, deviation, tol: float) -> int:
     checks = np.arange(interval, budget + 1, interval)
     checks = checks[checks >= buffer]
     expected, survive = 0.0, 1.0
+    back = np.arange(1 - buffer, 1)
     for b in range(0, checks.size, 4):  # a few checks at a time: most points pass at the first
         cs = checks[b:b + 4]
         lo = int(cs[0]) - buffer + 1
         dev = deviation(np.arange(lo, int(cs[-1]) + 1))
-        for p in cs:
-            window = dev[p - buffer + 1 - lo:p + 1 - lo]
-            chance = ctx.noise_pass(tol - float(np.max(np.std(window, axis=0))))
+        # each check's window of the last buffer periods, all at once: its largest std
+        spread = np.std(dev[(cs - lo)[:, None] + back[None, :]], axis=1).max(axis=1)
+        for p, sd in zip(cs.tolist(), spread.tolist()):
+            chance = ctx.noise_pass(tol - sd)
             expected += survive * chance * p
             survive *= 1.0 - chance
         if survive < 1e-6:
@@ -268,27 +270,27 @@ class _Superposed:
     def __init__(self, responses):
         self.responses = responses
         self.settled = np.zeros(responses.shape[2])
-        self.times: list[int] = []
-        self.sizes: list[float] = []
-        self.bins: list[int] = []
+        self.times = np.zeros(0, dtype=np.int64)
+        self.sizes = np.zeros(0)
+        self.bins = np.zeros(0, dtype=np.int64)
 
     def add(self, time: int, size: float, bin_index: int = 0) -> None:
         last = self.responses.shape[1] - 1
-        keep = [j for j, t in enumerate(self.times) if time - t < last]
-        for j in range(len(self.times)):
-            if j not in keep:
-                self.settled += self.sizes[j] * self.responses[self.bins[j], last]
-        self.times = [self.times[j] for j in keep] + [time]
-        self.sizes = [self.sizes[j] for j in keep] + [size]
-        self.bins = [self.bins[j] for j in keep] + [int(bin_index)]
+        old = time - self.times >= last
+        if old.any():
+            self.settled += self.sizes[old] @ self.responses[self.bins[old], last]
+        keep = ~old
+        self.times = np.append(self.times[keep], time)
+        self.sizes = np.append(self.sizes[keep], size)
+        self.bins = np.append(self.bins[keep], int(bin_index))
 
     def at(self, periods) -> np.ndarray:
         """The coefficients at the absolute periods (0 = the first period after the first step; no
         earlier than the last step added)."""
-        lags = np.asarray(periods)[:, None] - np.asarray(self.times)[None, :]
-        lags = np.clip(lags, 0, self.responses.shape[1] - 1)  # each response holds its last row
-        rows = self.responses[np.asarray(self.bins)[None, :], lags]
-        return self.settled + np.einsum("k,pkc->pc", np.asarray(self.sizes), rows)
+        lags = np.asarray(periods)[:, None] - self.times[None, :]
+        np.minimum(lags, self.responses.shape[1] - 1, out=lags)  # each response holds its last row
+        rows = self.responses[self.bins[None, :], lags]
+        return self.settled + np.einsum("k,pkc->pc", self.sizes, rows)
 
 
 def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
@@ -335,7 +337,9 @@ def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
         # response's fundamental along the model's S-curve
         moved = np.abs(np.diff(np.concatenate([[0.0], plan.rig[:, 1]])))
         steps = moved / np.maximum(gain[bins], 1e-300)
-        lin_x, lin_f, lin_e = _Superposed(rx), _Superposed(rf), _Superposed(re_)
+        # x alone for the steady test; x, f and the force error side by side for each point's mean
+        lin_x, lin_all = _Superposed(rx), _Superposed(np.concatenate([rx, rf, re_], axis=2))
+        cx, cf = rx.shape[2], rf.shape[2]
         now = 0
         linear_error = np.zeros(plan.points, dtype=complex)
         weights = []   # the LMS weights at each point's end, as phasors: the response's plus the error left
@@ -349,7 +353,7 @@ def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
                 else:
                     error -= plan.rig[j] - plan.rig[j - 1]
                 error[1] = 0.0
-            for sup in (lin_x, lin_f, lin_e):
+            for sup in (lin_x, lin_all):
                 sup.add(now, steps[j], bins[j])
             e0 = error.copy()
             target = steps[:j + 1] @ steady[bins[:j + 1]]   # the linear part's coefficients once settled
@@ -371,9 +375,8 @@ def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:
             forces[j] = G * S * error
             # the linear part's force error: the point is the mean of the last buffer periods
             window = now - 1 - np.arange(min(s.buffer_periods, wait))
-            xm = lin_x.at(window).mean(axis=0)
-            fm = lin_f.at(window).mean(axis=0)
-            em = lin_e.at(window).mean(axis=0)
+            mean = lin_all.at(window).mean(axis=0)
+            xm, fm, em = mean[:cx], mean[cx:cx + cf], mean[cx + cf:]
             x1 = complex(xm[1], xm[2])
             linear_error[j] = complex(em[0], em[1]) / x1 if abs(x1) > 0 else 0.0
             lin_forces = phasors(fm, plan.harmonics)
