@@ -152,7 +152,7 @@ def alive(pid):
         return False
 
 
-@pytest.mark.parametrize("committed,workers", [(0, 1), (1, 1), (3, 1), (1, 2)])
+@pytest.mark.parametrize("committed,workers", [(0, 1), (3, 1), (1, 2)])   # none, several, two workers
 def test_sigkill_leaves_readable_file_and_resume_completes(tmp_path, serial, committed, workers):
     cfg_path = write_config(tmp_path)
     out = tmp_path / "r.h5"

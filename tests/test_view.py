@@ -435,7 +435,9 @@ def test_the_merge_at_a_runs_end_never_hides_an_s_curve(tmp_path):
         assert v.refresh()["state"] == "finished"
 
 
-@pytest.mark.parametrize("dask", [False, True], ids=["local", "dask"])
+# the Dask case (13 s: a cluster started) runs in make bench; make test checks the view in the run's
+# process here and the workers' points through the scheduler in test_batch
+@pytest.mark.parametrize("dask", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["local", "dask"])
 def test_run_with_view_grows_while_it_runs(tmp_path, dask):
     """cbc run --view on `cbc target serve` at pace 5 (2), in the run's process and on a Dask
     cluster's worker (whose points come through the scheduler, not a shared disk): the serving
