@@ -267,22 +267,36 @@ class _Superposed:
     each from the response (B, periods, 2H+1) of its amplitude bin. Steps whose response has
     settled (older than its length) are folded into a constant."""
 
-    def __init__(self, responses):
+    def __init__(self, responses, capacity: int = 64):
         self.responses = responses
         self.settled = np.zeros(responses.shape[2])
-        self.times = np.zeros(0, dtype=np.int64)
-        self.sizes = np.zeros(0)
-        self.bins = np.zeros(0, dtype=np.int64)
+        self._times = np.zeros(capacity, dtype=np.int64)
+        self._sizes = np.zeros(capacity)
+        self._bins = np.zeros(capacity, dtype=np.int64)
+        self._first = self._end = 0   # the live steps: [first, end), oldest first
+        self.times, self.sizes, self.bins = self._times[:0], self._sizes[:0], self._bins[:0]
 
     def add(self, time: int, size: float, bin_index: int = 0) -> None:
         last = self.responses.shape[1] - 1
-        old = time - self.times >= last
-        if old.any():
-            self.settled += self.sizes[old] @ self.responses[self.bins[old], last]
-        keep = ~old
-        self.times = np.append(self.times[keep], time)
-        self.sizes = np.append(self.sizes[keep], size)
-        self.bins = np.append(self.bins[keep], int(bin_index))
+        first = self._first
+        while first < self._end and time - self._times[first] >= last:   # steps are added in time order
+            self.settled += self._sizes[first] * self.responses[self._bins[first], last]
+            first += 1
+        if self._end == self._times.size:   # full: move the live steps to the front, or grow
+            n = self._end - first
+            grow = 2 if n > self._times.size // 2 else 1
+            for name in ("_times", "_sizes", "_bins"):
+                old = getattr(self, name)
+                new = np.zeros(grow * old.size, dtype=old.dtype)
+                new[:n] = old[first:self._end]
+                setattr(self, name, new)
+            first, self._end = 0, n
+        self._first = first
+        self._times[self._end], self._sizes[self._end], self._bins[self._end] = time, size, int(bin_index)
+        self._end += 1
+        self.times = self._times[first:self._end]
+        self.sizes = self._sizes[first:self._end]
+        self.bins = self._bins[first:self._end]
 
     def at(self, periods) -> np.ndarray:
         """The coefficients at the absolute periods (0 = the first period after the first step; no
