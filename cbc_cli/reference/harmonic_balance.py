@@ -111,7 +111,27 @@ class HarmonicBalance:
 
     # -- pieces -------------------------------------------------------------------------
     def linear(self, omega: float) -> np.ndarray:
-        """L(w): the linear dynamic stiffness acting on X [N/m]."""
+        """L(w): the linear dynamic stiffness acting on X [N/m] (read-only: the last frequency's
+        is kept, as Newton at one frequency asks for it at every iteration)."""
+        cached = self.__dict__.get("_linear_at")
+        if cached is not None and cached[0] == omega:
+            return cached[1]
+        lin = self._linear(omega)
+        lin.setflags(write=False)
+        self._linear_at = (omega, lin)
+        return lin
+
+    def dlinear(self, omega: float) -> np.ndarray:
+        """dL/dw (read-only, the last frequency's kept as :meth:`linear`'s)."""
+        cached = self.__dict__.get("_dlinear_at")
+        if cached is not None and cached[0] == omega:
+            return cached[1]
+        d = self._dlinear(omega)
+        d.setflags(write=False)
+        self._dlinear_at = (omega, d)
+        return d
+
+    def _linear(self, omega: float) -> np.ndarray:
         m, c, k = self.model.mass, self.model.damping, self.model.stiffness
         lin = np.zeros((self.nb, self.nb))
         if self.model.modes:
@@ -133,8 +153,7 @@ class HarmonicBalance:
             lin[co, s] = c * h * omega
         return lin
 
-    def dlinear(self, omega: float) -> np.ndarray:
-        """dL/dw."""
+    def _dlinear(self, omega: float) -> np.ndarray:
         m, c = self.model.mass, self.model.damping
         d = np.zeros((self.nb, self.nb))
         if self.model.modes:
