@@ -44,15 +44,44 @@ def integrate_forced(x, v, t0, duration, steps, force, omega, mass, damping, sti
 
 
 @njit(cache=True)
+def _force_samples(force, omega, duration, steps):
+    """f at the RK4 nodes of :func:`integrate_forced` from t0 = 0: [2i] at t_i, [2i + 1] at
+    t_i + h/2, [2 steps] at t_{steps-1} + h, with t_i accumulated as there (the same values to
+    the bit, computed once for every integration over the same period)."""
+    harmonics = (force.size - 1) // 2
+    h = duration / steps
+    out = np.empty(2 * steps + 1)
+    t = 0.0
+    for i in range(steps):
+        out[2 * i] = _harmonic_force(force, omega, t, harmonics)
+        out[2 * i + 1] = _harmonic_force(force, omega, t + 0.5 * h, harmonics)
+        if i == steps - 1:
+            out[2 * steps] = _harmonic_force(force, omega, t + h, harmonics)
+        t += h
+    return out
+
+
+@njit(cache=True)
+def _integrate_samples(x, v, duration, steps, fs, mass, damping, stiffness, poly, terms):
+    """:func:`integrate_forced` from t0 = 0 on the force samples of :func:`_force_samples`."""
+    h = duration / steps
+    inv_mass = 1.0 / mass
+    for i in range(steps):
+        x, v = rk4_step(x, v, fs[2 * i], fs[2 * i + 1], fs[2 * i + 2], h, inv_mass, damping, stiffness, poly, terms)
+    return x, v
+
+
+@njit(cache=True)
 def monodromy(x0, v0, force, omega, steps, eps_x, eps_v, mass, damping, stiffness, poly, terms):
     """Monodromy matrix of one forcing period about (x0, v0) by central differences (2x2)."""
     period = 2.0 * math.pi / omega
     out = np.empty((2, 2))
+    fs = _force_samples(force, omega, period, steps)   # the four integrations share the forcing
     for j in range(2):
         dx = eps_x if j == 0 else 0.0
         dv = eps_v if j == 1 else 0.0
-        xp, vp = integrate_forced(x0 + dx, v0 + dv, 0.0, period, steps, force, omega, mass, damping, stiffness, poly, terms)
-        xm, vm = integrate_forced(x0 - dx, v0 - dv, 0.0, period, steps, force, omega, mass, damping, stiffness, poly, terms)
+        xp, vp = _integrate_samples(x0 + dx, v0 + dv, period, steps, fs, mass, damping, stiffness, poly, terms)
+        xm, vm = _integrate_samples(x0 - dx, v0 - dv, period, steps, fs, mass, damping, stiffness, poly, terms)
         scale = 2.0 * (eps_x if j == 0 else eps_v)
         out[0, j] = (xp - xm) / scale
         out[1, j] = (vp - vm) / scale
@@ -80,6 +109,16 @@ def monodromy_modal(q0, v0, force, omega, steps, eps_x, eps_v, modal, poly, term
     n = q0.size
     period = 2.0 * math.pi / omega
     out = np.empty((2 * n, 2 * n))
+    # the mid-step forcing of integrate_forced_modal from t0 = 0, the same values to the bit,
+    # computed once for the 4n integrations
+    harmonics = (force.size - 1) // 2
+    h = period / steps
+    mids = np.empty(steps)
+    t = 0.0
+    for i in range(steps):
+        mids[i] = _harmonic_force(force, omega, t + 0.5 * h, harmonics)
+        t += h
+    scratch = np.zeros((4, n))
     for col in range(2 * n):
         res = np.empty((2, 2 * n))
         for side in range(2):
@@ -90,7 +129,8 @@ def monodromy_modal(q0, v0, force, omega, steps, eps_x, eps_v, modal, poly, term
                 q[col] += sign * eps_x
             else:
                 qd[col - n] += sign * eps_v
-            integrate_forced_modal(q, qd, 0.0, period, steps, force, omega, modal, poly, terms)
+            for i in range(steps):   # integrate_forced_modal on the shared samples
+                rk4_modal(q, qd, mids[i], h, 1, modal, poly, terms, scratch)
             for r in range(n):
                 res[side, r] = q[r]
                 res[side, n + r] = qd[r]
