@@ -76,22 +76,20 @@ def _design():
 
 
 def _other_plants():
-    """The ideal loop of a non-cubic plant, and the drifting rig's."""
+    """The ideal loop of a non-cubic plant (the drifting rig's is the general loop: _rig_scurve's;
+    compiled here too, the two groups compiled it side by side, 12 s twice)."""
     from cbc_cli.config import parse_config
     from cbc_cli.strategies import get
 
     data = _beam().resolved()
     data["system"]["nonlinearity"] = [{"type": "quadratic_damping", "coefficient": 20.0}]
     get("stepped").run(parse_config(data), 83.25)
-    data = _beam().resolved()
-    data["rig"] = {"displacement_drift": 1e-7, "drift_time": 1.0}
-    get("stepped").run(parse_config(data), 83.25)
 
 
 GROUPS = (
-    (_scurve, "stepped"), (_scurve, "offline"), (_pll,), (_design,), (_other_plants,),
+    (_scurve, "stepped"), (_scurve, "offline"), (_pll,), (_design,), (_other_plants,), (_target,),
 ), (
-    (_scurve, "swept"), (_scurve, "uncorrected"), (_rig_scurve,), (_target,), (_open_loop,),
+    (_scurve, "swept"), (_scurve, "uncorrected"), (_rig_scurve,), (_open_loop,),
 )
 
 
