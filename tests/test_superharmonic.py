@@ -254,16 +254,18 @@ def test_the_models_subharmonic_branch_converges_and_folds():
 
 def test_subharmonic_branch_reached_from_rest_and_followed(subharmonic_run):
     """The issue's bars: reached from rest, the stable branch followed over >= 15 % of its span
-    (from the transfer to the fold), the base component within 2 % median / 5 % max of harmonic
-    balance at the same forcing frequency; the transfer's rig time stated. Measured: 29 points
-    from 34.5 to 31.7 Hz (91 % of the stable side's 31.60-34.68 Hz), 0.012 / 0.37 %, the transfer
-    in 56 s of rig time at its first phase, the fold between 31.7 and 31.6 Hz (model: 31.603)."""
+    (the model's stable side from its fold to the end of the window it is traced across, 35 Hz,
+    where it is still stable: a hardening Duffing's 1:3 branch goes on above), the base component
+    within 2 % median / 5 % max of harmonic balance at the same forcing frequency; the transfer's
+    rig time stated. Measured: 29 points from 34.5 to 31.7 Hz (83 % of the stable side's
+    31.603-34.982 Hz), 0.012 / 0.37 %, the transfer in 56 s of rig time at its first phase, the
+    fold between 31.7 and 31.6 Hz (model: 31.603)."""
     cfg, curve, out, output = subharmonic_run
     assert curve.status == "complete" and curve.subharmonic == 3, curve.message
     err, ref = subharmonic_errors(cfg, curve, (31.0, 35.0))
     fold = ref.frequency_hz.min()
     assert np.median(err) <= 0.02 and err.max() <= 0.05, (np.median(err), err.max())
-    span = 34.5 - fold
+    span = ref.frequency_hz[ref.stable].max() - fold
     assert (curve.frequency_hz.max() - curve.frequency_hz.min()) >= 0.15 * span
     # it ended at the fold: within one step of the model's
     assert abs(curve.frequency_hz.min() - fold) <= cfg.strategy.frequency_step + 1e-9
