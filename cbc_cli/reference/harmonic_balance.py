@@ -113,23 +113,20 @@ class HarmonicBalance:
     def linear(self, omega: float) -> np.ndarray:
         """L(w): the linear dynamic stiffness acting on X [N/m] (read-only: the last frequency's
         is kept, as Newton at one frequency asks for it at every iteration)."""
-        cached = self.__dict__.get("_linear_at")
-        if cached is not None and cached[0] == omega:
-            return cached[1]
-        lin = self._linear(omega)
-        lin.setflags(write=False)
-        self._linear_at = (omega, lin)
-        return lin
+        return self._kept("_linear_at", omega, self._linear)
 
     def dlinear(self, omega: float) -> np.ndarray:
         """dL/dw (read-only, the last frequency's kept as :meth:`linear`'s)."""
-        cached = self.__dict__.get("_dlinear_at")
-        if cached is not None and cached[0] == omega:
-            return cached[1]
-        d = self._dlinear(omega)
-        d.setflags(write=False)
-        self._dlinear_at = (omega, d)
-        return d
+        return self._kept("_dlinear_at", omega, self._dlinear)
+
+    def _kept(self, name: str, omega: float, compute) -> np.ndarray:
+        cached = self.__dict__.get(name)
+        if cached is None or cached[0] != omega:
+            value = compute(omega)
+            value.setflags(write=False)
+            cached = (omega, value)
+            setattr(self, name, cached)
+        return cached[1]
 
     def _linear(self, omega: float) -> np.ndarray:
         m, c, k = self.model.mass, self.model.damping, self.model.stiffness
