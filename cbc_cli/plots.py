@@ -109,8 +109,10 @@ def plot_history(ax, scurves, most=4, by_strategy=False):
 def plot_fold_curves(ax, fold_curves, config=None, reference=True) -> None:
     """Fold curves in the (frequency, force) plane: each /folds/<j> (the upper folds, kind +1,
     filled; the lower, -1, open), the manifold's fold curve, the model's (harmonic balance, five
-    harmonics: a figure's accuracy) beneath; each cusp a star."""
-    if reference and config is not None:
+    harmonics: a figure's accuracy) beneath; each cusp a star. A file whose fold curve is the
+    model's own (`cbc reference --folds`) has it drawn once, not computed again."""
+    own = any(c.get("strategy") == "harmonic_balance" for c in fold_curves.values())
+    if reference and config is not None and not own:
         from .reference.api import fold_span
         from .reference.folds import fold_curve
         from .reference.harmonic_balance import Model
