@@ -274,7 +274,6 @@ class _Superposed:
         self._sizes = np.zeros(capacity)
         self._bins = np.zeros(capacity, dtype=np.int64)
         self._first = self._end = 0   # the live steps: [first, end), oldest first
-        self.times, self.sizes, self.bins = self._times[:0], self._sizes[:0], self._bins[:0]
 
     def add(self, time: int, size: float, bin_index: int = 0) -> None:
         last = self.responses.shape[1] - 1
@@ -294,17 +293,15 @@ class _Superposed:
         self._first = first
         self._times[self._end], self._sizes[self._end], self._bins[self._end] = time, size, int(bin_index)
         self._end += 1
-        self.times = self._times[first:self._end]
-        self.sizes = self._sizes[first:self._end]
-        self.bins = self._bins[first:self._end]
 
     def at(self, periods) -> np.ndarray:
         """The coefficients at the absolute periods (0 = the first period after the first step; no
         earlier than the last step added)."""
-        lags = np.asarray(periods)[:, None] - self.times[None, :]
+        live = slice(self._first, self._end)
+        lags = np.asarray(periods)[:, None] - self._times[None, live]
         np.minimum(lags, self.responses.shape[1] - 1, out=lags)  # each response holds its last row
-        rows = self.responses[self.bins[None, :], lags]
-        return self.settled + np.einsum("k,pkc->pc", self.sizes, rows)
+        rows = self.responses[self._bins[None, live], lags]
+        return self.settled + np.einsum("k,pkc->pc", self._sizes[live], rows)
 
 
 def predict(ctx: Context, s: Settings, strategy: str) -> Prediction:

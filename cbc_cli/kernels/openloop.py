@@ -46,8 +46,9 @@ def integrate_forced(x, v, t0, duration, steps, force, omega, mass, damping, sti
 @njit(cache=True)
 def _force_samples(force, omega, duration, steps):
     """f at the RK4 nodes of :func:`integrate_forced` from t0 = 0: [2i] at t_i, [2i + 1] at
-    t_i + h/2, [2 steps] at t_{steps-1} + h, with t_i accumulated as there (the same values to
-    the bit, computed once for every integration over the same period)."""
+    t_i + h/2 (integrate_forced_modal's mid-step values), [2 steps] at t_{steps-1} + h, with t_i
+    accumulated as there (the same values to the bit, computed once for every integration over the
+    same period)."""
     harmonics = (force.size - 1) // 2
     h = duration / steps
     out = np.empty(2 * steps + 1)
@@ -109,15 +110,10 @@ def monodromy_modal(q0, v0, force, omega, steps, eps_x, eps_v, modal, poly, term
     n = q0.size
     period = 2.0 * math.pi / omega
     out = np.empty((2 * n, 2 * n))
-    # the mid-step forcing of integrate_forced_modal from t0 = 0, the same values to the bit,
-    # computed once for the 4n integrations
-    harmonics = (force.size - 1) // 2
+    # the 4n integrations share the forcing: integrate_forced_modal's mid-step values are the
+    # samples' odd ones (the same to the bit)
+    fs = _force_samples(force, omega, period, steps)
     h = period / steps
-    mids = np.empty(steps)
-    t = 0.0
-    for i in range(steps):
-        mids[i] = _harmonic_force(force, omega, t + 0.5 * h, harmonics)
-        t += h
     scratch = np.zeros((4, n))
     for col in range(2 * n):
         res = np.empty((2, 2 * n))
@@ -130,7 +126,7 @@ def monodromy_modal(q0, v0, force, omega, steps, eps_x, eps_v, modal, poly, term
             else:
                 qd[col - n] += sign * eps_v
             for i in range(steps):   # integrate_forced_modal on the shared samples
-                rk4_modal(q, qd, mids[i], h, 1, modal, poly, terms, scratch)
+                rk4_modal(q, qd, fs[2 * i + 1], h, 1, modal, poly, terms, scratch)
             for r in range(n):
                 res[side, r] = q[r]
                 res[side, n + r] = qd[r]
