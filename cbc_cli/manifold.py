@@ -496,7 +496,8 @@ class ResponseManifold:
             return between & np.all([self.inside(f + a * EDGE_CELLS * cell[0], x + b * EDGE_CELLS * cell[1])
                                      for a in (-1, 0, 1) for b in (-1, 0, 1)], axis=0)
 
-        return critical_points(fg, xg, np.where(mask, np.nan, force), self._gradient, inside=well_inside)
+        cp = critical_points(fg, xg, np.where(mask, np.nan, force), self._gradient, inside=well_inside)
+        return _without_ripples(cp, self.force(cp.frequency_hz, cp.response_amplitude, return_std=True)[1], cell)
 
     def fold_locus(self):
         """The saddle-node locus dF/dX_f = 0: (frequency [Hz], X_f [m], F [N]) along it."""
@@ -521,6 +522,21 @@ class ResponseManifold:
         h = relative_step * x
         curvature = self.force(f, x + h) + self.force(f, x - h) - 2.0 * self.force(f, x)
         return np.where(curvature < 0.0, 1, -1).astype(np.int8)
+
+
+def _without_ripples(cp, std, cell):
+    """``cp`` less each saddle and extremum (the nearest pair first) whose forces differ by less than
+    WIGGLE_SIGMAS of their combined standard deviation: a ripple of the GP's mean makes them in
+    pairs, and the force range of an isola between them would be within the surface's own
+    uncertainty."""
+    keep = np.ones(len(cp), dtype=bool)
+    pairs = sorted((np.hypot(*((np.array([cp.frequency_hz[i] - cp.frequency_hz[j],
+                                          cp.response_amplitude[i] - cp.response_amplitude[j]])) / cell)), i, j)
+                   for i in range(len(cp)) for j in range(i + 1, len(cp)) if (cp.kind[i] == 0) != (cp.kind[j] == 0))
+    for _, i, j in pairs:
+        if keep[i] and keep[j] and abs(cp.force_amplitude[i] - cp.force_amplitude[j]) < WIGGLE_SIGMAS * np.hypot(std[i], std[j]):
+            keep[[i, j]] = False
+    return type(cp)(cp.frequency_hz[keep], cp.response_amplitude[keep], cp.force_amplitude[keep], cp.kind[keep])
 
 
 def _debounce(stable, f, x, cell):

@@ -173,6 +173,69 @@ def test_the_surfaces_critical_points_and_the_force_range_of_its_isola(surfaces)
     assert len(surfaces[0.0].critical_points()) == 0
 
 
+def test_a_minimum_along_a_long_flat_valley_from_a_candidate_cells_away():
+    """analysis.critical on a closed form with the shape of the wide two-mode structure's isola
+    valley: 20 um across X_f, climbing 0.56 mm/Hz, its floor's force rising only 0.49 N/Hz^2 along
+    it. The grid only seeds: here its values are the surface's shifted 4 cells along the valley,
+    as a GP's gridded mean misplaces the gradient's zero contours where they cross at a shallow
+    angle (on the measured surface Newton's first step was 4.4 cells, which a cap of 2 cells once
+    refused: the minimum was lost). The one minimum is the surface's own, to 1e-6 Hz."""
+    from cbc_cli.analysis.critical import MINIMUM, critical_points
+
+    f0, x0, F0, climb, a, across = 31.34, 1.32e-3, 0.42, 0.56e-3, 0.49, 0.05 / 2e-5 ** 2
+
+    def gradient(f, x):
+        f, x = np.asarray(f, float), np.asarray(x, float)
+        u = x - x0 - climb * (f - f0)
+        return (F0 + a * (f - f0) ** 2 + across * u ** 2, 2 * a * (f - f0) - 2 * across * u * climb, 2 * across * u)
+
+    fg, xg = np.linspace(30.5, 32.2, 161), np.linspace(1e-5, 2e-3, 161)
+    shift = 4 * (fg[1] - fg[0])
+    G, X = np.meshgrid(fg, xg)
+    cp = critical_points(fg, xg, gradient(G - shift, X - climb * shift)[0], gradient)
+    assert cp.kind.tolist() == [MINIMUM]
+    assert abs(cp.frequency_hz[0] - f0) < 1e-6 and abs(cp.response_amplitude[0] - x0) < 1e-9
+    assert abs(cp.force_amplitude[0] - F0) < 1e-9
+
+
+def test_a_gp_ripples_pair_of_critical_points_is_dropped_and_a_real_pair_kept():
+    """manifold._without_ripples: a saddle and a minimum 0.0014 N apart where the GP's standard
+    deviation is 0.01-0.02 N (the 23-S-curve grid's, measured at 20.1 Hz beside the backbone) are a
+    ripple, both dropped; the isola's saddle and minimum 0.0145 N apart at std 0.003 N are kept."""
+    from cbc_cli.analysis.critical import CriticalPoints
+    from cbc_cli.manifold import _without_ripples
+
+    cp = CriticalPoints(np.array([20.1149, 20.1424, 20.4671, 20.7106]), np.array([0.4627e-3, 0.5542e-3, 0.7812e-3, 0.9892e-3]),
+                        np.array([0.02663, 0.02527, 0.11979, 0.10526]), np.array([0, 1, 0, 1], dtype=np.int8))
+    kept = _without_ripples(cp, np.array([0.0101, 0.0206, 0.0032, 0.0030]), np.array([0.0122, 1e-5]))
+    np.testing.assert_array_equal(kept.frequency_hz, [20.4671, 20.7106])
+    assert kept.kind.tolist() == [0, 1]
+
+
+def test_a_branch_is_scored_against_its_polyline_not_its_points():
+    """reference.scoring.branch_amplitude_errors against a model branch through a lower fold
+    (f = 30.545 Hz + 1.6 Hz/mm^2 (X_f - 0.54 mm)^2, the wide two-mode structure's) given by points
+    50 um apart along X_f: points on the fold itself score within the chord's own error, 8e-5
+    (the nearest of the branch's points alone scored them up to 7.9 % off); on a flat part, a
+    point 2 % above the branch scores 2 %."""
+    from types import SimpleNamespace
+
+    from cbc_cli.reference.scoring import branch_amplitude_errors
+
+    x = np.arange(0.30e-3, 0.90e-3 + 1e-12, 50e-6)
+    ref = SimpleNamespace(frequency_hz=30.545 + 1.6e6 * (x - 0.54e-3) ** 2, response_amplitude=x)
+    xs = np.linspace(0.31e-3, 0.89e-3, 300)                     # on the true fold, between its points
+    on = SimpleNamespace(frequency_hz=30.545 + 1.6e6 * (xs - 0.54e-3) ** 2, response_amplitude=xs,
+                         branch=np.zeros(xs.size, int))
+    err = branch_amplitude_errors(on, 0, ref)
+    # the chord's sagitta over 50 um is 1.6 Hz/mm^2 (25 um)^2 = 1e-3 Hz: 0.1 of the metric's 0.01 Hz
+    assert err.max() < 1e-3, err.max()
+    flat = SimpleNamespace(frequency_hz=np.linspace(27.0, 30.0, 31), response_amplitude=np.full(31, 1e-4))
+    above = SimpleNamespace(frequency_hz=np.array([28.03, 29.51]), response_amplitude=np.full(2, 1.02e-4),
+                            branch=np.zeros(2, int))
+    np.testing.assert_allclose(branch_amplitude_errors(above, 0, flat), 0.02, rtol=1e-9)
+
+
 NARROW = dict(wf=0.35, wx=0.12e-3, slope=0.5e-3)   # a ridge 0.35 Hz and 0.12 mm wide, diagonal: 0.5 mm/Hz
 
 
@@ -489,6 +552,15 @@ def test_fold_curves_critical_points_from_a_closed_form_sequence():
     assert np.all((cp["force_std"] > 0.0) & (cp["force_std"] < 0.004 * np.sqrt(3)))
     mono = dict(d, force_amplitude=np.concatenate([np.linspace(0.2, 0.1, 10), np.linspace(0.9, 0.5, 10)]))
     assert fold_critical_points(mono)["kind"].size == 0
+    # beside a curve's end, one point a little off (0.006 N against force_std 0.008 N) is no
+    # extremum: the curve does not rise away from it beyond the scatter on the end's side; with
+    # force_std 0.001 N the same point is one, a maximum of the data
+    bump = np.linspace(0.42, 0.45, 10)
+    bump[8] += 0.006
+    near_end = dict(d, frequency_hz=f[:10] + 11.0, force_amplitude=bump, response_amplitude=d["response_amplitude"][:10],
+                    force_std=np.full(10, 0.008), kind=np.full(10, -1, dtype=np.int8))
+    assert fold_critical_points(near_end)["kind"].size == 0
+    assert fold_critical_points(dict(near_end, force_std=np.full(10, 0.001)))["kind"].tolist() == [0]
 
 
 def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 MINIMUM, SADDLE, MAXIMUM = 1, 0, -1
-NEWTON_STEPS = 20
+NEWTON_STEPS = 40
+MAX_STEP_CELLS = 1.0      # a Newton step longer than this many cells is cut to it ...
+REACH_CELLS = 6.0         # ... and a point this far from its candidate is not the candidate's
 SAME_CELLS = 0.5          # two refined points closer than this many cells are one
 
 
@@ -94,10 +96,13 @@ def critical_points(frequency_hz, response_amplitude, force, gradient, inside=No
                 step = np.linalg.solve(H, -g)
             except np.linalg.LinAlgError:
                 break
-            if np.hypot(*step) > 2.0:             # [cells]: Newton left the candidate's neighbourhood
-                break
+            size = np.hypot(*step)
+            if size > MAX_STEP_CELLS:          # a long, flat valley: Newton's step runs along it, damped
+                step *= MAX_STEP_CELLS / size
             p = p + step * cell
-            if np.hypot(*step) < 1e-4:         # [cells]: the GP gradient's own noise is ~1e-6
+            if np.hypot(*((p - c) / cell)) > REACH_CELLS:   # it left the candidate's neighbourhood
+                break
+            if size < 1e-4:                    # [cells]: the GP gradient's own noise is ~1e-6
                 ok = True
                 break
         if not ok or np.any(p < lo) or np.any(p > hi) or (inside is not None and not inside(p[:1], p[1:])[0]):

@@ -44,12 +44,23 @@ def branch_amplitude_errors(curve, piece: int, ref) -> np.ndarray:
     """|X_f / X_model - 1| at each point of ``curve``'s piece ``piece`` (``branch``,
     ``frequency_hz``, ``response_amplitude``) against the nearest point of the model's branch
     ``ref`` in frequency over 0.01 Hz and amplitude over 0.3 % of X_f: the side of an isola the
-    point is on, not the other one a few per cent of X_f away."""
+    point is on, not the other one a few per cent of X_f away. The branch is taken as the polyline
+    through its points (the nearest point may lie between two of them): near a fold the model's
+    points are tens of um apart along X_f, and the nearest one alone would count that spacing as
+    error (3.8 % at a lower fold where the polyline is within 0.3 %)."""
     sel = np.asarray(curve.branch) == piece
+    rf = np.asarray(ref.frequency_hz, dtype=float)
+    rx = np.asarray(ref.response_amplitude, dtype=float)
     out = []
     for f, x in zip(np.asarray(curve.frequency_hz)[sel], np.asarray(curve.response_amplitude)[sel]):
-        k = int(np.argmin(np.hypot((ref.frequency_hz - f) / 0.01, (ref.response_amplitude - x) / (0.003 * x))))
-        out.append(abs(x / ref.response_amplitude[k] - 1.0))
+        p = np.column_stack([(rf - f) / 0.01, (rx - x) / (0.003 * x)])   # the point at the origin
+        if len(p) == 1:
+            out.append(abs(x / rx[0] - 1.0))
+            continue
+        a0, d = p[:-1], np.diff(p, axis=0)
+        t = np.clip(-(a0 * d).sum(axis=1) / np.maximum((d ** 2).sum(axis=1), 1e-300), 0.0, 1.0)
+        k = int(np.argmin(np.hypot(*(a0 + t[:, None] * d).T)))
+        out.append(abs(x / (rx[k] + t[k] * (rx[k + 1] - rx[k])) - 1.0))
     return np.array(out)
 
 

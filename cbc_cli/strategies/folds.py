@@ -484,7 +484,8 @@ def fold_critical_points(d) -> dict:
     (-1), a minimum a saddle). Located by the parabola through the extreme fold point and its two
     neighbours on the curve (in frequency; X_f on the parabola through the same three), its force's
     standard error from the three points' force_std by linear propagation; a one-sided extremum at
-    a curve's end is none, and a neighbouring minimum and maximum within their combined standard
+    a curve's end is none, nor one the curve does not rise (fall) away from, on each side, by more
+    than the points' combined standard error, and a neighbouring minimum and maximum within their combined standard
     error of each other are the scatter (dropped). Returns the /folds/<j>/critical_points datasets
     (empty arrays if none)."""
     out = {k: [] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "kind")}
@@ -505,7 +506,7 @@ def fold_critical_points(d) -> dict:
                                 for k in range(3)])
             kind = (1 if low else 0) if fold_kind == -1 else (0 if low else -1)
             found.append((top, float(np.polyval(np.polyfit(f[trio], x[trio], 2), top)), float(np.polyval(c, top)),
-                          float(np.sqrt(np.sum((weights * sd[trio]) ** 2))), kind))
+                          float(np.sqrt(np.sum((weights * sd[trio]) ** 2))), kind, j, 1.0 if low else -1.0))
         # a neighbouring minimum and maximum of the force whose forces differ by less than their
         # combined standard error are the points' scatter, not the surface's: both are dropped
         changed = True
@@ -517,6 +518,11 @@ def fold_critical_points(d) -> dict:
                     del found[j:j + 2]
                     changed = True
                     break
+        # what is left must rise (fall) away from its extreme point beyond the points' scatter on
+        # both sides: near a curve's end one point a little off makes an extremum the surface lacks
+        found = [row for row in found
+                 if all(np.any(row[6] * (F[side] - F[row[5]]) > np.hypot(sd[side], sd[row[5]]))
+                        for side in (slice(0, row[5]), slice(row[5] + 1, None)))]
         for row in found:
             for key, value in zip(("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "kind"), row):
                 out[key].append(value)
