@@ -12,27 +12,10 @@ import numpy as np
 from harness import CBC, ROOT  # noqa: F401
 from cbc_cli.reference.scoring import branch_amplitude_errors  # noqa: E402
 
-SYSTEMS = {   # the seeded arclength config, and the stepped grid across the same span (0.15 Hz apart)
-    "two-mode-isola-arclength": "configs/two-mode-isola.yaml",
-    "two-mode-wide-isola-arclength": None,
+SYSTEMS = {   # the seeded arclength config: the stepped S-curve grid whose manifold holds the isola, its folds config
+    "two-mode-isola-arclength": ("configs/two-mode-isola-manifold.yaml", "two-mode-isola-folds"),
+    "two-mode-wide-isola-arclength": ("configs/two-mode-wide-isola-manifold.yaml", "two-mode-wide-isola-folds"),
 }
-GRID_SPACING = 0.15   # [Hz]: the issue's grid
-
-
-def _grid_config(arc_cfg, grid_path):
-    """The stepped S-curve grid over the arclength run's span, 0.15 Hz apart, its amplitudes."""
-    from cbc_cli.config import load_config, parse_config
-
-    if grid_path is not None:
-        return load_config(ROOT / grid_path)
-    d = arc_cfg.resolved()
-    lo, hi = sorted(arc_cfg.experiment.frequency_list)
-    s = d["strategy"]
-    d["strategy"] = {"type": "stepped", "amplitude_start": s["amplitude_start"], "amplitude_stop": s["amplitude_stop"],
-                     "amplitude_step": 4.0e-5}
-    d["experiment"]["frequencies"] = {"start": lo, "stop": hi, "num": int(round((hi - lo) / GRID_SPACING)) + 1}
-    d.pop("output", None)
-    return parse_config(d)
 
 
 def isola_figures(add, tmp: Path):
@@ -46,15 +29,16 @@ def isola_figures(add, tmp: Path):
     add("## Isolas by arclength from an S-curve (against the model's branches and the S-curve grid)")
     add("")
     add("`cbc run` of each shipped seeded arclength config as a whole process; its main branch and isola against the "
-        "model's own branches (harmonic balance at 15 harmonics, X_f at the nearest point of the same piece); its rig "
-        "time against the stepped S-curve grid 0.15 Hz apart across the same span (run in memory). The issue's "
-        "bars: both within 3 %, the isola closed, in at most a quarter of the grid's rig time.")
+        "model's own branches (harmonic balance at 15 harmonics, X_f at the nearest point of the same piece, the piece "
+        "taken as the polyline through its points); its rig time against the stepped S-curve grid whose manifold "
+        "holds the isola (the manifold configs below, run in memory). The issue's bars: both within 3 %, the isola "
+        "closed, in at most a quarter of the grid's rig time.")
     add("")
     add("| config | status | isola closed | isola [Hz] | model's isola [Hz] | main X_f error med / max | "
         "isola X_f error med / max | rig time [s] | grid rig time [s] | ratio | wall [s] |")
     add("|---|---|---|---|---|---|---|---|---|---|---|")
     models = []
-    for name, grid_path in SYSTEMS.items():
+    for name, (grid_path, _) in SYSTEMS.items():
         out = tmp / f"{name}.h5"
         t0 = time.perf_counter()
         subprocess.run([str(CBC), "run", str(ROOT / "configs" / f"{name}.yaml"), "-o", str(out), "--quiet"],
@@ -66,7 +50,7 @@ def isola_figures(add, tmp: Path):
         lo, hi = sorted(cfg.experiment.frequency_list)
         got = frc_branches(model, cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1), 1.3 * curve.response_amplitude.max(),
                            harmonics=15, frequencies=41, amplitudes=61, stability=False)
-        grid = run_campaign(_grid_config(cfg, grid_path), None, quiet=True)
+        grid = run_campaign(load_config(ROOT / grid_path), None, quiet=True)
         cells = [name, curve.status]
         if curve.branch is not None and curve.branch_closed.size == 2 and len(got.curves) == 2:
             e0, e1 = branch_amplitude_errors(curve, 0, got.curves[0]), branch_amplitude_errors(curve, 1, got.curves[1])
@@ -79,14 +63,15 @@ def isola_figures(add, tmp: Path):
         cells += [f"{curve.experiment_time_s:.0f}", f"{grid.rig_time_s:.0f}",
                   f"{curve.experiment_time_s / grid.rig_time_s:.2f}", f"{wall:.1f}"]
         add("| " + " | ".join(cells) + " |")
-        models.append((name, cfg, model))
+        models.append((name, cfg, model, grid.rig_time_s))
     add("")
     add("The model's critical points (reference.critical: S-curve minima refined by Brent on harmonic balance, 15 "
         "harmonics, from a 31 x 61 grid) and the time `cbc reference --force` takes to list every branch:")
     add("")
     add("| config | minimum (isola born) | saddle (branches join) | critical points [s] | every branch at the run's force [s] |")
     add("|---|---|---|---|---|")
-    for name, cfg, model in models:
+    crit = {}
+    for name, cfg, model, _ in models:
         lo, hi = sorted(cfg.experiment.frequency_list)
         top = 1.3 * cfg.strategy.amplitude_stop
         t0 = time.perf_counter()
@@ -104,32 +89,31 @@ def isola_figures(add, tmp: Path):
                     if k.size else "-")
 
         add(f"| {name} | {word(1)} | {word(0)} | {t_cp:.1f} | {t_br:.1f} |")
+        crit[name] = cp
     add("")
-    manifold_figures(add, tmp)
-    folds_figures(add, tmp, models[0][2])
+    for name, cfg, _, grid_rig in models:
+        grid_path, folds = SYSTEMS[name]
+        manifold_figures(add, tmp, Path(grid_path).stem, cfg.strategy.force_amplitude, crit[name])
+        folds_figures(add, tmp, folds, crit[name], grid_rig)
 
 
-def folds_figures(add, tmp: Path, model):
-    """configs/two-mode-isola-folds.yaml by `cbc run`: its critical points against the model's."""
+def folds_figures(add, tmp: Path, name: str, ref, grid_rig: float):
+    """configs/<name>.yaml (folds) by `cbc run`: its critical points against the model's ``ref``,
+    its rig time against the grid's ``grid_rig`` [s]."""
     import h5py
 
-    from cbc_cli.reference.branches import surface
-    from cbc_cli.reference.critical import model_critical_points
-
-    out = tmp / "folds.h5"
+    out = tmp / f"{name}.h5"
     t0 = time.perf_counter()
-    subprocess.run([str(CBC), "run", str(ROOT / "configs" / "two-mode-isola-folds.yaml"), "-o", str(out), "--quiet"],
+    subprocess.run([str(CBC), "run", str(ROOT / "configs" / f"{name}.yaml"), "-o", str(out), "--quiet"],
                    check=False, capture_output=True)
     wall = time.perf_counter() - t0
     with h5py.File(out, "r") as f:
         g = f["folds/0"]
         rig = float(g.attrs["experiment_time_s"])
         cp = {k: g["critical_points"][k][()] for k in g["critical_points"]} if "critical_points" in g else None
-    fg, ag = np.linspace(19.65, 21.6, 21), np.linspace(1.6e-3 / 41, 1.6e-3, 41)
-    F, X, _ = surface(model, fg, ag, 15)
-    ref = model_critical_points(model, fg, ag, F, X, 15)
-    add(f"`cbc run configs/two-mode-isola-folds.yaml` ({rig:.0f} s of rig time, {wall:.1f} s wall): the critical "
-        "points the fold curves met against the model's. The issue's bars: within 0.05 Hz and 1 %.")
+    add(f"`cbc run configs/{name}.yaml` ({rig:.0f} s of rig time, {rig / grid_rig:.2f} of the manifold's grid; "
+        f"{wall:.1f} s wall): the critical points the fold curves met against the model's. The issue's bars: within "
+        "0.05 Hz and 1 %, in at most half the grid's rig time.")
     add("")
     add("| critical point | measured (Hz, N, +- force_std) | model (Hz, N) | error |")
     add("|---|---|---|---|")
@@ -144,33 +128,39 @@ def folds_figures(add, tmp: Path, model):
             f"{ref.frequency_hz[j]:.4f}, {ref.force_amplitude[j]:.5g} | "
             f"{abs(cp['frequency_hz'][k] - ref.frequency_hz[j]):.3f} Hz, "
             f"{100 * (cp['force_amplitude'][k] / ref.force_amplitude[j] - 1):+.2f} % |")
+    if cp is not None and len(cp["kind"]) > 2:
+        add(f"({len(cp['kind'])} critical points in all: the extra ones are not the model's.)")
     add("")
 
 
-def manifold_figures(add, tmp: Path):
-    """configs/two-mode-isola-manifold.yaml (23 S-curves, 0.05 Hz apart across the interaction)
-    by `cbc run`, then the manifold at 0.114 N with one GP and with local GPs, against the model."""
+def manifold_figures(add, tmp: Path, name: str, level: float, ref):
+    """configs/<name>.yaml (a stepped S-curve grid) by `cbc run`, then the manifold at ``level`` [N]
+    with one GP and with local GPs, against the model's branches and its critical points ``ref``."""
     from cbc_cli.config import load_config
     from cbc_cli.manifold import fit_scurves
     from cbc_cli.reference.branches import frc_branches
     from cbc_cli.reference.harmonic_balance import Model
     from cbc_cli.store import read_results
 
-    name, level = "two-mode-isola-manifold", 0.114
     out = tmp / f"{name}.h5"
     subprocess.run([str(CBC), "run", str(ROOT / "configs" / f"{name}.yaml"), "-o", str(out), "--quiet"],
                    check=False, capture_output=True)
     res = read_results(out)
     scurves = [s for s in res.scurves.values() if s.points]
     rig = sum(s.experiment_time_s for s in scurves)
-    model = Model.from_config(load_config(ROOT / "configs" / f"{name}.yaml"))
-    got = frc_branches(model, level, (19.6, 21.65), 1.6e-3, harmonics=15, frequencies=41, amplitudes=61, stability=False)
-    add(f"The manifold of `configs/{name}.yaml` ({len(scurves)} stepped S-curves, 0.15 Hz apart and 0.05 Hz across "
-        f"the interaction, {rig:.0f} s of rig time) at {level:g} N, against the model's branches (X_f at the nearest "
-        "point of the same piece) and its critical points (reference.critical):")
+    cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+    freqs = np.array([s.frequency_hz for s in scurves])
+    spacing = np.unique(np.round(np.diff(np.sort(freqs)), 3))
+    got = frc_branches(Model.from_config(cfg), level, (freqs.min() - 0.05, freqs.max() + 0.05), cfg.strategy.amplitude_stop,
+                       harmonics=15, frequencies=41, amplitudes=61, stability=False)
+    add(f"The manifold of `configs/{name}.yaml` ({len(scurves)} stepped S-curves "
+        f"{' or '.join(f'{d:g}' for d in spacing)} Hz apart, amplitude steps of {1e6 * cfg.strategy.amplitude_step:g} um, "
+        f"{cfg.strategy.buffer_periods} periods a point, {rig:.0f} s of rig time) at {level:g} N, against the model's "
+        "branches (as above) and its critical points. The issue's bars: the isola one closed branch, its span within "
+        "one grid spacing, its points and the main branch's within 3 %; critical points within 0.15 Hz and 3 %.")
     add("")
     add("| GP | fit [s] | isolas | isola [Hz] | model's isola [Hz] | main X_f error med / max | isola X_f error med / max | "
-        "saddle (Hz, N) | minimum (Hz, N) |")
+        "saddle (Hz, N; error) | minimum (Hz, N; error) |")
     add("|---|---|---|---|---|---|---|---|---|")
 
     for local in (False, True):
@@ -192,6 +182,15 @@ def manifold_figures(add, tmp: Path):
             cells += ["-", "-", f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", "-"]
         for kind in (0, 1):
             k = np.nonzero(cp.kind == kind)[0]
-            cells.append(", ".join(f"{cp.frequency_hz[j]:.3f}, {cp.force_amplitude[j]:.4g}" for j in k) or "-")
+            r = np.nonzero(ref.kind == kind)[0]
+
+            def cell(j):
+                text = f"{cp.frequency_hz[j]:.3f}, {cp.force_amplitude[j]:.4g}"
+                if r.size:
+                    m = int(r[np.argmin(np.abs(ref.frequency_hz[r] - cp.frequency_hz[j]))])
+                    text += (f" ({cp.frequency_hz[j] - ref.frequency_hz[m]:+.3f} Hz, "
+                             f"{100 * (cp.force_amplitude[j] / ref.force_amplitude[m] - 1):+.1f} %)")
+                return text
+            cells.append("; ".join(cell(j) for j in k) or "-")
         add("| " + " | ".join(cells) + " |")
     add("")
