@@ -48,7 +48,8 @@ def plot_scurves(ax, scurves, config=None, reference=True, label_strategy=False)
 
             drawn_reference.add(s.frequency_hz)
             amps = np.linspace(s.response_amplitude.min(), s.response_amplitude.max(), 200)
-            ref = reference_scurve(config, s.frequency_hz, amps, harmonics=max(7, config.experiment.harmonics))
+            # a point harmonic balance cannot solve (where modes interact) is a gap in the line, not the end of the plot
+            ref = reference_scurve(config, s.frequency_hz, amps, harmonics=max(7, config.experiment.harmonics), strict=False)
             ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color=MODEL_COLOR, lw=0.8, zorder=2,
                     label="harmonic balance" if len(drawn_reference) == 1 else None)
     if not label_strategy and n > 1:   # the frequency of each S-curve, by its colour
@@ -113,18 +114,19 @@ def plot_fold_curves(ax, fold_curves, config=None, reference=True) -> None:
     model's own (`cbc reference --folds`) has it drawn once, not computed again."""
     own = any(c.get("strategy") == "harmonic_balance" for c in fold_curves.values())
     if reference and config is not None and not own:
-        from .reference.api import fold_span
-        from .reference.folds import fold_curve
-        from .reference.harmonic_balance import Model
+        from .reference.api import reference_folds
 
-        lo, hi = fold_span(config)
-        model = fold_curve(Model.from_config(config), np.linspace(lo, hi, 30), config.amplitude_range, harmonics=5)
+        model = reference_folds(config, harmonics=5, frequencies=30)
+        d, attrs = model["datasets"], model["attrs"]
+        several = bool(config.system.modes)   # every fold of the model's S-curve grid: points, not one line
         for k, style in ((1, "-"), (-1, "--")):
-            sel = model.kind == k
-            ax.plot(model.frequency_hz[sel], model.force_amplitude[sel], style, color=MODEL_COLOR, lw=1.0,
+            sel = d["kind"] == k
+            f, F = d["frequency_hz"][sel], d["force_amplitude"][sel]
+            order = np.argsort(f, kind="stable")
+            ax.plot(f[order], F[order], "." if several else style, ms=2.5, color=MODEL_COLOR, lw=1.0,
                     label="model (HB)" if k == 1 else None)
-        if np.isfinite(model.cusp_frequency_hz):
-            ax.plot(model.cusp_frequency_hz, model.cusp_force, "*", color=MODEL_COLOR, ms=12)
+        if np.isfinite(attrs["cusp_frequency_hz"]):
+            ax.plot(attrs["cusp_frequency_hz"], attrs["cusp_force"], "*", color=MODEL_COLOR, ms=12)
     for j, (name, c) in enumerate(sorted(fold_curves.items())):
         color = FRC_COLORS[j % len(FRC_COLORS)]
         kind = np.asarray(c.get("kind", np.ones(len(c["frequency_hz"]))))

@@ -592,6 +592,36 @@ def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):
     assert res.exit_code == 0, res.output
 
 
+def test_the_fold_curve_figure_draws_every_fold_of_a_two_mode_model():
+    """plots.plot_fold_curves beneath a two-mode structure's fold curves: the model's folds from
+    its S-curve grid (reference.api.reference_folds, as `cbc reference --folds`), not one fold pair
+    per frequency (which stopped the plot where harmonic balance failed at 31.4 Hz, 1.78 mm); each
+    drawn point a fold of harmonic balance's own S-curve: F_f higher (lower) on both sides of a
+    lower (upper) fold at +-0.5 % of X_f."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cbc_cli.plots import plot_fold_curves
+    from cbc_cli.reference.api import reference_folds
+    from cbc_cli.reference.harmonic_balance import Model, scurve
+
+    cfg = shipped("two-mode-wide-isola-folds")
+    fig, ax = plt.subplots()
+    plot_fold_curves(ax, {}, cfg)
+    drawn = np.concatenate([ln.get_xydata() for ln in ax.get_lines() if ln.get_label() != "_child"] or [np.zeros((0, 2))])
+    plt.close(fig)
+    d = reference_folds(cfg, harmonics=5, frequencies=30)["datasets"]
+    assert d["frequency_hz"].size >= 20 and {-1, 1} <= set(d["kind"].tolist())
+    np.testing.assert_allclose(np.sort(drawn[:, 1]), np.sort(d["force_amplitude"]))
+    model = Model.from_config(cfg)
+    for k in np.linspace(0, d["frequency_hz"].size - 1, 4).round().astype(int):
+        x = d["response_amplitude"][k]
+        F = scurve(model, d["frequency_hz"][k], x * np.array([0.995, 1.0, 1.005]), harmonics=5).force_amplitude
+        assert (F[0] - F[1]) * (F[2] - F[1]) > 0 and np.sign(F[0] - F[1]) == -d["kind"][k], (k, F)
+
+
 def _shipped_model():
     from cbc_cli.reference.harmonic_balance import Model
 

@@ -41,10 +41,12 @@ def reference_harmonic_backbone(config, forces, harmonics: int = DEFAULT_HARMONI
     return harmonic_backbone(Model.from_config(config), forces, (k / m) ** 0.5 / (2 * np.pi), h, harmonics=harmonics)
 
 
-def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS) -> SCurve:
-    """The model's S-curve at the response amplitudes ``amplitudes`` [m] as an SCurve."""
+def reference_scurve(config, frequency_hz: float, amplitudes, harmonics: int = DEFAULT_HARMONICS,
+                     strict: bool = True) -> SCurve:
+    """The model's S-curve at the response amplitudes ``amplitudes`` [m] as an SCurve (``strict``
+    False: a point harmonic balance cannot solve is NaN, as in reference.harmonic_balance.scurve)."""
     start = time.perf_counter()
-    ref = scurve(Model.from_config(config), frequency_hz, amplitudes, harmonics=harmonics)
+    ref = scurve(Model.from_config(config), frequency_hz, amplitudes, harmonics=harmonics, strict=strict)
     n = ref.response_amplitude.size
     return SCurve(
         frequency_hz=float(frequency_hz), strategy="harmonic_balance", status="complete",
