@@ -95,6 +95,7 @@ def isola_figures(add, tmp: Path):
         grid_path, folds = SYSTEMS[name]
         manifold_figures(add, tmp, Path(grid_path).stem, cfg.strategy.force_amplitude, crit[name])
         folds_figures(add, tmp, folds, crit[name], grid_rig)
+    target_figures(add, tmp, {name: grid_rig for name, _, _, grid_rig in models})
 
 
 def folds_figures(add, tmp: Path, name: str, ref, grid_rig: float):
@@ -193,4 +194,66 @@ def manifold_figures(add, tmp: Path, name: str, level: float, ref):
                 return text
             cells.append("; ".join(cell(j) for j in k) or "-")
         add("| " + " | ".join(cells) + " |")
+    add("")
+
+
+TARGET_PACE = 20.0   # the targets run 20 times faster than real time
+HELIC_RATE = 8000.0  # Hz: helic-daq's preset nearest above the configs' 5 kHz
+
+
+def target_figures(add, tmp: Path, grid_rig: dict):
+    """Each seeded arclength config through `cbc target serve` on loopback: the cbc dialect (the
+    LMS on the target) and a helic-daq StandardProgram (device units, the host's harmonic
+    cancellation, at 8 kHz), against the model's branches; rig time against the grid's."""
+    import sys
+
+    import yaml
+
+    sys.path.insert(0, str(ROOT))
+    from cbc_cli.config import load_config, parse_config
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+    from cbc_cli.strategies import get_curve
+    from tests.helpers import served_target
+    from tests.test_helic import CHANNELS, REST
+
+    add(f"Each seeded arclength config through `cbc target serve` on loopback at pace {TARGET_PACE:g}: the cbc "
+        "dialect (the LMS on the target, the config's 5 kHz) and a helic-daq StandardProgram (laser in mm with a "
+        f"{REST:g} mm standoff, force in V, 8 N/V, the host's harmonic cancellation, at {HELIC_RATE:.0f} Hz), scored as "
+        "above. The issue's bars: the main branch and the isola (closed) within 3 %, through both dialects.")
+    add("")
+    add("| config | dialect | status | isola closed | isola [Hz] | model's isola [Hz] | main X_f error med / max | "
+        "isola X_f error med / max | points | rig time [s] | of the grid's | wall [s] |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, rig in grid_rig.items():
+        base = load_config(ROOT / "configs" / f"{name}.yaml")
+        lo, hi = sorted(base.experiment.frequency_list)
+        got = frc_branches(Model.from_config(base), base.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
+                           1.3 * base.strategy.amplitude_stop, harmonics=15, frequencies=41, amplitudes=61, stability=False)
+        for dialect in ("cbc", "helic-standard"):
+            d = base.resolved()
+            extra, rate = (), base.experiment.sample_rate
+            if dialect == "helic-standard":
+                d["target"] = {"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0}
+                d["experiment"]["sample_rate"] = rate = HELIC_RATE
+                extra = ("--sample-rate", int(HELIC_RATE), "--rest-reading", REST)
+            cfg = parse_config(d)
+            path = tmp / f"{name}-{dialect}.yaml"
+            path.write_text(yaml.safe_dump(d))
+            t0 = time.perf_counter()
+            with served_target(path, TARGET_PACE, *extra) as address:
+                curve = get_curve("arclength").run(cfg.with_target(address).with_sample_rate(rate))
+            wall = time.perf_counter() - t0
+            cells = [name, dialect, curve.status]
+            closed = curve.branch_closed is not None and curve.branch_closed.size == 2 and bool(curve.branch_closed[1])
+            if curve.branch is not None and int(curve.branch.max()) >= 1:
+                e0, e1 = branch_amplitude_errors(curve, 0, got.curves[0]), branch_amplitude_errors(curve, 1, got.curves[-1])
+                iso = curve.frequency_hz[curve.branch == 1]
+                cells += [str(closed), f"{iso.min():.3f}-{iso.max():.3f}",
+                          f"{got.curves[-1].frequency_hz.min():.3f}-{got.curves[-1].frequency_hz.max():.3f}",
+                          f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]
+            else:
+                cells += [str(closed), "-", "-", "-", "-"]
+            cells += [str(curve.points), f"{curve.experiment_time_s:.0f}", f"{curve.experiment_time_s / rig:.2f}", f"{wall:.0f}"]
+            add("| " + " | ".join(cells) + " |")
     add("")

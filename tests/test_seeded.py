@@ -159,7 +159,7 @@ def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
     the target, pace 20): complete, the isola closed, both pieces within the in-process bars
     against the model's branches. Measured: 95 points, 1,539 s of rig time (857 s in process: the
     host's waits for the stream). Through a helic-daq StandardProgram target (the host's
-    cancellation) the run fails at the isola's tips: not asserted here (docs: isolas, Not yet)."""
+    cancellation) this thinner isola does not close (docs: isolas); the wide one does (below)."""
     from cbc_cli.reference.branches import frc_branches
     from cbc_cli.reference.harmonic_balance import Model
     from cbc_cli.strategies import get_curve
@@ -179,3 +179,42 @@ def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
     for piece in (0, 1):
         err = branch_amplitude_errors(curve, piece, got.curves[piece])
         assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
+
+
+@pytest.mark.slow   # 62 s at pace 20: make bench runs it
+def test_the_wide_isola_by_arclength_through_a_helic_standard_target(tmp_path):
+    """configs/two-mode-wide-isola-arclength.yaml through `cbc target serve` in helic-daq's
+    StandardProgram dialect (device units, no LMS on the target: the host cancels the harmonics
+    period by period) at 8 kHz: complete, the isola closed, both pieces within the in-process bars
+    against the model's branches, its span within 0.05 Hz of the model's. Measured: 79 points,
+    1,204 s of rig time; the main branch 0.01 / 2.26 %, the isola 0.02 / 0.15 %. (The first
+    structure's thinner isola does not close this way: docs, isolas, Not yet.)"""
+    import yaml
+
+    from cbc_cli.config import parse_config
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+    from cbc_cli.strategies import get_curve
+
+    from .helpers import served_target
+    from .test_helic import CHANNELS, REST
+
+    d = shipped("two-mode-wide-isola-arclength").resolved()
+    d["target"] = {"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0}
+    d["experiment"]["sample_rate"] = 8000.0
+    cfg = parse_config(d)
+    path = tmp_path / "wide.yaml"
+    path.write_text(yaml.safe_dump(d))
+    with served_target(path, 20.0, "--sample-rate", 8000, "--rest-reading", REST) as address:
+        curve = get_curve("arclength").run(cfg.with_target(address).with_sample_rate(8000.0))
+    assert curve.status == "complete", curve.message
+    assert list(curve.branch_closed) == [False, True]
+    lo, hi = cfg.experiment.frequency_list
+    got = frc_branches(Model.from_config(cfg), cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
+                       1.3 * curve.response_amplitude.max(), harmonics=9, frequencies=41, amplitudes=61, stability=False)
+    for piece in (0, 1):
+        err = branch_amplitude_errors(curve, piece, got.curves[piece])
+        assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
+    iso = curve.frequency_hz[curve.branch == 1]
+    assert abs(iso.min() - got.curves[1].frequency_hz.min()) <= 0.05
+    assert abs(iso.max() - got.curves[1].frequency_hz.max()) <= 0.05
