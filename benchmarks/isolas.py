@@ -225,6 +225,7 @@ def target_figures(add, tmp: Path, grid_rig: dict):
     add("| config | dialect | status | isola closed | isola [Hz] | model's isola [Hz] | main X_f error med / max | "
         "isola X_f error med / max | points | rig time [s] | of the grid's | wall [s] |")
     add("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    notes = []
     for name, rig in grid_rig.items():
         base = load_config(ROOT / "configs" / f"{name}.yaml")
         lo, hi = sorted(base.experiment.frequency_list)
@@ -256,4 +257,12 @@ def target_figures(add, tmp: Path, grid_rig: dict):
                 cells += [str(closed), "-", "-", "-", "-"]
             cells += [str(curve.points), f"{curve.experiment_time_s:.0f}", f"{curve.experiment_time_s / rig:.2f}", f"{wall:.0f}"]
             add("| " + " | ".join(cells) + " |")
+            if curve.status != "complete":
+                notes.append(f"- {name} through {dialect}: {curve.message}")
     add("")
+    if notes:
+        add("Why the runs that did not complete ended:")
+        add("")
+        for line in notes:
+            add(line)
+        add("")

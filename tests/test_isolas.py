@@ -398,11 +398,11 @@ def test_every_branch_of_the_models_frc_and_no_false_isola():
         assert abs(np.hypot(r[1], r[2]) / 0.3 - 1) <= 1e-8 and np.max(np.abs(r[hb.nf])) <= 1e-8
 
 
-def _model_critical_points(model, nf, na, harmonics=9):
+def _model_critical_points(model, nf, na, harmonics=9, span=(19.5, 21.5), top=1.6e-3):
     from cbc_cli.reference.branches import surface
     from cbc_cli.reference.critical import model_critical_points
 
-    fg, ag = np.linspace(19.5, 21.5, nf), np.linspace(1.6e-3 / na, 1.6e-3, na)
+    fg, ag = np.linspace(*span, nf), np.linspace(top / na, top, na)
     F, X, _ = surface(model, fg, ag, harmonics)
     return model_critical_points(model, fg, ag, F, X, harmonics)
 
@@ -534,23 +534,27 @@ def test_fold_curves_critical_points_from_a_closed_form_sequence():
     frequency: along the lower folds (S-curve minima) a minimum of the force (an isola born, +1) at
     20.73 Hz and a maximum (branches join, 0) at 20.43 Hz, each the vertex of a parabola;
     along the upper folds a maximum (-1); a monotone curve and a one-sided extreme at a curve's end
-    give none; the force's standard error is the vertex's from the three points' force_std."""
+    give none. The saddle's vertex is the parabola's through three points, the minimum's and the
+    maximum's the weighted least-squares one through five (exact on a parabola either way); the
+    force's standard error propagated from the points' force_std, smaller through five."""
     from cbc_cli.strategies.folds import fold_critical_points
 
-    f = np.linspace(20.2, 21.1, 10)
+    f = np.linspace(20.2, 21.1, 19)
     lower = np.where(f > 20.55, 0.1056 + 0.2 * (f - 20.73) ** 2, 0.1205 - 0.3 * (f - 20.43) ** 2)
     upper = 0.9 - 0.5 * (f - 20.9) ** 2
     d = {"frequency_hz": np.concatenate([f, f]), "response_amplitude": np.concatenate([1e-3 * f / 20, 5e-4 * f / 20]),
-         "force_amplitude": np.concatenate([lower, upper]), "force_std": np.full(20, 0.004),
-         "kind": np.array([-1] * 10 + [1] * 10, dtype=np.int8)}
+         "force_amplitude": np.concatenate([lower, upper]), "force_std": np.full(38, 0.004),
+         "kind": np.array([-1] * 19 + [1] * 19, dtype=np.int8)}
     cp = fold_critical_points(d)
     assert sorted(cp["kind"].tolist()) == [-1, 0, 1]
-    # each the vertex of the parabola through its three points: exact where the closed form is one
+    # each the vertex of its fitted parabola: exact where the closed form is one
     for kind, fv, Fv in ((1, 20.73, 0.1056), (0, 20.43, 0.1205), (-1, 20.9, 0.9)):
         k = int(np.nonzero(cp["kind"] == kind)[0][0])
         assert abs(cp["frequency_hz"][k] - fv) < 1e-9 and abs(cp["force_amplitude"][k] - Fv) < 1e-12
     assert np.all((cp["force_std"] > 0.0) & (cp["force_std"] < 0.004 * np.sqrt(3)))
-    mono = dict(d, force_amplitude=np.concatenate([np.linspace(0.2, 0.1, 10), np.linspace(0.9, 0.5, 10)]))
+    std = {int(k): v for k, v in zip(cp["kind"], cp["force_std"])}
+    assert std[1] < std[0] and std[-1] < std[0]
+    mono = dict(d, force_amplitude=np.concatenate([np.linspace(0.2, 0.1, 19), np.linspace(0.9, 0.5, 19)]))
     assert fold_critical_points(mono)["kind"].size == 0
     # beside a curve's end, one point a little off (0.006 N against force_std 0.008 N) is no
     # extremum: the curve does not rise away from it beyond the scatter on the end's side; with
@@ -563,23 +567,30 @@ def test_fold_curves_critical_points_from_a_closed_form_sequence():
     assert fold_critical_points(dict(near_end, force_std=np.full(10, 0.001)))["kind"].tolist() == [0]
 
 
-def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):
-    """configs/two-mode-isola-folds.yaml by `cbc run`: both fold curves followed from 21.1 to
-    20.2 Hz, fold points measured halfway about each extremum of the force along them;
+@pytest.mark.parametrize("name, span, printed", [
+    ("two-mode-isola-folds", (19.5, 21.5), ("isola born at 20.7", "branches join at 20.4")),
+    ("two-mode-wide-isola-folds", (29.5, 33.0), ("isola born at 31.3", "branches join at 30.8"))])
+def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path, name, span, printed):
+    """configs/<name>.yaml by `cbc run` (both structures): both fold curves followed down in
+    frequency, fold points measured halfway about each extremum of the force along them;
     /folds/0/critical_points holds the isola's birth and where it joins (and nothing from the
     points' scatter), printed with their force_std; against the model's (reference.critical, 15
-    harmonics): each within 0.05 Hz and 1 % (the issue's bars; measured 0.003 Hz and -0.97 %,
-    0.016 Hz and +0.2 %) and within 2 force_std; the layout checked."""
+    harmonics): each within 0.05 Hz and 1 % (the issue's bars; measured: the first structure's
+    birth 0.008 Hz and +0.59 %, its join 0.016 Hz and +0.2 %; the second's birth 0.018 Hz and
+    +0.71 %, its join 0.011 Hz and -0.03 %) and within 2 force_std; the layout checked."""
     from typer.testing import CliRunner
 
     from cbc_cli.cli import app
+    from cbc_cli.reference.harmonic_balance import Model
 
     out = tmp_path / "folds.h5"
-    res = CliRunner().invoke(app, ["run", str(CONFIGS / "two-mode-isola-folds.yaml"), "-o", str(out)])
+    res = CliRunner().invoke(app, ["run", str(CONFIGS / f"{name}.yaml"), "-o", str(out)])
     assert res.exit_code == 0, res.output
     with h5py.File(out, "r") as f:
         cp = {k: f["folds/0/critical_points"][k][()] for k in f["folds/0/critical_points"]}
-    model = _model_critical_points(_shipped_model(), 21, 41, harmonics=15)
+    cfg = shipped(name)
+    model = _model_critical_points(Model.from_config(cfg), 21, 41, harmonics=15, span=span,
+                                   top=cfg.strategy.amplitude_stop * 1.15)
     assert sorted(cp["kind"].tolist()) == [0, 1]
     for kind in (1, 0):
         k = int(np.nonzero(cp["kind"] == kind)[0][0])
@@ -587,7 +598,7 @@ def test_the_shipped_two_mode_folds_locate_the_isolas_birth_and_merge(tmp_path):
         assert abs(cp["frequency_hz"][k] - model.frequency_hz[j]) <= 0.05
         assert abs(cp["force_amplitude"][k] - model.force_amplitude[j]) <= 2 * cp["force_std"][k]
         assert abs(cp["force_amplitude"][k] / model.force_amplitude[j] - 1) <= 0.01
-    assert "isola born at 20.7" in res.output and "branches join at 20.4" in res.output and "+- 0.00" in res.output
+    assert printed[0] in res.output and printed[1] in res.output and "+- 0.00" in res.output
     res = CliRunner().invoke(app, ["check", str(out)])
     assert res.exit_code == 0, res.output
 

@@ -481,9 +481,11 @@ def fold_critical_points(d) -> dict:
     """The response surface's critical points where the force along a fold curve has a local
     extremum in frequency (DESIGN: along the S-curves' minima, a minimum is an isola born (+1), a
     maximum a saddle where it joins (0); along their maxima, a maximum is the surface's maximum
-    (-1), a minimum a saddle). Located by the parabola through the extreme fold point and its two
-    neighbours on the curve (in frequency; X_f on the parabola through the same three), its force's
-    standard error from the three points' force_std by linear propagation; a one-sided extremum at
+    (-1), a minimum a saddle). A saddle is located by the parabola through the extreme fold point
+    and its two neighbours on the curve (in frequency; X_f on the parabola through the same
+    points), a minimum or maximum by the weighted least-squares parabola through two neighbours
+    each side; its force's standard error from the points' force_std by linear propagation; a
+    one-sided extremum at
     a curve's end is none, nor one the curve does not rise (fall) away from, on each side, by more
     than the points' combined standard error, and a neighbouring minimum and maximum within their combined standard
     error of each other are the scatter (dropped). Returns the /folds/<j>/critical_points datasets
@@ -498,15 +500,21 @@ def fold_critical_points(d) -> dict:
             low, high = F[j] < F[j - 1] and F[j] < F[j + 1], F[j] > F[j - 1] and F[j] > F[j + 1]
             if not (low or high) or len({f[j - 1], f[j], f[j + 1]}) < 3:
                 continue
-            trio = slice(j - 1, j + 2)
-            c = np.polyfit(f[trio], F[trio], 2)
-            top = float(np.clip(-c[1] / (2 * c[0]), f[j - 1], f[j + 1]))
-            # the vertex's force is a linear combination of the three forces (Lagrange weights at top)
-            weights = np.array([np.prod([(top - f[trio][m]) / (f[trio][k] - f[trio][m]) for m in range(3) if m != k])
-                                for k in range(3)])
             kind = (1 if low else 0) if fold_kind == -1 else (0 if low else -1)
-            found.append((top, float(np.polyval(np.polyfit(f[trio], x[trio], 2), top)), float(np.polyval(c, top)),
-                          float(np.sqrt(np.sum((weights * sd[trio]) ** 2))), kind, j, 1.0 if low else -1.0))
+            # a saddle's peak is sharp in frequency: the parabola through the extreme point and its
+            # two neighbours. The surface's minimum or maximum is flat along the curve (0.6 % over
+            # +-0.1 Hz on the wide two-mode structure, less than the points' 1 % errors): the
+            # least-squares parabola through two neighbours each side, weighted by 1/force_std^2
+            wide = kind != 0 and j >= 2 and j + 2 < f.size and len(set(f[j - 2:j + 3])) == 5
+            pick = slice(j - 2, j + 3) if wide else slice(j - 1, j + 2)
+            fk, w = f[pick] - f[j], 1.0 / np.maximum(sd[pick], 1e-300)
+            c = np.polyfit(fk, F[pick], 2, w=w)
+            top = float(np.clip(-c[1] / (2 * c[0]), fk[0], fk[-1]))
+            # the vertex's force is linear in the forces: the weighted fit's hat row at the vertex
+            A = np.vander(fk, 3) * w[:, None]
+            weights = np.vander([top], 3)[0] @ np.linalg.pinv(A) * w
+            found.append((f[j] + top, float(np.polyval(np.polyfit(fk, x[pick], 2), top)), float(np.polyval(c, top)),
+                          float(np.sqrt(np.sum((weights * sd[pick]) ** 2))), kind, j, 1.0 if low else -1.0))
         # a neighbouring minimum and maximum of the force whose forces differ by less than their
         # combined standard error are the points' scatter, not the surface's: both are dropped
         changed = True
