@@ -2,7 +2,7 @@
 
     python tools/gallery.py          (make gallery)
 
-Runs the shipped configs into a scratch folder and draws into docs/gallery/; about a minute.
+Runs the shipped configs into a scratch folder and draws into docs/gallery/; about two minutes.
 """
 
 import subprocess
@@ -42,6 +42,8 @@ def main():
                 cbc("identify", out, "--mass", "1.0", "--plot", OUT / "backbone-identified.png")
         cbc("run", "configs/two-mode-isola-arclength.yaml", "-o", tmp / "isola.h5", "--quiet")
         cbc("plot", tmp / "isola.h5", "-o", OUT / "isola-arclength.png")
+        cbc("run", "configs/two-mode-wide-isola-manifold.yaml", "-o", tmp / "wide.h5", "--quiet")
+        cbc("manifold", tmp / "wide.h5", "--force", "0.47", "--local", "--reference", "--plot", OUT / "isola-manifold.png")
         for name, figure in (("duffing-superharmonic", "superharmonic-frc"),
                              ("duffing-superharmonic-backbone", "superharmonic-backbone"),
                              ("duffing-subharmonic", "subharmonic")):
