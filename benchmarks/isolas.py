@@ -96,6 +96,7 @@ def isola_figures(add, tmp: Path):
         manifold_figures(add, tmp, Path(grid_path).stem, cfg.strategy.force_amplitude, crit[name])
         folds_figures(add, tmp, folds, crit[name], grid_rig)
     target_figures(add, tmp, {name: grid_rig for name, _, _, grid_rig in models})
+    target_folds_figures(add, tmp, {SYSTEMS[name][1]: (crit[name], grid_rig) for name, _, _, grid_rig in models})
 
 
 def folds_figures(add, tmp: Path, name: str, ref, grid_rig: float):
@@ -201,21 +202,77 @@ TARGET_PACE = 20.0   # the targets run 20 times faster than real time
 HELIC_RATE = 8000.0  # Hz: helic-daq's preset nearest above the configs' 5 kHz
 
 
-def target_figures(add, tmp: Path, grid_rig: dict):
-    """Each seeded arclength config through `cbc target serve` on loopback: the cbc dialect (the
-    LMS on the target) and a helic-daq StandardProgram (device units, the host's harmonic
-    cancellation, at 8 kHz), against the model's branches; rig time against the grid's."""
+def _dialect_config(base, dialect: str, tmp: Path):
+    """(the config file, `cbc target serve`'s extra arguments) of ``base`` through ``dialect``: the
+    cbc one as it is, or a helic-daq StandardProgram at HELIC_RATE in device units."""
     import sys
 
     import yaml
 
     sys.path.insert(0, str(ROOT))
-    from cbc_cli.config import load_config, parse_config
+    from tests.test_helic import CHANNELS, REST
+
+    d, extra = base.resolved(), ()
+    if dialect == "helic-standard":
+        d["target"] = {"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0}
+        d["experiment"]["sample_rate"] = HELIC_RATE
+        extra = ("--sample-rate", int(HELIC_RATE), "--rest-reading", REST)
+    path = tmp / f"{base.name}-{dialect}.yaml"
+    path.write_text(yaml.safe_dump(d))
+    return path, extra
+
+
+def target_folds_figures(add, tmp: Path, systems: dict):
+    """Each folds config by `cbc run --target` through both dialects: the critical points against
+    the model's, the rig time against the grid's."""
+    import h5py
+
+    from cbc_cli.config import load_config
+    from tests.helpers import served_target
+
+    add(f"Each folds config by `cbc run --target` through both dialects (pace {TARGET_PACE:g}, as above): the "
+        "critical points against the model's. The issue's bars: within 0.05 Hz and 1 %.")
+    add("")
+    add("| config | dialect | isola born (error) | branches join (error) | rig time [s] | of the grid's |")
+    add("|---|---|---|---|---|---|")
+    for name, (ref, rig) in systems.items():
+        base = load_config(ROOT / "configs" / f"{name}.yaml")
+        for dialect in ("cbc", "helic-standard"):
+            path, extra = _dialect_config(base, dialect, tmp)
+            out = tmp / f"{name}-{dialect}.h5"
+            with served_target(path, TARGET_PACE, *extra) as address:
+                subprocess.run([str(CBC), "run", str(path), "--target", address, "-o", str(out), "--quiet"],
+                               check=False, capture_output=True)
+            with h5py.File(out, "r") as f:
+                g = f["folds/0"]
+                cp = {k: g["critical_points"][k][()] for k in g["critical_points"]} if "critical_points" in g else None
+                spent = float(g.attrs["experiment_time_s"])
+            cells = [name, dialect]
+            for kind in (1, 0):
+                j = np.nonzero(ref.kind == kind)[0]
+                k = np.nonzero(cp["kind"] == kind)[0] if cp is not None else []
+                if not len(j) or not len(k):
+                    cells.append("not found")
+                    continue
+                j, k = int(j[0]), int(k[0])
+                cells.append(f"{cp['frequency_hz'][k]:.3f} Hz, {cp['force_amplitude'][k]:.4g} N "
+                             f"({cp['frequency_hz'][k] - ref.frequency_hz[j]:+.3f} Hz, "
+                             f"{100 * (cp['force_amplitude'][k] / ref.force_amplitude[j] - 1):+.2f} %)")
+            cells += [f"{spent:.0f}", f"{spent / rig:.2f}"]
+            add("| " + " | ".join(cells) + " |")
+    add("")
+
+
+def target_figures(add, tmp: Path, grid_rig: dict):
+    """Each seeded arclength config through `cbc target serve` on loopback: the cbc dialect (the
+    LMS on the target) and a helic-daq StandardProgram (device units, the host's harmonic
+    cancellation, at 8 kHz), against the model's branches; rig time against the grid's."""
+    from cbc_cli.config import load_config
     from cbc_cli.reference.branches import frc_branches
     from cbc_cli.reference.harmonic_balance import Model
     from cbc_cli.strategies import get_curve
     from tests.helpers import served_target
-    from tests.test_helic import CHANNELS, REST
+    from tests.test_helic import REST
 
     add(f"Each seeded arclength config through `cbc target serve` on loopback at pace {TARGET_PACE:g}: the cbc "
         "dialect (the LMS on the target, the config's 5 kHz) and a helic-daq StandardProgram (laser in mm with a "
@@ -232,15 +289,9 @@ def target_figures(add, tmp: Path, grid_rig: dict):
         got = frc_branches(Model.from_config(base), base.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
                            1.3 * base.strategy.amplitude_stop, harmonics=15, frequencies=41, amplitudes=61, stability=False)
         for dialect in ("cbc", "helic-standard"):
-            d = base.resolved()
-            extra, rate = (), base.experiment.sample_rate
-            if dialect == "helic-standard":
-                d["target"] = {"device": "helic-standard", "channels": CHANNELS, "actuator_gain": 8.0}
-                d["experiment"]["sample_rate"] = rate = HELIC_RATE
-                extra = ("--sample-rate", int(HELIC_RATE), "--rest-reading", REST)
-            cfg = parse_config(d)
-            path = tmp / f"{name}-{dialect}.yaml"
-            path.write_text(yaml.safe_dump(d))
+            path, extra = _dialect_config(base, dialect, tmp)
+            cfg = load_config(path)
+            rate = cfg.experiment.sample_rate
             t0 = time.perf_counter()
             with served_target(path, TARGET_PACE, *extra) as address:
                 curve = get_curve("arclength").run(cfg.with_target(address).with_sample_rate(rate))
