@@ -153,6 +153,23 @@ def test_two_mode_isola_by_arclength_from_an_s_curve(tmp_path, name):
     assert_layout(out)
 
 
+def _assert_main_branch_and_closed_isola(cfg, curve):
+    """A run through a target: complete, the main branch and the closed isola each within the
+    in-process bars (1 % median, 3 % max) of the model's branches (9 harmonics); the branches."""
+    from cbc_cli.reference.branches import frc_branches
+    from cbc_cli.reference.harmonic_balance import Model
+
+    assert curve.status == "complete", curve.message
+    assert list(curve.branch_closed) == [False, True]
+    lo, hi = cfg.experiment.frequency_list
+    got = frc_branches(Model.from_config(cfg), cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
+                       1.3 * curve.response_amplitude.max(), harmonics=9, frequencies=41, amplitudes=61, stability=False)
+    for piece in (0, 1):
+        err = branch_amplitude_errors(curve, piece, got.curves[piece])
+        assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
+    return got
+
+
 @pytest.mark.slow   # 80 s at pace 20: make bench runs it
 def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
     """configs/two-mode-isola-arclength.yaml through `cbc target serve` (cbc dialect, the LMS on
@@ -160,8 +177,6 @@ def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
     against the model's branches. Measured: 95 points, 1,539 s of rig time (857 s in process: the
     host's waits for the stream). Through a helic-daq StandardProgram target (the host's
     cancellation) this thinner isola does not close (docs: isolas); the wide one does (below)."""
-    from cbc_cli.reference.branches import frc_branches
-    from cbc_cli.reference.harmonic_balance import Model
     from cbc_cli.strategies import get_curve
 
     from .helpers import served_target
@@ -171,14 +186,7 @@ def test_the_isola_by_arclength_through_a_cbc_target(tmp_path):
     path.write_text(cfg.to_yaml())
     with served_target(path, 20.0) as address:
         curve = get_curve("arclength").run(cfg.with_target(address))
-    assert curve.status == "complete", curve.message
-    assert list(curve.branch_closed) == [False, True]
-    lo, hi = cfg.experiment.frequency_list
-    got = frc_branches(Model.from_config(cfg), cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
-                       1.3 * curve.response_amplitude.max(), harmonics=9, frequencies=41, amplitudes=61, stability=False)
-    for piece in (0, 1):
-        err = branch_amplitude_errors(curve, piece, got.curves[piece])
-        assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
+    _assert_main_branch_and_closed_isola(cfg, curve)
 
 
 @pytest.mark.slow   # 62 s at pace 20: make bench runs it
@@ -192,8 +200,6 @@ def test_the_wide_isola_by_arclength_through_a_helic_standard_target(tmp_path):
     import yaml
 
     from cbc_cli.config import parse_config
-    from cbc_cli.reference.branches import frc_branches
-    from cbc_cli.reference.harmonic_balance import Model
     from cbc_cli.strategies import get_curve
 
     from .helpers import served_target
@@ -207,14 +213,7 @@ def test_the_wide_isola_by_arclength_through_a_helic_standard_target(tmp_path):
     path.write_text(yaml.safe_dump(d))
     with served_target(path, 20.0, "--sample-rate", 8000, "--rest-reading", REST) as address:
         curve = get_curve("arclength").run(cfg.with_target(address).with_sample_rate(8000.0))
-    assert curve.status == "complete", curve.message
-    assert list(curve.branch_closed) == [False, True]
-    lo, hi = cfg.experiment.frequency_list
-    got = frc_branches(Model.from_config(cfg), cfg.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
-                       1.3 * curve.response_amplitude.max(), harmonics=9, frequencies=41, amplitudes=61, stability=False)
-    for piece in (0, 1):
-        err = branch_amplitude_errors(curve, piece, got.curves[piece])
-        assert np.median(err) <= 0.01 and err.max() <= 0.03, (piece, np.median(err), err.max())
+    got = _assert_main_branch_and_closed_isola(cfg, curve)
     iso = curve.frequency_hz[curve.branch == 1]
     assert abs(iso.min() - got.curves[1].frequency_hz.min()) <= 0.05
     assert abs(iso.max() - got.curves[1].frequency_hz.max()) <= 0.05
