@@ -534,7 +534,8 @@ def _without_ripples(cp, std, cell):
                                           cp.response_amplitude[i] - cp.response_amplitude[j]])) / cell)), i, j)
                    for i in range(len(cp)) for j in range(i + 1, len(cp)) if (cp.kind[i] == 0) != (cp.kind[j] == 0))
     for _, i, j in pairs:
-        if keep[i] and keep[j] and abs(cp.force_amplitude[i] - cp.force_amplitude[j]) < WIGGLE_SIGMAS * np.hypot(std[i], std[j]):
+        apart = abs(cp.force_amplitude[i] - cp.force_amplitude[j])
+        if keep[i] and keep[j] and apart < WIGGLE_SIGMAS * np.hypot(std[i], std[j]):
             keep[[i, j]] = False
     return type(cp)(cp.frequency_hz[keep], cp.response_amplitude[keep], cp.force_amplitude[keep], cp.kind[keep])
 

@@ -48,8 +48,9 @@ def plot_scurves(ax, scurves, config=None, reference=True, label_strategy=False)
 
             drawn_reference.add(s.frequency_hz)
             amps = np.linspace(s.response_amplitude.min(), s.response_amplitude.max(), 200)
-            # a point harmonic balance cannot solve (where modes interact) is a gap in the line, not the end of the plot
-            ref = reference_scurve(config, s.frequency_hz, amps, harmonics=max(7, config.experiment.harmonics), strict=False)
+            # a point harmonic balance cannot solve (where modes interact) is a gap, not the plot's end
+            ref = reference_scurve(config, s.frequency_hz, amps, harmonics=max(7, config.experiment.harmonics),
+                                   strict=False)
             ax.plot(ref.response_amplitude * 1e3, ref.force_amplitude, "--", color=MODEL_COLOR, lw=0.8, zorder=2,
                     label="harmonic balance" if len(drawn_reference) == 1 else None)
     if not label_strategy and n > 1:   # the frequency of each S-curve, by its colour

@@ -484,12 +484,11 @@ def fold_critical_points(d) -> dict:
     (-1), a minimum a saddle). A saddle is located by the parabola through the extreme fold point
     and its two neighbours on the curve (in frequency; X_f on the parabola through the same
     points), a minimum or maximum by the weighted least-squares parabola through two neighbours
-    each side; its force's standard error from the points' force_std by linear propagation; a
-    one-sided extremum at
-    a curve's end is none, nor one the curve does not rise (fall) away from, on each side, by more
-    than the points' combined standard error, and a neighbouring minimum and maximum within their combined standard
-    error of each other are the scatter (dropped). Returns the /folds/<j>/critical_points datasets
-    (empty arrays if none)."""
+    each side; its force's standard error from the points' force_std by linear propagation. None
+    is a one-sided extremum at a curve's end, nor one the curve does not rise (fall) away from, on
+    each side, by more than the points' combined standard error; a neighbouring minimum and
+    maximum within their combined standard error of each other are the scatter (dropped).
+    Returns the /folds/<j>/critical_points datasets (empty arrays if none)."""
     out = {k: [] for k in ("frequency_hz", "response_amplitude", "force_amplitude", "force_std", "kind")}
     for fold_kind in (-1, 1):
         found = []
@@ -507,7 +506,8 @@ def fold_critical_points(d) -> dict:
             # least-squares parabola through two neighbours each side, weighted by 1/force_std^2
             wide = kind != 0 and j >= 2 and j + 2 < f.size and len(set(f[j - 2:j + 3])) == 5
             pick = slice(j - 2, j + 3) if wide else slice(j - 1, j + 2)
-            fk, w = f[pick] - f[j], 1.0 / np.maximum(sd[pick], 1e-300)
+            fk = f[pick] - f[j]
+            w = 1.0 / sd[pick] if np.all(sd[pick] > 0.0) else np.ones(fk.size)
             c = np.polyfit(fk, F[pick], 2, w=w)
             top = float(np.clip(-c[1] / (2 * c[0]), fk[0], fk[-1]))
             # the vertex's force is linear in the forces: the weighted fit's hat row at the vertex
