@@ -18,6 +18,38 @@ SYSTEMS = {   # the seeded arclength config: the stepped S-curve grid whose mani
 }
 
 
+def _errors(e) -> str:
+    """An error array's median / max cell [%]."""
+    return f"{100 * np.median(e):.2f} / {100 * e.max():.2f} %"
+
+
+def _pieces(curve, piece: int, got) -> list:
+    """The cells of a measured curve's isola ``piece`` and main branch against the model's branches
+    ``got``: isola span, the model's, main branch errors, isola errors."""
+    iso, model = curve.frequency_hz[curve.branch == piece], got.curves[-1].frequency_hz
+    return [f"{iso.min():.3f}-{iso.max():.3f}", f"{model.min():.3f}-{model.max():.3f}",
+            _errors(branch_amplitude_errors(curve, 0, got.curves[0])),
+            _errors(branch_amplitude_errors(curve, piece, got.curves[-1]))]
+
+
+def _model_point(ref, kind: int, frequency_hz: float):
+    """The model's critical point of ``kind`` nearest ``frequency_hz``: its index, or None."""
+    r = np.nonzero(ref.kind == kind)[0]
+    return int(r[np.argmin(np.abs(ref.frequency_hz[r] - frequency_hz))]) if r.size else None
+
+
+def _run_folds(path, out, *extra):
+    """`cbc run` of a folds config (``extra``: more arguments): (its /folds/0/critical_points as
+    a dict, or None; its rig time [s])."""
+    import h5py
+
+    subprocess.run([str(CBC), "run", str(path), "-o", str(out), "--quiet", *extra], check=False, capture_output=True)
+    with h5py.File(out, "r") as f:
+        g = f["folds/0"]
+        cp = {k: g["critical_points"][k][()] for k in g["critical_points"]} if "critical_points" in g else None
+        return cp, float(g.attrs["experiment_time_s"])
+
+
 def isola_figures(add, tmp: Path):
     from cbc_cli.campaign import run_campaign
     from cbc_cli.config import load_config
@@ -53,17 +85,13 @@ def isola_figures(add, tmp: Path):
         grid = run_campaign(load_config(ROOT / grid_path), None, quiet=True)
         cells = [name, curve.status]
         if curve.branch is not None and curve.branch_closed.size == 2 and len(got.curves) == 2:
-            e0, e1 = branch_amplitude_errors(curve, 0, got.curves[0]), branch_amplitude_errors(curve, 1, got.curves[1])
-            iso = curve.frequency_hz[curve.branch == 1]
-            cells += [str(bool(curve.branch_closed[1])), f"{iso.min():.3f}-{iso.max():.3f}",
-                      f"{got.curves[1].frequency_hz.min():.3f}-{got.curves[1].frequency_hz.max():.3f}",
-                      f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]
+            cells += [str(bool(curve.branch_closed[1]))] + _pieces(curve, 1, got)
         else:
             cells += ["-", "-", "-", "-", "-"]
         cells += [f"{curve.experiment_time_s:.0f}", f"{grid.rig_time_s:.0f}",
                   f"{curve.experiment_time_s / grid.rig_time_s:.2f}", f"{wall:.1f}"]
         add("| " + " | ".join(cells) + " |")
-        models.append((name, cfg, model, grid.rig_time_s))
+        models.append((name, cfg, model, grid.rig_time_s, got))
     add("")
     add("The model's critical points (reference.critical: S-curve minima refined by Brent on harmonic balance, 15 "
         "harmonics, from a 31 x 61 grid) and the time `cbc reference --force` takes to list every branch:")
@@ -71,7 +99,7 @@ def isola_figures(add, tmp: Path):
     add("| config | minimum (isola born) | saddle (branches join) | critical points [s] | every branch at the run's force [s] |")
     add("|---|---|---|---|---|")
     crit = {}
-    for name, cfg, model, _ in models:
+    for name, cfg, model, _, _ in models:
         lo, hi = sorted(cfg.experiment.frequency_list)
         top = 1.3 * cfg.strategy.amplitude_stop
         t0 = time.perf_counter()
@@ -91,28 +119,20 @@ def isola_figures(add, tmp: Path):
         add(f"| {name} | {word(1)} | {word(0)} | {t_cp:.1f} | {t_br:.1f} |")
         crit[name] = cp
     add("")
-    for name, cfg, _, grid_rig in models:
+    for name, cfg, _, grid_rig, _ in models:
         grid_path, folds = SYSTEMS[name]
         manifold_figures(add, tmp, Path(grid_path).stem, cfg.strategy.force_amplitude, crit[name])
         folds_figures(add, tmp, folds, crit[name], grid_rig)
-    target_figures(add, tmp, {name: grid_rig for name, _, _, grid_rig in models})
-    target_folds_figures(add, tmp, {SYSTEMS[name][1]: (crit[name], grid_rig) for name, _, _, grid_rig in models})
+    target_figures(add, tmp, {name: (grid_rig, got) for name, _, _, grid_rig, got in models})
+    target_folds_figures(add, tmp, {SYSTEMS[name][1]: (crit[name], grid_rig) for name, _, _, grid_rig, _ in models})
 
 
 def folds_figures(add, tmp: Path, name: str, ref, grid_rig: float):
     """configs/<name>.yaml (folds) by `cbc run`: its critical points against the model's ``ref``,
     its rig time against the grid's ``grid_rig`` [s]."""
-    import h5py
-
-    out = tmp / f"{name}.h5"
     t0 = time.perf_counter()
-    subprocess.run([str(CBC), "run", str(ROOT / "configs" / f"{name}.yaml"), "-o", str(out), "--quiet"],
-                   check=False, capture_output=True)
+    cp, rig = _run_folds(ROOT / "configs" / f"{name}.yaml", tmp / f"{name}.h5")
     wall = time.perf_counter() - t0
-    with h5py.File(out, "r") as f:
-        g = f["folds/0"]
-        rig = float(g.attrs["experiment_time_s"])
-        cp = {k: g["critical_points"][k][()] for k in g["critical_points"]} if "critical_points" in g else None
     add(f"`cbc run configs/{name}.yaml` ({rig:.0f} s of rig time, {rig / grid_rig:.2f} of the manifold's grid; "
         f"{wall:.1f} s wall): the critical points the fold curves met against the model's. The issue's bars: within "
         "0.05 Hz and 1 %, in at most half the grid's rig time.")
@@ -120,12 +140,12 @@ def folds_figures(add, tmp: Path, name: str, ref, grid_rig: float):
     add("| critical point | measured (Hz, N, +- force_std) | model (Hz, N) | error |")
     add("|---|---|---|---|")
     for kind, word in ((1, "isola born"), (0, "branches join")):
-        j = np.nonzero(ref.kind == kind)[0]
         k = np.nonzero(cp["kind"] == kind)[0] if cp is not None else []
-        if not len(j) or not len(k):
+        j = _model_point(ref, kind, cp["frequency_hz"][k[0]]) if len(k) else None
+        if j is None:
             add(f"| {word} | - | - | - |")
             continue
-        j, k = int(j[0]), int(k[0])
+        k = int(k[0])
         add(f"| {word} | {cp['frequency_hz'][k]:.4f}, {cp['force_amplitude'][k]:.4g} +- {cp['force_std'][k]:.2g} | "
             f"{ref.frequency_hz[j]:.4f}, {ref.force_amplitude[j]:.5g} | "
             f"{abs(cp['frequency_hz'][k] - ref.frequency_hz[j]):.3f} Hz, "
@@ -171,29 +191,20 @@ def manifold_figures(add, tmp: Path, name: str, level: float, ref):
         fit = time.perf_counter() - t0
         c = man.frc(level)
         cp = man.critical_points()
-        e0 = branch_amplitude_errors(c, 0, got.curves[0])
         cells = ["local" if local else "one", f"{fit:.1f}", str(c.isolas)]
         if c.isolas:
-            b = 1 + int(np.nonzero(c.branch_closed[1:])[0][0])
-            f = c.frequency_hz[c.branch == b]
-            e1 = branch_amplitude_errors(c, b, got.curves[-1])
-            cells += [f"{f.min():.3f}-{f.max():.3f}",
-                      f"{got.curves[-1].frequency_hz.min():.3f}-{got.curves[-1].frequency_hz.max():.3f}",
-                      f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]
+            cells += _pieces(c, 1 + int(np.nonzero(c.branch_closed[1:])[0][0]), got)
         else:
-            cells += ["-", "-", f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", "-"]
+            cells += ["-", "-", _errors(branch_amplitude_errors(c, 0, got.curves[0])), "-"]
         for kind in (0, 1):
-            k = np.nonzero(cp.kind == kind)[0]
-            r = np.nonzero(ref.kind == kind)[0]
-
             def cell(j):
                 text = f"{cp.frequency_hz[j]:.3f}, {cp.force_amplitude[j]:.4g}"
-                if r.size:
-                    m = int(r[np.argmin(np.abs(ref.frequency_hz[r] - cp.frequency_hz[j]))])
+                m = _model_point(ref, kind, cp.frequency_hz[j])
+                if m is not None:
                     text += (f" ({cp.frequency_hz[j] - ref.frequency_hz[m]:+.3f} Hz, "
                              f"{100 * (cp.force_amplitude[j] / ref.force_amplitude[m] - 1):+.1f} %)")
                 return text
-            cells.append("; ".join(cell(j) for j in k) or "-")
+            cells.append("; ".join(cell(j) for j in np.nonzero(cp.kind == kind)[0]) or "-")
         add("| " + " | ".join(cells) + " |")
     add("")
 
@@ -225,8 +236,6 @@ def _dialect_config(base, dialect: str, tmp: Path):
 def target_folds_figures(add, tmp: Path, systems: dict):
     """Each folds config by `cbc run --target` through both dialects: the critical points against
     the model's, the rig time against the grid's."""
-    import h5py
-
     from cbc_cli.config import load_config
     from tests.helpers import served_target
 
@@ -239,22 +248,16 @@ def target_folds_figures(add, tmp: Path, systems: dict):
         base = load_config(ROOT / "configs" / f"{name}.yaml")
         for dialect in ("cbc", "helic-standard"):
             path, extra = _dialect_config(base, dialect, tmp)
-            out = tmp / f"{name}-{dialect}.h5"
             with served_target(path, TARGET_PACE, *extra) as address:
-                subprocess.run([str(CBC), "run", str(path), "--target", address, "-o", str(out), "--quiet"],
-                               check=False, capture_output=True)
-            with h5py.File(out, "r") as f:
-                g = f["folds/0"]
-                cp = {k: g["critical_points"][k][()] for k in g["critical_points"]} if "critical_points" in g else None
-                spent = float(g.attrs["experiment_time_s"])
+                cp, spent = _run_folds(path, tmp / f"{name}-{dialect}.h5", "--target", address)
             cells = [name, dialect]
             for kind in (1, 0):
-                j = np.nonzero(ref.kind == kind)[0]
                 k = np.nonzero(cp["kind"] == kind)[0] if cp is not None else []
-                if not len(j) or not len(k):
+                j = _model_point(ref, kind, cp["frequency_hz"][k[0]]) if len(k) else None
+                if j is None:
                     cells.append("not found")
                     continue
-                j, k = int(j[0]), int(k[0])
+                k = int(k[0])
                 cells.append(f"{cp['frequency_hz'][k]:.3f} Hz, {cp['force_amplitude'][k]:.4g} N "
                              f"({cp['frequency_hz'][k] - ref.frequency_hz[j]:+.3f} Hz, "
                              f"{100 * (cp['force_amplitude'][k] / ref.force_amplitude[j] - 1):+.2f} %)")
@@ -263,13 +266,12 @@ def target_folds_figures(add, tmp: Path, systems: dict):
     add("")
 
 
-def target_figures(add, tmp: Path, grid_rig: dict):
+def target_figures(add, tmp: Path, systems: dict):
     """Each seeded arclength config through `cbc target serve` on loopback: the cbc dialect (the
     LMS on the target) and a helic-daq StandardProgram (device units, the host's harmonic
-    cancellation, at 8 kHz), against the model's branches; rig time against the grid's."""
+    cancellation, at 8 kHz), against the model's branches; rig time against the grid's.
+    ``systems``: name -> (the grid's rig time [s], the model's branches at the run's force)."""
     from cbc_cli.config import load_config
-    from cbc_cli.reference.branches import frc_branches
-    from cbc_cli.reference.harmonic_balance import Model
     from cbc_cli.strategies import get_curve
     from tests.helpers import served_target
     from tests.test_helic import REST
@@ -283,11 +285,8 @@ def target_figures(add, tmp: Path, grid_rig: dict):
         "isola X_f error med / max | points | rig time [s] | of the grid's | wall [s] |")
     add("|---|---|---|---|---|---|---|---|---|---|---|---|")
     notes = []
-    for name, rig in grid_rig.items():
+    for name, (rig, got) in systems.items():
         base = load_config(ROOT / "configs" / f"{name}.yaml")
-        lo, hi = sorted(base.experiment.frequency_list)
-        got = frc_branches(Model.from_config(base), base.strategy.force_amplitude, (lo - 0.1, hi + 0.1),
-                           1.3 * base.strategy.amplitude_stop, harmonics=15, frequencies=41, amplitudes=61, stability=False)
         for dialect in ("cbc", "helic-standard"):
             path, extra = _dialect_config(base, dialect, tmp)
             cfg = load_config(path)
@@ -299,11 +298,7 @@ def target_figures(add, tmp: Path, grid_rig: dict):
             cells = [name, dialect, curve.status]
             closed = curve.branch_closed is not None and curve.branch_closed.size == 2 and bool(curve.branch_closed[1])
             if curve.branch is not None and int(curve.branch.max()) >= 1:
-                e0, e1 = branch_amplitude_errors(curve, 0, got.curves[0]), branch_amplitude_errors(curve, 1, got.curves[-1])
-                iso = curve.frequency_hz[curve.branch == 1]
-                cells += [str(closed), f"{iso.min():.3f}-{iso.max():.3f}",
-                          f"{got.curves[-1].frequency_hz.min():.3f}-{got.curves[-1].frequency_hz.max():.3f}",
-                          f"{100 * np.median(e0):.2f} / {100 * e0.max():.2f} %", f"{100 * np.median(e1):.2f} / {100 * e1.max():.2f} %"]
+                cells += [str(closed)] + _pieces(curve, 1, got)
             else:
                 cells += [str(closed), "-", "-", "-", "-"]
             cells += [str(curve.points), f"{curve.experiment_time_s:.0f}", f"{curve.experiment_time_s / rig:.2f}", f"{wall:.0f}"]
